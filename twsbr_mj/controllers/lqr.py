@@ -1,0 +1,106 @@
+"""LQR state feedback tracking references on theta and phi.
+
+Designed with python-control on the analytic model linearised at upright:
+``dlqr`` on the ZOH-discretised model at Ts (default: the design that is exact
+for a controller applied once per period), or ``lqr`` on the continuous model
+(``continuous=True``: the paper's design, applied at Ts).
+
+u = -K (x - x_r), x_r = [theta_r, 0, 0, 0, phi_r, 0], optionally clipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import control
+import numpy as np
+
+from twsbr_mj import analytic
+from twsbr_mj.controllers.base import (ControlInfo, check_positive, check_weight, clip_input,
+                                       reference_state)
+from twsbr_mj.params import RobotParams
+
+# Paper's structure Q = diag(q_theta, q_psi, 1, 1, q_phi, 1), R = r I, with the
+# exponents inferred from the printed gains (SEED_NOTES.md). q_psi is not
+# legible; README "LQR weights" shows the measurement behind this choice.
+DEFAULT_Q_DIAG = (800.0, 1.0, 1.0, 1.0, 1e4, 1.0)
+DEFAULT_R = 1e3
+
+
+@dataclasses.dataclass(frozen=True)
+class LQRDesign:
+  """Gain and Riccati solution. K (2, 6), S (6, 6), closed-loop poles E (6,)."""
+
+  K: np.ndarray
+  S: np.ndarray
+  E: np.ndarray
+  Q: np.ndarray
+  R: np.ndarray
+  continuous: bool
+
+
+def design_lqr(params: RobotParams, *, Ts: float = 0.1, Q=None, R=None,
+               continuous: bool = False) -> LQRDesign:
+  """The LQR gain for ``params``.
+
+  Args:
+    Ts: control period [s] (the ZOH model's period; unused if continuous).
+    Q: state weight: scalar, (6,) diagonal or (6, 6). Default DEFAULT_Q_DIAG.
+    R: input weight: scalar, (2,) diagonal or (2, 2). Default DEFAULT_R * I.
+    continuous: design on the continuous model (the paper's way).
+  """
+  Ts = check_positive("Ts", Ts)
+  Q = check_weight("Q", DEFAULT_Q_DIAG if Q is None else Q, 6)
+  R = check_weight("R", DEFAULT_R if R is None else R, 2)
+  if np.min(np.linalg.eigvalsh(R)) <= 0:
+    raise ValueError("R must be positive definite")
+  if continuous:
+    A, B, _ = analytic.linearize(params)
+    K, S, E = control.lqr(A, B, Q, R)
+  else:
+    Ad, Bd, _ = analytic.discretize(params, Ts)
+    K, S, E = control.dlqr(Ad, Bd, Q, R)
+  return LQRDesign(K=np.asarray(K), S=np.asarray(S), E=np.asarray(E), Q=Q, R=R,
+                   continuous=continuous)
+
+
+class LQRController:
+  """State-feedback LQR, called once per control period.
+
+  Args:
+    params: robot parameters the gain is designed for.
+    Ts: control period [s].
+    Q, R, continuous: see :func:`design_lqr`.
+    u_limit: clip |u| to this many volts (None: no clipping by the controller;
+      the motor driver still saturates at the supply voltage).
+  """
+
+  preview = 0
+
+  def __init__(self, params: RobotParams | None = None, *, Ts: float = 0.1, Q=None, R=None,
+               continuous: bool = False, u_limit: float | None = None):
+    self.params = params if params is not None else RobotParams()
+    self.Ts = check_positive("Ts", Ts)
+    self.u_limit = check_positive("u_limit", u_limit, allow_none=True)
+    self.design = design_lqr(self.params, Ts=self.Ts, Q=Q, R=R, continuous=continuous)
+    self.K = self.design.K
+
+  @property
+  def name(self) -> str:
+    lim = f", |u|<={self.u_limit:g} V" if self.u_limit is not None else ""
+    return f"LQR{' (continuous design)' if self.design.continuous else ''}{lim}"
+
+  def settings(self) -> dict:
+    return {"type": "lqr", "Ts": self.Ts, "Q": self.design.Q.diagonal().tolist(),
+            "R": self.design.R.diagonal().tolist(), "continuous": self.design.continuous,
+            "u_limit": self.u_limit}
+
+  def reset(self) -> None:
+    pass  # stateless
+
+  def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
+    t0 = time.perf_counter()
+    u = -self.K @ (x - reference_state(ref[0]))
+    u, sat = clip_input(u, self.u_limit)
+    return u, ControlInfo(solve_time=time.perf_counter() - t0, saturated=sat)

@@ -1,0 +1,83 @@
+"""Every figure a results table shows, computed in one place from episode arrays.
+
+Takes plain arrays (not an Episode) so that a log read back from disk gives
+the same numbers as the run that wrote it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twsbr_mj.controllers.base import ControlStatus
+
+SETTLING_BAND = 0.05  # settled once |y - r| stays within 5% of the reference change
+
+
+def _edges(r: np.ndarray) -> np.ndarray:
+  return np.flatnonzero(np.abs(np.diff(r)) > 1e-12) + 1
+
+
+def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, float]:
+  """(overshoot %, settling time s) over all reference changes of one output.
+
+  For each change of r, from its instant to the next change: overshoot is the
+  largest excursion beyond the new reference in the direction of the change,
+  in % of the change; settling time the time until |y - r| stays within
+  SETTLING_BAND of the change. The worst over all changes is returned;
+  (nan, nan) if r never changes; settling is inf if it never settles.
+  """
+  edges = _edges(r)
+  if edges.size == 0:
+    return float("nan"), float("nan")
+  bounds = np.concatenate([edges, [t.size]])
+  over, settle = 0.0, 0.0
+  for a, b in zip(bounds[:-1], bounds[1:]):
+    step = r[a] - r[a - 1]
+    e = (y[a:b] - r[a]) * np.sign(step)
+    over = max(over, 100.0 * max(0.0, float(e.max())) / abs(step))
+    outside = np.flatnonzero(np.abs(y[a:b] - r[a]) > SETTLING_BAND * abs(step))
+    if outside.size == 0:
+      ts = 0.0
+    elif outside[-1] == b - a - 1:
+      ts = float("inf")
+    else:
+      ts = float(t[a + outside[-1] + 1] - t[a])
+    settle = max(settle, ts)
+  return over, settle
+
+
+def episode_metrics(*, status: str, end_time: float, t: np.ndarray, x: np.ndarray,
+                    u: np.ndarray, r: np.ndarray, ctrl_status: np.ndarray,
+                    compute_time: np.ndarray, u_limit: float | None = None) -> dict:
+  """The metrics of one episode as a flat dict of floats/ints/str.
+
+  Args: physics-rate t (n,), x (n, 6), u (n, 2), r (n, 3); control-rate
+  ctrl_status (k,), compute_time (k,) [s]; u_limit [V] for the fraction of
+  time at the limit (None: not reported).
+  """
+  out: dict = {"status": status, "end_time": float(end_time)}
+  out["max_abs_psi"] = float(np.max(np.abs(x[:, 1]))) if x.size else float("nan")
+  out["max_abs_u"] = float(np.max(np.abs(u))) if u.size else float("nan")
+  if u_limit is not None and u.size:
+    out["frac_at_limit"] = float(np.mean(np.any(np.abs(u) >= u_limit * (1 - 1e-6), axis=1)))
+  for name, col, rcol in (("theta", 0, 0), ("phi", 4, 2)):
+    e = x[:, col] - r[:, rcol]
+    out[f"rms_{name}"] = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+    ov, ts = step_response(t, x[:, col], r[:, rcol])
+    out[f"overshoot_{name}_pct"] = ov
+    out[f"settling_{name}_s"] = ts
+  out["solver_failures"] = int(np.sum(ctrl_status == int(ControlStatus.FAILED)))
+  out["solver_inaccurate"] = int(np.sum(ctrl_status == int(ControlStatus.INACCURATE)))
+  if compute_time.size:
+    out["compute_median_us"] = float(np.median(compute_time) * 1e6)
+    out["compute_p99_us"] = float(np.percentile(compute_time, 99) * 1e6)
+  else:
+    out["compute_median_us"] = out["compute_p99_us"] = float("nan")
+  return out
+
+
+def metrics_of(ep, *, u_limit: float | None = None) -> dict:
+  """:func:`episode_metrics` of a :class:`twsbr_mj.sim.Episode`."""
+  return episode_metrics(status=ep.status.value, end_time=ep.end_time, t=ep.t, x=ep.x, u=ep.u,
+                         r=ep.r, ctrl_status=ep.ctrl_status, compute_time=ep.compute_time,
+                         u_limit=u_limit)

@@ -1,0 +1,195 @@
+"""Plants the runner can drive: the MuJoCo robot and the analytic model.
+
+Both take a block of per-physics-step inputs (the voltage held over one
+control period, plus any push force) and return the states reached after each
+step, so the runner is the same for both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+from scipy import integrate
+
+from twsbr_mj import analytic, motor
+from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.params import RobotParams
+
+
+@dataclasses.dataclass
+class Block:
+  """States after each of N physics steps.
+
+  Attributes:
+    x: (N, 6) analytic state.
+    pos: (N, 2) axle midpoint on the floor [m].
+    qpos: (N, nq) MuJoCo positions, or None for the analytic plant.
+    body_contact: (N,) True where the body touches the floor.
+    error: None, or a message if the integration broke down (NaN, MuJoCo
+      instability warning); the block is then cut at the last good step.
+  """
+
+  x: np.ndarray
+  pos: np.ndarray
+  qpos: np.ndarray | None
+  body_contact: np.ndarray
+  error: str | None = None
+
+
+class MuJoCoPlant:
+  """The MJCF robot; physics advances in C through mujoco.rollout.
+
+  One ``advance`` is one rollout call of N steps with the control held: no
+  Python runs per physics step (the motor's affine backend is in C too).
+  """
+
+  kind = "mujoco"
+
+  def __init__(self, robot: RobotModel):
+    self.robot = robot
+    self.model = robot.model
+    self.data = robot.make_data()
+    self.dt = robot.timestep
+    self.v_supply = robot.params.v_supply
+    m = self.model
+    self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    self._nstate = mujoco.mj_stateSize(m, self._spec)
+    self._ctrl_spec = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+    self._nctrl = mujoco.mj_stateSize(m, self._ctrl_spec)
+    self._state0 = np.empty(self._nstate)
+    self._rollout = rollout.Rollout(nthread=0)
+    self._qpos_slice = slice(1, 1 + m.nq)             # FULLPHYSICS = time, qpos, qvel, act, ...
+    self._qvel_slice = slice(1 + m.nq, 1 + m.nq + m.nv)
+    self._buffers: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    self._phi = 0.0
+    self._xfrc_col = 2 + 6 * robot.idx.chassis_body  # after ctrl (2)
+    self._uses_callbacks = motor.uses_callbacks(m)
+
+  def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None:
+    self.robot.set_state(self.data, x0, position=position)
+    mujoco.mj_getState(self.model, self.data, self._state0, self._spec)
+    self._phi = float(x0[4])
+    self._warnings = self._warning_count()
+
+  def state(self) -> np.ndarray:
+    return self.robot.state(self.data, phi_ref=self._phi)
+
+  def _warning_count(self) -> int:
+    return int(sum(w.number for w in self.data.warning))
+
+  def _buffer(self, n: int):
+    if n not in self._buffers:
+      m = self.model
+      self._buffers[n] = (np.zeros((1, n, self._nctrl)), np.empty((1, n, self._nstate)),
+                          np.empty((1, n, m.nsensordata)))
+    return self._buffers[n]
+
+  def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
+    """Run len(ctrl) steps. ctrl (N, 2) volts; force (N, 3) N at the body COM or None."""
+    n = ctrl.shape[0]
+    control, state, sensors = self._buffer(n)
+    control[0, :, 0:2] = ctrl
+    if force is not None:
+      control[0, :, self._xfrc_col:self._xfrc_col + 3] = force
+    else:
+      control[0, :, self._xfrc_col:self._xfrc_col + 3] = 0.0
+    m, d = self.model, self.data
+    if self._uses_callbacks:
+      with motor.callback_backend():
+        self._rollout.rollout([m], [d], self._state0[None], control, control_spec=self._ctrl_spec,
+                              nstep=n, state=state, sensordata=sensors, skip_checks=True)
+    else:
+      self._rollout.rollout([m], [d], self._state0[None], control, control_spec=self._ctrl_spec,
+                            nstep=n, state=state, sensordata=sensors, skip_checks=True)
+    qpos = state[0, :, self._qpos_slice]
+    qvel = state[0, :, self._qvel_slice]
+    x = self.robot.states(qpos, qvel, phi_ref=self._phi)
+    contact = sensors[0, :, self.robot.idx.contact_sensor] > 0
+    error = None
+    bad = ~np.all(np.isfinite(state[0]), axis=1)
+    warnings = self._warning_count()
+    if warnings != self._warnings or bad.any():
+      # MuJoCo resets the data after an instability: everything from the
+      # first non-finite step on is not physics.
+      cut = int(np.argmax(bad)) if bad.any() else n
+      error = "non-finite state" if bad.any() else "MuJoCo instability warning"
+      x, qpos, contact = x[:cut], qpos[:cut], contact[:cut]
+      self._warnings = warnings
+    else:
+      self._state0[:] = state[0, -1]
+      self._phi = float(x[-1, 4])
+    mujoco.mj_setState(m, d, self._state0, self._spec)
+    return Block(x=x, pos=qpos[:, 0:2].copy(), qpos=qpos.copy(), body_contact=contact, error=error)
+
+
+class AnalyticPlant:
+  """The analytic non-linear model, integrated accurately (DOP853, rtol 1e-10).
+
+  State z = [x (6), px, py]; inputs are clipped to the supply voltage like the
+  MuJoCo actuators' ctrlrange. A push force at the body's COM enters as the
+  generalised forces it does work on.
+  """
+
+  kind = "analytic"
+
+  def __init__(self, params: RobotParams, dt: float, *, rtol: float = 1e-10, atol: float = 1e-12):
+    self.params = params
+    self.dt = float(dt)
+    self.v_supply = params.v_supply
+    self.rtol, self.atol = rtol, atol
+    self.z = np.zeros(8)
+
+  def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None:
+    self.z = np.concatenate([np.asarray(x0, dtype=float), position])
+
+  def state(self) -> np.ndarray:
+    return self.z[:6].copy()
+
+  def _rhs(self, u: np.ndarray, force: np.ndarray):
+    p = self.params
+    W = analytic.input_matrix(p)
+    fx, fy = force[0], force[1]
+
+    def f(_t, z):
+      x = z[:6]
+      psi, phi = x[1], x[4]
+      c, s = np.cos(psi), np.sin(psi)
+      e1 = fx * np.cos(phi) + fy * np.sin(phi)     # forward component
+      e2 = -fx * np.sin(phi) + fy * np.cos(phi)    # leftward component
+      q_ext = np.array([p.R * e1, p.L * c * e1, p.L * s * e2])
+      q = x[[0, 1, 4]]
+      dq = x[[2, 3, 5]]
+      rhs = W @ u - analytic.bias(p, q, dq) + q_ext
+      ddq = np.linalg.solve(analytic.mass_matrix(p, psi), rhs)
+      v = p.R * x[2]
+      return np.array([dq[0], dq[1], ddq[0], ddq[1], dq[2], ddq[2], v * np.cos(phi), v * np.sin(phi)])
+    return f
+
+  def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
+    n = ctrl.shape[0]
+    u = np.clip(ctrl, -self.v_supply, self.v_supply)
+    force = np.zeros((n, 3)) if force is None else force
+    # integrate piecewise over runs of constant input and force
+    out = np.empty((n, 8))
+    change = np.flatnonzero(np.any(np.diff(np.hstack([u, force]), axis=0) != 0, axis=1)) + 1
+    edges = np.concatenate([[0], change, [n]])
+    z = self.z
+    error = None
+    for a, b in zip(edges[:-1], edges[1:]):
+      t_eval = self.dt * np.arange(1, b - a + 1)
+      sol = integrate.solve_ivp(self._rhs(u[a], force[a]), (0.0, t_eval[-1]), z, method="DOP853",
+                                t_eval=t_eval, rtol=self.rtol, atol=self.atol)
+      if not sol.success or not np.all(np.isfinite(sol.y)):
+        error = f"integration failed: {sol.message}"
+        out = out[:a]
+        break
+      out[a:b] = sol.y.T
+      z = sol.y[:, -1]
+    if error is None:
+      self.z = z.copy()
+    x = out[:, :6]
+    return Block(x=x, pos=out[:, 6:8].copy(), qpos=None,
+                 body_contact=np.abs(x[:, 1]) >= np.pi / 2, error=error)

@@ -1,0 +1,284 @@
+"""Scenarios as data: duration, initial state, references and disturbances.
+
+A scenario is a :class:`Scenario`; built-ins are in :data:`BUILTIN`, and a
+TOML file with the same schema loads with :func:`load` (validated, errors name
+the field). Schema (all SI; angles in rad)::
+
+    name = "my_pulse"
+    description = "free text"
+    duration = 12.0                 # s
+
+    [initial]                       # any subset of the state, default 0
+    psi = 0.05                      # theta, psi, dtheta, dpsi, phi, dphi
+
+    [[reference]]
+    signal = "position"             # "theta" (rad), "position" (m), "phi" (rad)
+    shape = "pulse"                 # "step", "pulse" or "constant"
+    amplitude = 0.2
+    start = 1.0                     # s (step, pulse)
+    width = 4.0                     # s (pulse only)
+
+    [[disturbance]]
+    kind = "push"                   # horizontal force at the body's COM
+    force = [1.0, 0.0]              # N, world x and y
+    start = 2.0
+    duration = 0.1
+
+    [[disturbance]]
+    kind = "voltage"                # offset added to the motor voltages
+    offset = [0.3, 0.0]             # V on [left, right]
+    start = 0.0
+    duration = 1e9
+
+References add up per signal; position references are converted to wheel
+angle (theta = position / R). The pitch reference is always 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from twsbr_mj.analytic import STATE_NAMES
+
+
+class ScenarioError(ValueError):
+  """A scenario is invalid; the message names the field and the value."""
+
+
+SIGNALS = ("theta", "position", "phi")
+SHAPES = ("step", "pulse", "constant")
+DISTURBANCES = ("push", "voltage")
+
+
+def _number(where: str, value: Any, *, positive: bool = False, non_negative: bool = False) -> float:
+  if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    raise ScenarioError(f"{where} must be a finite number, got {value!r}")
+  if positive and value <= 0:
+    raise ScenarioError(f"{where} must be positive, got {value!r}")
+  if non_negative and value < 0:
+    raise ScenarioError(f"{where} must be non-negative, got {value!r}")
+  return float(value)
+
+
+def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
+  if not isinstance(value, (list, tuple)) or len(value) != n:
+    raise ScenarioError(f"{where} must be a list of {n} numbers, got {value!r}")
+  return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
+
+
+def _check_keys(where: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
+  if not isinstance(table, Mapping):
+    raise ScenarioError(f"{where} must be a table, got {table!r}")
+  for key in table:
+    if key not in allowed:
+      raise ScenarioError(f"{where}: unknown field {key!r}; allowed: {', '.join(allowed)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+  """One reference signal: a step, a pulse or a constant on one channel."""
+
+  signal: str
+  shape: str
+  amplitude: float
+  start: float = 0.0
+  width: float = 0.0
+
+  def __post_init__(self):
+    if self.signal not in SIGNALS:
+      raise ScenarioError(f"reference.signal must be one of {', '.join(SIGNALS)}; got {self.signal!r}")
+    if self.shape not in SHAPES:
+      raise ScenarioError(f"reference.shape must be one of {', '.join(SHAPES)}; got {self.shape!r}")
+    _number("reference.amplitude", self.amplitude)
+    _number("reference.start", self.start, non_negative=True)
+    _number("reference.width", self.width, non_negative=True)
+    if self.shape == "pulse" and self.width <= 0:
+      raise ScenarioError(f"reference.width must be positive for a pulse, got {self.width!r}")
+
+  def __call__(self, t: np.ndarray) -> np.ndarray:
+    if self.shape == "constant":
+      return np.full_like(t, self.amplitude)
+    on = t >= self.start - 1e-9  # tolerate floating-point k*Ts
+    if self.shape == "pulse":
+      on &= t < self.start + self.width - 1e-9
+    return np.where(on, self.amplitude, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Disturbance:
+  """A push (horizontal force at the body COM, N) or a motor-voltage offset (V)."""
+
+  kind: str
+  value: tuple[float, float]
+  start: float
+  duration: float
+
+  def __post_init__(self):
+    if self.kind not in DISTURBANCES:
+      raise ScenarioError(f"disturbance.kind must be one of {', '.join(DISTURBANCES)}; got {self.kind!r}")
+    _vector(f"disturbance.{'force' if self.kind == 'push' else 'offset'}", list(self.value), 2)
+    _number("disturbance.start", self.start, non_negative=True)
+    _number("disturbance.duration", self.duration, positive=True)
+
+  def active(self, t: np.ndarray) -> np.ndarray:
+    return (t >= self.start - 1e-12) & (t < self.start + self.duration - 1e-12)
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+  name: str
+  duration: float
+  initial: tuple[float, ...] = (0.0,) * 6
+  references: tuple[Reference, ...] = ()
+  disturbances: tuple[Disturbance, ...] = ()
+  description: str = ""
+
+  def __post_init__(self):
+    if not isinstance(self.name, str) or not self.name:
+      raise ScenarioError(f"scenario name must be a non-empty string, got {self.name!r}")
+    _number("duration", self.duration, positive=True)
+    if len(self.initial) != 6:
+      raise ScenarioError(f"initial must have 6 entries {STATE_NAMES}, got {self.initial!r}")
+    for name, v in zip(STATE_NAMES, self.initial):
+      _number(f"initial.{name}", v)
+    if abs(self.initial[1]) >= math.pi / 2:
+      raise ScenarioError(f"initial.psi must be within (-pi/2, pi/2), got {self.initial[1]!r}")
+
+  @property
+  def x0(self) -> np.ndarray:
+    return np.array(self.initial, dtype=float)
+
+  def reference(self, t, wheel_radius: float) -> np.ndarray:
+    """Output reference y_r = [theta, psi, phi] at times ``t`` (N,) -> (N, 3)."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    y = np.zeros((t.size, 3))
+    for r in self.references:
+      if r.signal == "theta":
+        y[:, 0] += r(t)
+      elif r.signal == "position":
+        y[:, 0] += r(t) / wheel_radius
+      else:
+        y[:, 2] += r(t)
+    return y
+
+  def push_force(self, t: np.ndarray) -> np.ndarray:
+    """World-frame force on the body COM at times ``t`` (N,) -> (N, 3) [N]."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    f = np.zeros((t.size, 3))
+    for d in self.disturbances:
+      if d.kind == "push":
+        f[:, :2] += np.outer(d.active(t), d.value)
+    return f
+
+  def voltage_offset(self, t: np.ndarray) -> np.ndarray:
+    """Offset added to the applied motor voltages at ``t`` (N,) -> (N, 2) [V]."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    v = np.zeros((t.size, 2))
+    for d in self.disturbances:
+      if d.kind == "voltage":
+        v += np.outer(d.active(t), d.value)
+    return v
+
+  def with_changes(self, **changes) -> "Scenario":
+    return dataclasses.replace(self, **changes)
+
+  def as_dict(self) -> dict:
+    """The TOML schema as a plain dict (for logs and JSON output)."""
+    out: dict[str, Any] = {"name": self.name, "description": self.description,
+                           "duration": self.duration,
+                           "initial": dict(zip(STATE_NAMES, self.initial))}
+    out["reference"] = [dataclasses.asdict(r) for r in self.references]
+    out["disturbance"] = [
+        {"kind": d.kind, ("force" if d.kind == "push" else "offset"): list(d.value),
+         "start": d.start, "duration": d.duration} for d in self.disturbances]
+    return out
+
+
+def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
+  """Build and validate a scenario from the TOML schema (module docstring)."""
+  _check_keys("scenario", data, ("name", "description", "duration", "initial", "reference",
+                                 "disturbance"))
+  if "duration" not in data:
+    raise ScenarioError("scenario: missing field 'duration'")
+  initial = data.get("initial", {})
+  _check_keys("initial", initial, STATE_NAMES)
+  x0 = tuple(_number(f"initial.{n}", initial.get(n, 0.0)) for n in STATE_NAMES)
+  refs = []
+  for i, r in enumerate(data.get("reference", [])):
+    _check_keys(f"reference[{i}]", r, ("signal", "shape", "amplitude", "start", "width"))
+    for key in ("signal", "shape", "amplitude"):
+      if key not in r:
+        raise ScenarioError(f"reference[{i}]: missing field {key!r}")
+    try:
+      refs.append(Reference(signal=r["signal"], shape=r["shape"],
+                            amplitude=_number(f"reference[{i}].amplitude", r["amplitude"]),
+                            start=_number(f"reference[{i}].start", r.get("start", 0.0)),
+                            width=_number(f"reference[{i}].width", r.get("width", 0.0))))
+    except ScenarioError as e:
+      raise ScenarioError(f"reference[{i}]: {e}") from None
+  dists = []
+  for i, d in enumerate(data.get("disturbance", [])):
+    _check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"))
+    kind = d.get("kind", "push")
+    key = "force" if kind == "push" else "offset"
+    if key not in d:
+      raise ScenarioError(f"disturbance[{i}]: missing field {key!r}")
+    try:
+      dists.append(Disturbance(kind=kind, value=_vector(f"disturbance[{i}].{key}", d[key], 2),
+                               start=_number(f"disturbance[{i}].start", d.get("start", 0.0)),
+                               duration=_number(f"disturbance[{i}].duration", d.get("duration", 0.0))))
+    except ScenarioError as e:
+      msg = str(e)
+      raise ScenarioError(msg if msg.startswith(f"disturbance[{i}]") else f"disturbance[{i}]: {msg}") from None
+  desc = data.get("description", "")
+  if not isinstance(desc, str):
+    raise ScenarioError(f"description must be a string, got {desc!r}")
+  return Scenario(name=data.get("name", default_name), duration=_number("duration", data["duration"]),
+                  initial=x0, references=tuple(refs), disturbances=tuple(dists), description=desc)
+
+
+def load(name_or_path: str | Path) -> Scenario:
+  """A built-in scenario by name, or a scenario TOML file by path."""
+  key = str(name_or_path)
+  if key in BUILTIN:
+    return BUILTIN[key]
+  path = Path(key)
+  if path.suffix != ".toml" and not path.exists():
+    raise ScenarioError(f"unknown scenario {key!r}; built-in: {', '.join(BUILTIN)}; "
+                        "or give a path to a .toml file")
+  try:
+    data = tomllib.loads(path.read_text())
+  except FileNotFoundError:
+    raise ScenarioError(f"scenario file {key!r} does not exist") from None
+  except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    raise ScenarioError(f"scenario file {key!r} is not valid TOML: {e}") from None
+  return from_dict(data, default_name=path.stem)
+
+
+# --- built-in scenarios ------------------------------------------------------
+
+def _pulse(signal: str, amplitude: float, start: float, width: float) -> Reference:
+  return Reference(signal=signal, shape="pulse", amplitude=amplitude, start=start, width=width)
+
+
+BUILTIN: dict[str, Scenario] = {s.name: s for s in (
+    Scenario(name="tilt", duration=5.0, initial=(0.0, 0.1, 0.0, 0.0, 0.0, 0.0),
+             description="recover from an initial tilt psi0 = 0.1 rad, references at 0"),
+    Scenario(name="balance", duration=20.0,
+             description="stand still at upright for 20 s (speed benchmarks)"),
+    Scenario(name="pulse", duration=16.0,
+             references=(_pulse("position", 0.1, 1.0, 6.0), _pulse("phi", 0.5, 8.0, 6.0)),
+             description="paper-style: a 0.1 m position pulse (1-7 s), then a 0.5 rad yaw pulse (8-14 s)"),
+    Scenario(name="push", duration=6.0,
+             disturbances=(Disturbance(kind="push", value=(1.0, 0.0), start=1.0, duration=0.1),),
+             description="a 1 N forward push on the body for 0.1 s at t = 1 s"),
+    Scenario(name="turn", duration=10.0,
+             references=(Reference(signal="phi", shape="step", amplitude=3.0, start=1.0),),
+             description="turn on the spot by 3 rad at t = 1 s"),
+)}
