@@ -152,7 +152,7 @@ def discretize(p: RobotParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.nd
 
   Returns Ad (6, 6), Bd (6, 2), C (3, 6).
   """
-  if not (isinstance(Ts, (int, float)) and Ts > 0 and np.isfinite(Ts)):
+  if isinstance(Ts, bool) or not (isinstance(Ts, (int, float)) and Ts > 0 and np.isfinite(Ts)):
     raise ValueError(f"Ts must be a positive number of seconds, got {Ts!r}")
   A, B, C = linearize(p)
   sysd = control.c2d(control.ss(A, B, C, np.zeros((NY, NU))), Ts, method="zoh")

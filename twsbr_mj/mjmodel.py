@@ -106,12 +106,33 @@ def load_spec(path: str | Path | None = None) -> mujoco.MjSpec:
     raise ModelFileError(f"model file {str(path)!r} is not valid MJCF: {e}") from None
 
 
+# elements of the MJCF that apply_params and RobotModel look up by name
+REQUIRED_ELEMENTS = {
+    "body": ("chassis", "wheel_l", "wheel_r"),
+    "geom": ("chassis", "floor", "wheel_l_collision", "wheel_r_collision", "wheel_l_visual",
+             "wheel_r_visual"),
+    "site": ("imu",),
+    "joint": WHEEL_JOINTS,
+    "actuator": MOTORS,
+    "sensor": ("chassis_floor",),
+    "key": ("upright",),
+}
+
+
+def _check_elements(spec: mujoco.MjSpec) -> None:
+  missing = [f"{kind} {name!r}" for kind, names in REQUIRED_ELEMENTS.items() for name in names
+             if getattr(spec, kind)(name) is None]
+  if missing:
+    raise ModelFileError(f"model file lacks the robot's {', '.join(missing)}")
+
+
 def apply_params(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions) -> None:
   """Write every parameter-defined number of the robot into ``spec``."""
   if p.f_w != 0.0:
     # MuJoCo has no viscous wheel-floor friction; refusing beats silently
     # simulating a different robot than the analytic model.
     raise ValueError(f"parameter 'f_w' = {p.f_w!r}: the MuJoCo model supports only f_w = 0")
+  _check_elements(spec)
   spec.option.timestep = options.timestep
   spec.option.integrator = Integrator(options.integrator).mj
   spec.option.gravity = [0.0, 0.0, -p.g]
@@ -227,29 +248,72 @@ class RobotModel:
     Yaw is unwrapped along the sequence, starting from the branch nearest
     ``phi_ref``.
     """
-    w, qx, qy, qz = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
-    # columns of the body rotation matrix in world coordinates
-    xb = np.stack([1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + w * qz), 2 * (qx * qz - w * qy)], 1)
-    yb = np.stack([2 * (qx * qy - w * qz), 1 - 2 * (qx**2 + qz**2), 2 * (qy * qz + w * qx)], 1)
-    zb = np.stack([2 * (qx * qz + w * qy), 2 * (qy * qz - w * qx), 1 - 2 * (qx**2 + qy**2)], 1)
-    phi_raw = np.arctan2(-yb[:, 0], yb[:, 1])
-    phi = np.unwrap(np.concatenate([[phi_ref], phi_raw]))[1:]
+    # Vectorised with few NumPy calls: the runner converts every control
+    # period's block of ~100 rows, where per-call overhead, not arithmetic,
+    # is the cost (benchmarks/closed_loop.py).
+    n = qpos.shape[0]
+    quat = qpos[:, 3:7]
+    # body rotation matrix, row-major (R[:, 3 i + j] = R_ij), from the
+    # products q_a q_b: R = sum_ab q_a q_b _QUAT_TO_MAT[4 a + b] + _MAT_ONE
+    rot = np.einsum("ni,nj->nij", quat, quat).reshape(n, 16) @ _QUAT_TO_MAT
+    rot += _MAT_ONE
+    # axle y_b = column 1, body z_b = column 2
+    phi = _unwrap_from(phi_ref, np.arctan2(-rot[:, 1], rot[:, 4]))
     c, s = np.cos(phi), np.sin(phi)
-    psi = np.arctan2(zb[:, 0] * c + zb[:, 1] * s, zb[:, 2])
-    wl = qvel[:, 3:6]
-    omega = xb * wl[:, 0:1] + yb * wl[:, 1:2] + zb * wl[:, 2:3]
-    dpsi = -omega[:, 0] * s + omega[:, 1] * c
-    dphi = omega[:, 2]
+    out = np.empty((n, 6))
+    psi = np.arctan2(rot[:, 2] * c + rot[:, 5] * s, rot[:, 8], out=out[:, 1])
+    # world-frame angular velocity R w (summed in the order x, y, z)
+    omega = rot[:, 0::3] * qvel[:, 3:4] + rot[:, 1::3] * qvel[:, 4:5] + rot[:, 2::3] * qvel[:, 5:6]
+    dpsi = np.subtract(omega[:, 1] * c, omega[:, 0] * s, out=out[:, 3])
     il, ir = self.idx.wheel_qpos
     vl, vr = self.idx.wheel_dof
-    theta = psi + 0.5 * (qpos[:, il] + qpos[:, ir])
-    dtheta = dpsi + 0.5 * (qvel[:, vl] + qvel[:, vr])
-    return np.stack([theta, psi, dtheta, dpsi, phi, dphi], 1)
+    out[:, 0] = psi + 0.5 * (qpos[:, il] + qpos[:, ir])
+    out[:, 2] = dpsi + 0.5 * (qvel[:, vl] + qvel[:, vr])
+    out[:, 4] = phi
+    out[:, 5] = omega[:, 2]
+    return out
 
   @staticmethod
   def positions(qpos: np.ndarray) -> np.ndarray:
     """Axle midpoint on the floor, (N, nq) -> (N, 2) [m]."""
     return qpos[:, 0:2].copy()
+
+
+def _quat_to_mat() -> tuple[np.ndarray, np.ndarray]:
+  """Constant maps for R(q) = sum_ab q_a q_b M[4 a + b] + C, q = (w, x, y, z)."""
+  w, x, y, z = range(4)
+  terms = {0: [(y, y, -2), (z, z, -2)], 1: [(x, y, 2), (w, z, -2)], 2: [(x, z, 2), (w, y, 2)],
+           3: [(x, y, 2), (w, z, 2)], 4: [(x, x, -2), (z, z, -2)], 5: [(y, z, 2), (w, x, -2)],
+           6: [(x, z, 2), (w, y, -2)], 7: [(y, z, 2), (w, x, 2)], 8: [(x, x, -2), (y, y, -2)]}
+  m = np.zeros((16, 9))
+  for col, pairs in terms.items():
+    for a, b, v in pairs:
+      m[4 * a + b, col] += v
+  one = np.zeros(9)
+  one[[0, 4, 8]] = 1.0
+  return m, one
+
+
+_QUAT_TO_MAT, _MAT_ONE = _quat_to_mat()
+
+
+def _unwrap_from(ref: float, raw: np.ndarray) -> np.ndarray:
+  """np.unwrap(concatenate([[ref], raw]))[1:], exactly, with less overhead.
+
+  The common case (no jump of pi or more inside ``raw``) needs only the
+  first correction, which np.unwrap would add to every sample.
+  """
+  if raw.shape[0] == 0:
+    return raw.copy()
+  if raw.shape[0] > 1 and np.abs(raw[1:] - raw[:-1]).max() >= np.pi:
+    return np.unwrap(np.concatenate([[ref], raw]))[1:]
+  d0 = float(raw[0]) - float(ref)
+  if abs(d0) < np.pi:
+    return raw + 0.0
+  mod = (d0 + np.pi) % (2 * np.pi) - np.pi  # np.unwrap's correction, in the same float steps
+  if mod == -np.pi and d0 > 0:
+    mod = np.pi
+  return raw + (mod - d0)
 
 
 def _quat_yaw_pitch(phi: float, psi: float) -> np.ndarray:

@@ -142,7 +142,9 @@ def _user_bias(m: mujoco.MjModel, d: mujoco.MjData, i: int) -> float:
   return m.actuator_biasprm[i, 2] * d.actuator_velocity[i]
 
 
-_callback_lock = threading.Lock()
+# re-entrant: a block may nest inside another in the same thread (e.g. a
+# MuJoCoPlant.advance inside a user's own `with callback_backend():`)
+_callback_lock = threading.RLock()
 
 
 @contextlib.contextmanager

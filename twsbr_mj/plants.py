@@ -64,6 +64,7 @@ class MuJoCoPlant:
     self._qpos_slice = slice(1, 1 + m.nq)             # FULLPHYSICS = time, qpos, qvel, act, ...
     self._qvel_slice = slice(1 + m.nq, 1 + m.nq + m.nv)
     self._buffers: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    self._forced: set[int] = set()  # buffer lengths whose force columns are non-zero
     self._phi = 0.0
     self._xfrc_col = 2 + 6 * robot.idx.chassis_body  # after ctrl (2)
     self._uses_callbacks = motor.uses_callbacks(m)
@@ -78,7 +79,9 @@ class MuJoCoPlant:
     return self.robot.state(self.data, phi_ref=self._phi)
 
   def _warning_count(self) -> int:
-    return int(sum(w.number for w in self.data.warning))
+    # data.warning.number is one NumPy view over every warning type's counter
+    # (iterating the MjWarningStat objects costs ~90 us, this ~1 us)
+    return int(self.data.warning.number.sum())
 
   def _buffer(self, n: int):
     if n not in self._buffers:
@@ -89,13 +92,18 @@ class MuJoCoPlant:
 
   def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
     """Run len(ctrl) steps. ctrl (N, 2) volts; force (N, 3) N at the body COM or None."""
+    # Hot path: called once per control period. Everything here is a few
+    # NumPy calls on the whole block (benchmarks/closed_loop.py measures it).
     n = ctrl.shape[0]
     control, state, sensors = self._buffer(n)
     control[0, :, 0:2] = ctrl
+    cols = slice(self._xfrc_col, self._xfrc_col + 3)
     if force is not None:
-      control[0, :, self._xfrc_col:self._xfrc_col + 3] = force
-    else:
-      control[0, :, self._xfrc_col:self._xfrc_col + 3] = 0.0
+      control[0, :, cols] = force
+      self._forced.add(n)
+    elif n in self._forced:  # this buffer still holds an earlier push
+      control[0, :, cols] = 0.0
+      self._forced.discard(n)
     m, d = self.model, self.data
     if self._uses_callbacks:
       with motor.callback_backend():
@@ -104,22 +112,25 @@ class MuJoCoPlant:
     else:
       self._rollout.rollout([m], [d], self._state0[None], control, control_spec=self._ctrl_spec,
                             nstep=n, state=state, sensordata=sensors, skip_checks=True)
-    qpos = state[0, :, self._qpos_slice]
-    qvel = state[0, :, self._qvel_slice]
+    rows = state[0]
+    qpos = rows[:, self._qpos_slice]
+    qvel = rows[:, self._qvel_slice]
     x = self.robot.states(qpos, qvel, phi_ref=self._phi)
     contact = sensors[0, :, self.robot.idx.contact_sensor] > 0
     error = None
-    bad = ~np.all(np.isfinite(state[0]), axis=1)
     warnings = self._warning_count()
-    if warnings != self._warnings or bad.any():
-      # MuJoCo resets the data after an instability: everything from the
-      # first non-finite step on is not physics.
-      cut = int(np.argmax(bad)) if bad.any() else n
-      error = "non-finite state" if bad.any() else "MuJoCo instability warning"
-      x, qpos, contact = x[:cut], qpos[:cut], contact[:cut]
-      self._warnings = warnings
-    else:
-      self._state0[:] = state[0, -1]
+    # one reduction proves every entry finite; only a failed proof looks row by row
+    if warnings != self._warnings or not np.isfinite(np.add.reduce(rows, axis=None)):
+      bad = ~np.all(np.isfinite(rows), axis=1)
+      if warnings != self._warnings or bad.any():
+        # MuJoCo resets the data after an instability: everything from the
+        # first non-finite step on is not physics.
+        cut = int(np.argmax(bad)) if bad.any() else n
+        error = "non-finite state" if bad.any() else "MuJoCo instability warning"
+        x, qpos, contact = x[:cut], qpos[:cut], contact[:cut]
+        self._warnings = warnings
+    if error is None:
+      self._state0[:] = rows[-1]
       self._phi = float(x[-1, 4])
     mujoco.mj_setState(m, d, self._state0, self._spec)
     return Block(x=x, pos=qpos[:, 0:2].copy(), qpos=qpos.copy(), body_contact=contact, error=error)

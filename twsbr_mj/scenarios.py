@@ -226,6 +226,9 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
   for i, d in enumerate(data.get("disturbance", [])):
     _check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"))
     kind = d.get("kind", "push")
+    if kind not in DISTURBANCES:  # before looking for its value field, which depends on it
+      raise ScenarioError(f"disturbance[{i}].kind must be one of {', '.join(DISTURBANCES)}; "
+                          f"got {kind!r}")
     key = "force" if kind == "push" else "offset"
     if key not in d:
       raise ScenarioError(f"disturbance[{i}]: missing field {key!r}")

@@ -178,6 +178,7 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
   k_done = 0
   u_ctrl = np.empty((nstep, 2))
   perf = time.perf_counter
+  v_supply = plant.v_supply
   for k in range(n_ctrl):
     i0 = k * nstep
     xk = x[i0]
@@ -187,7 +188,7 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     try:
       uk, info = controller(tc[k], xk, rk)
       uk = np.asarray(uk, dtype=float)
-      ok = uk.shape == (2,) and bool(np.all(np.isfinite(uk)))
+      ok = uk.shape == (2,) and bool(np.isfinite(uk).all())
       err = None if ok else f"controller returned {uk!r}, expected 2 finite volts"
     except Exception as e:  # a benchmark reports a broken controller, it does not crash
       info, ok, err = ControlInfo(status=ControlStatus.FAILED), False, f"controller raised {e!r}"
@@ -203,7 +204,7 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     u_ctrl[:] = uk
     if has_offset:
       u_ctrl += offset[i0:i0 + nstep]
-    np.clip(u_ctrl, -plant.v_supply, plant.v_supply, out=u_ctrl)
+    u_ctrl.clip(-v_supply, v_supply, out=u_ctrl)  # the method: half np.clip's overhead
     u_applied[k] = u_ctrl[0]
     u[i0:i0 + nstep] = u_ctrl
     block = plant.advance(u_ctrl, force[i0:i0 + nstep] if has_force else None)
