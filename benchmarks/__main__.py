@@ -7,6 +7,7 @@ import importlib
 import pkgutil
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import benchmarks
@@ -34,14 +35,19 @@ def main(argv=None) -> int:
     names = [n for n in names if n in args.only]
   t0 = time.perf_counter()
   failed = []
+  walls = []
   for name in names:
-    mod = importlib.import_module(f"benchmarks.{name}")
+    t1 = time.perf_counter()
     try:
+      mod = importlib.import_module(f"benchmarks.{name}")
       _harness.execute(mod.NAME, mod.run, smoke=args.smoke, out=Path(args.out))
     except Exception as e:  # report every benchmark, then fail
+      traceback.print_exc()
       print(f"benchmark {name} failed: {e!r}", file=sys.stderr)
       failed.append(name)
-  print(f"{len(names) - len(failed)} benchmarks ran in {time.perf_counter() - t0:.1f} s"
+    walls.append(f"{name} {time.perf_counter() - t1:.1f} s")
+  print(f"{len(names) - len(failed)} benchmarks ran in {time.perf_counter() - t0:.1f} s "
+        f"({', '.join(walls)}); load {_harness.loadavg()}"
         + (f"; failed: {', '.join(failed)}" if failed else ""))
   return 1 if failed else 0
 

@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 PACKAGES = ("twsbr-mj", "mujoco", "numpy", "scipy", "osqp", "control", "mcap", "foxglove-sdk",
             "cvxpy", "do-mpc", "casadi")
 
@@ -50,6 +52,70 @@ def machine_info() -> dict:
           "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
+def loadavg() -> list[float] | None:
+  """The 1, 5 and 15 minute load averages (None where the OS has none)."""
+  try:
+    return [round(v, 2) for v in os.getloadavg()]
+  except OSError:
+    return None
+
+
+def interleaved(cases: dict[str, Callable[[], object]], repeats: int) -> dict[str, list]:
+  """Run every case once per round, ``repeats`` rounds (A, B, A, B, ...).
+
+  Each case returns its own measurement (e.g. a time [s], so it can leave
+  set-up out, or a (wall, cpu) pair from :class:`Timer`). The order inside a
+  round alternates so that no case always runs first. Interleaving spreads
+  slow phases of a shared machine over all cases, so ratios of medians stay
+  meaningful under load.
+  """
+  names = list(cases)
+  out: dict[str, list] = {n: [] for n in names}
+  for i in range(repeats):
+    for n in (names if i % 2 == 0 else names[::-1]):
+      out[n].append(cases[n]())
+  return out
+
+
+class Timer:
+  """Wall and CPU time of a block: ``with Timer() as t: ...; t.wall, t.cpu``.
+
+  CPU time is this thread's (time.thread_time): it leaves out the time the
+  process waited for a core, so on a shared, loaded machine the CPU-time
+  ratio is the steadier figure; wall time is what users see.
+  """
+
+  __slots__ = ("wall", "cpu", "_w", "_c")
+
+  def __enter__(self):
+    self._c = time.thread_time()
+    self._w = time.perf_counter()
+    return self
+
+  def __exit__(self, *exc):
+    self.wall = time.perf_counter() - self._w
+    self.cpu = time.thread_time() - self._c
+    return False
+
+
+def stats(samples, *, scale: float = 1.0) -> dict:
+  """Median, p99, min and count of ``samples`` (times ``scale``)."""
+  a = np.asarray(samples, dtype=float) * scale
+  if a.size == 0:
+    return {"median": float("nan"), "p99": float("nan"), "min": float("nan"), "n": 0}
+  return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
+          "min": float(a.min()), "n": int(a.size)}
+
+
+def optional_import(module: str):
+  """The module, or None if it is not installed (peers in the ``bench`` extra)."""
+  import importlib
+  try:
+    return importlib.import_module(module)
+  except ImportError:
+    return None
+
+
 def _clean(o):
   """JSON without NaN/inf (they become null)."""
   if isinstance(o, float) and not math.isfinite(o):
@@ -77,9 +143,11 @@ def parser(name: str) -> argparse.ArgumentParser:
 
 def execute(name: str, run: Callable[..., dict], *, smoke: bool, out: Path) -> dict:
   t0 = time.perf_counter()
+  load_before = loadavg()
   result = run(smoke=smoke)
   result = {"benchmark": name, "smoke": smoke, "wall_s": time.perf_counter() - t0,
-            "machine": machine_info(), **result}
+            "machine": machine_info(), "loadavg_before": load_before, "loadavg_after": loadavg(),
+            **result}
   table = result.pop("table", "")
   print(f"== {name}{' (smoke)' if smoke else ''} ==")
   if table:

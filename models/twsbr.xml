@@ -16,9 +16,9 @@
 <mujoco model="twsbr">
   <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>
 
-  <!-- 1 ms step. Contact: solref 0.002 = 2*dt keeps the contact faster than
-       the motor's fast mode (default 0.02 merges with it); see README. -->
-  <option timestep="0.001" integrator="Euler" gravity="0 0 -9.81"/>
+  <!-- implicitfast, 0.5 ms step, contact solref 0.001 = 2*dt: the cheapest setting that
+       meets the fidelity target with margin (README "Fidelity", benchmarks/fidelity.py). -->
+  <option timestep="0.0005" integrator="implicitfast" gravity="0 0 -9.81"/>
 
   <default>
     <default class="twsbr">
@@ -33,7 +33,7 @@
         <!-- one contact point under the axle: a cylinder would touch the floor
              at two rim points and scrub when turning -->
         <geom type="sphere" size="0.04" contype="1" conaffinity="1" condim="3"
-              solref="0.002 1" friction="1 0 0" group="3"/>
+              solref="0.001 1" friction="1 0 0" group="3"/>
       </default>
       <default class="wheel_visual">
         <geom type="cylinder" size="0.04 0.01" zaxis="0 1 0" rgba="0.15 0.15 0.15 1"/>
@@ -45,7 +45,7 @@
     <!-- the scene: a floor and a light -->
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" rgba="0.8 0.85 0.9 1"
-          contype="1" conaffinity="1" condim="3" solref="0.002 1" friction="1 0 0"/>
+          contype="1" conaffinity="1" condim="3" solref="0.001 1" friction="1 0 0"/>
 
     <!-- the robot -->
     <body name="chassis" pos="0 0 0.04" childclass="twsbr">

@@ -82,7 +82,7 @@ def test_a_fall_is_a_result_not_an_error(capsys, tmp_path):
     (["run", "--set", "M"], "NAME=VALUE"),
     (["run", "--set", "mass=1"], "unknown parameter 'mass'"),
     (["run", "--set", "M=-1"], "'M'"),
-    (["run", "--Ts", "0.1005"], "not an integer multiple"),
+    (["run", "--Ts", "0.1003"], "not an integer multiple"),
     (["run", "--Ts", "0"], "Ts"),
     (["run", "--controller", "pid"], "--controller"),
     (["run", "--integrator", "leapfrog"], "integrator"),

@@ -72,8 +72,8 @@ def test_file_numbers_are_the_defaults(robot, source):
     a, b = np.asarray(getattr(raw, name)), np.asarray(getattr(built, name))
     assert a.shape == b.shape, name
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=0, err_msg=name)
-  assert raw.opt.timestep == built.opt.timestep == 0.001
-  assert raw.opt.integrator == built.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+  assert raw.opt.timestep == built.opt.timestep == SimOptions().timestep
+  assert raw.opt.integrator == built.opt.integrator == mjmodel.Integrator(SimOptions().integrator).mj
   np.testing.assert_array_equal(raw.opt.gravity, built.opt.gravity)
   np.testing.assert_array_equal(raw.opt.gravity, [0.0, 0.0, -RobotParams().g])
 

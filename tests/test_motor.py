@@ -151,7 +151,8 @@ def test_dcmotor_mapping_exact_and_naive_mapping_off():
 # --- trajectories ---------------------------------------------------------------
 
 def _trajectory(backend: str, integrator: str) -> np.ndarray:
-  robot = RobotModel(RobotParams(), SimOptions(motor_backend=backend, integrator=integrator))
+  robot = RobotModel(RobotParams(), SimOptions(motor_backend=backend, integrator=integrator,
+                                                timestep=0.001, contact_timeconst=0.002))
   scenario = scenarios.BUILTIN["tilt"].with_changes(duration=1.0)
   ep = sim.run(robot, LQRController(robot.params), scenario)
   assert ep.status is sim.EpisodeStatus.COMPLETED, ep.message

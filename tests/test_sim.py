@@ -12,7 +12,7 @@ import pytest
 from twsbr_mj import analytic, scenarios, sim
 from twsbr_mj.controllers.base import ControlInfo
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.mjmodel import RobotModel, SimOptions
 from twsbr_mj.scenarios import Disturbance, Scenario
 from twsbr_mj.sim import EpisodeStatus
 
@@ -23,7 +23,8 @@ CONTROL_ROWS = ("tc", "xc", "rc", "u_cmd", "u_applied", "ctrl_status", "compute_
 
 @pytest.fixture(scope="module")
 def robot() -> RobotModel:
-  return RobotModel()
+  # the record counts below are written for a 1 ms physics step
+  return RobotModel(options=SimOptions(timestep=0.001, contact_timeconst=0.002))
 
 
 @pytest.fixture(scope="module")
@@ -322,3 +323,30 @@ def test_lqr_cost_on_the_plants_matches_riccati(robot, lqr, plant, rel):
   d = lqr.design
   assert np.max(np.abs(ep.xc[-1])) < 1e-6          # the tail of the sum is negligible
   assert _cost(ep.xc, ep.u_cmd, d.Q, d.R) == pytest.approx(sc.x0 @ d.S @ sc.x0, rel=rel)
+
+
+def test_diverging_simulation_ends_with_status_diverged_and_keeps_only_physics():
+  """A huge voltage makes MuJoCo unstable; MuJoCo then resets its data, and
+  the runner must end with DIVERGED and drop the rows after the reset."""
+  from twsbr_mj.controllers.base import ControlInfo
+  from twsbr_mj.mjmodel import RobotModel
+  from twsbr_mj.params import RobotParams
+  from twsbr_mj import scenarios, sim
+
+  robot = RobotModel(RobotParams(v_supply=1e12))
+
+  class Huge:
+    Ts, preview = 0.1, 0
+
+    def reset(self):
+      pass
+
+    def __call__(self, t, x, ref):
+      return np.array([1e12, -1e12]), ControlInfo()
+
+  ep = sim.run(robot, Huge(), scenarios.BUILTIN["balance"])
+  assert ep.status is sim.EpisodeStatus.DIVERGED
+  assert "instability" in ep.message
+  assert ep.end_time < 0.1
+  assert np.all(np.diff(ep.t) > 0) and ep.x.shape[0] == ep.t.shape[0]
+  assert np.all(np.isfinite(ep.x))

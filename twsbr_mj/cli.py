@@ -41,7 +41,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument("--params", metavar="FILE.toml", help="robot parameters (TOML), overriding defaults")
   p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                  help="override one robot parameter, e.g. --set M=0.7 (repeatable)")
-  p.add_argument("--timestep", type=float, help="physics step [s] (default 0.001)")
+  p.add_argument("--timestep", type=float, help="physics step [s] (default 0.0005)")
   p.add_argument("--integrator", help="euler, implicitfast, implicit or rk4")
   p.add_argument("--motor", help="motor backend: affine (default), callback or dcmotor")
 

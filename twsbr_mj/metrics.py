@@ -17,7 +17,8 @@ def _edges(r: np.ndarray) -> np.ndarray:
   return np.flatnonzero(np.abs(np.diff(r)) > 1e-12) + 1
 
 
-def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, float]:
+def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray, *,
+                  lead: float = 0.0) -> tuple[float, float]:
   """(overshoot %, settling time s) over all reference changes of one output.
 
   For each change of r, from its instant to the next change: overshoot is the
@@ -25,6 +26,9 @@ def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, f
   in % of the change; settling time the time until |y - r| stays within
   SETTLING_BAND of the change. The worst over all changes is returned;
   (nan, nan) if r never changes; settling is inf if it never settles.
+  ``lead`` [s]: a controller that previews the reference reacts to the next
+  change that long before it; each window then ends ``lead`` before the next
+  change (not before the end of the run).
   """
   edges = _edges(r)
   if edges.size == 0:
@@ -32,6 +36,8 @@ def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, f
   bounds = np.concatenate([edges, [t.size]])
   over, settle = 0.0, 0.0
   for a, b in zip(bounds[:-1], bounds[1:]):
+    if lead > 0 and b < t.size:
+      b = max(a + 1, int(np.searchsorted(t, t[b] - lead - 1e-12)))
     step = r[a] - r[a - 1]
     e = (y[a:b] - r[a]) * np.sign(step)
     over = max(over, 100.0 * max(0.0, float(e.max())) / abs(step))
@@ -48,22 +54,31 @@ def step_response(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, f
 
 def episode_metrics(*, status: str, end_time: float, t: np.ndarray, x: np.ndarray,
                     u: np.ndarray, r: np.ndarray, ctrl_status: np.ndarray,
-                    compute_time: np.ndarray, u_limit: float | None = None) -> dict:
+                    compute_time: np.ndarray, u_limit: float | None = None,
+                    xc: np.ndarray | None = None, u_cmd: np.ndarray | None = None,
+                    lead: float = 0.0) -> dict:
   """The metrics of one episode as a flat dict of floats/ints/str.
 
   Args: physics-rate t (n,), x (n, 6), u (n, 2), r (n, 3); control-rate
   ctrl_status (k,), compute_time (k,) [s]; u_limit [V] for the fraction of
-  time at the limit (None: not reported).
+  time at the limit (None: not reported); optional control-rate xc (k, 6)
+  for max |psi| at the control instants and u_cmd (k, 2) for the largest
+  commanded input (before offsets and the supply limit); lead [s] see
+  :func:`step_response`.
   """
   out: dict = {"status": status, "end_time": float(end_time)}
   out["max_abs_psi"] = float(np.max(np.abs(x[:, 1]))) if x.size else float("nan")
   out["max_abs_u"] = float(np.max(np.abs(u))) if u.size else float("nan")
+  if xc is not None:
+    out["max_abs_psi_ctrl"] = float(np.max(np.abs(xc[:, 1]))) if xc.size else float("nan")
+  if u_cmd is not None:
+    out["max_abs_u_cmd"] = float(np.max(np.abs(u_cmd))) if u_cmd.size else float("nan")
   if u_limit is not None and u.size:
     out["frac_at_limit"] = float(np.mean(np.any(np.abs(u) >= u_limit * (1 - 1e-6), axis=1)))
   for name, col, rcol in (("theta", 0, 0), ("phi", 4, 2)):
     e = x[:, col] - r[:, rcol]
     out[f"rms_{name}"] = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
-    ov, ts = step_response(t, x[:, col], r[:, rcol])
+    ov, ts = step_response(t, x[:, col], r[:, rcol], lead=lead)
     out[f"overshoot_{name}_pct"] = ov
     out[f"settling_{name}_s"] = ts
   out["solver_failures"] = int(np.sum(ctrl_status == int(ControlStatus.FAILED)))
@@ -76,8 +91,8 @@ def episode_metrics(*, status: str, end_time: float, t: np.ndarray, x: np.ndarra
   return out
 
 
-def metrics_of(ep, *, u_limit: float | None = None) -> dict:
+def metrics_of(ep, *, u_limit: float | None = None, lead: float = 0.0) -> dict:
   """:func:`episode_metrics` of a :class:`twsbr_mj.sim.Episode`."""
   return episode_metrics(status=ep.status.value, end_time=ep.end_time, t=ep.t, x=ep.x, u=ep.u,
                          r=ep.r, ctrl_status=ep.ctrl_status, compute_time=ep.compute_time,
-                         u_limit=u_limit)
+                         u_limit=u_limit, xc=ep.xc, u_cmd=ep.u_cmd, lead=lead)

@@ -64,9 +64,9 @@ class SimOptions:
     motor_backend: one of :class:`twsbr_mj.motor.MotorBackend`.
   """
 
-  timestep: float = 0.001
-  integrator: str = Integrator.EULER.value
-  contact_timeconst: float = 0.002
+  timestep: float = 0.0005
+  integrator: str = Integrator.IMPLICITFAST.value
+  contact_timeconst: float = 0.001
   motor_backend: str = MotorBackend.AFFINE.value
 
   def __post_init__(self):

@@ -123,10 +123,12 @@ class MuJoCoPlant:
     if warnings != self._warnings or not np.isfinite(np.add.reduce(rows, axis=None)):
       bad = ~np.all(np.isfinite(rows), axis=1)
       if warnings != self._warnings or bad.any():
-        # MuJoCo resets the data after an instability: everything from the
-        # first non-finite step on is not physics.
+        # MuJoCo resets the data after an instability (time restarts at 0):
+        # everything from the first non-finite or reset step on is not physics.
+        reset = np.diff(rows[:, 0], prepend=self._state0[0]) <= 0
+        bad |= reset
         cut = int(np.argmax(bad)) if bad.any() else n
-        error = "non-finite state" if bad.any() else "MuJoCo instability warning"
+        error = "MuJoCo instability warning" if warnings != self._warnings else "non-finite state"
         x, qpos, contact = x[:cut], qpos[:cut], contact[:cut]
         self._warnings = warnings
     if error is None:

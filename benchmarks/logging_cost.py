@@ -1,0 +1,146 @@
+"""What MCAP logging costs: the same episode logged and unlogged, side by side.
+
+Episode: LQR at Ts = 0.1 s (the ``twsbr run`` default) on the "pulse"
+scenario (16 s; 32 000 physics steps at the default 0.5 ms) on the MuJoCo
+plant. Cases, run
+interleaved (A, B, C, D, then D, C, B, A, ...) so that a busy machine slows
+all of them alike:
+
+* unlogged: ``sim.run`` alone;
+* logged (the default): every physics step, protobuf scalar channels, lz4 chunks;
+* the same with zstd chunks (smaller files, slower);
+* logged, JSON scalar channels (the alternative the issue names);
+* logged at the control rate.
+
+A logged case's time is the whole cost a user pays: creating the
+:class:`~twsbr_mj.log.writer.McapLogger` (file, metadata, attachments), the
+run, and ``close()`` (last chunk, summary, rename). Figures are medians;
+ratio = logged / unlogged. Target (issue 4): ratio <= 2.0 at the physics rate.
+
+``python -m benchmarks.logging_cost [--smoke]``
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import _harness
+from twsbr_mj import scenarios, sim
+from twsbr_mj.cli import format_table
+from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.log.reader import read_log
+from twsbr_mj.log.writer import McapLogger
+from twsbr_mj.mjmodel import RobotModel
+
+NAME = "logging_cost"
+TARGET_RATIO = 2.0
+TS = 0.1
+
+CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
+    "unlogged": None,
+    "protobuf, every step": {"rate": "physics", "scalar_encoding": "protobuf"},
+    "protobuf, every step, zstd": {"rate": "physics", "scalar_encoding": "protobuf",
+                                   "compression": "zstd"},
+    "json, every step": {"rate": "physics", "scalar_encoding": "json"},
+    "protobuf, control rate": {"rate": "control", "scalar_encoding": "protobuf"},
+}
+
+
+def _timed(fn) -> tuple[float, float]:
+  c0, w0 = time.thread_time(), time.perf_counter()
+  fn()
+  return time.perf_counter() - w0, time.thread_time() - c0
+
+
+def run(*, smoke: bool) -> dict:
+  robot = RobotModel()
+  ctrl = LQRController(robot.params, Ts=TS)
+  duration = 2.0 if smoke else scenarios.BUILTIN["pulse"].duration
+  repeats = 2 if smoke else 9
+  sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
+  tmp = Path(tempfile.mkdtemp(prefix="twsbr-logcost-"))
+  counter = [0]
+  sizes: dict[str, int] = {}
+  files: dict[str, Path] = {}
+
+  def case(name, opts):
+    def once():
+      if opts is None:
+        sim.run(robot, ctrl, sc)
+        return
+      counter[0] += 1
+      path = tmp / f"{counter[0]}.mcap"
+      logger = McapLogger(path, robot=robot, controller=ctrl, scenario=sc, handle_signals=False,
+                          **opts)
+      try:
+        sim.run(robot, ctrl, sc, observers=[logger], stop=logger.stop_requested)
+      finally:
+        logger.close()
+      sizes[name] = path.stat().st_size
+      old = files.get(name)
+      files[name] = path
+      if old is not None:
+        old.unlink()
+    return lambda: _timed(once)
+
+  fns = {name: case(name, opts) for name, opts in CASES.items()}
+  for f in fns.values():   # warm-up
+    f()
+  samples: dict[str, list] = {n: [] for n in fns}
+  names = list(fns)
+  for i in range(repeats):
+    for n in (names if i % 2 == 0 else names[::-1]):
+      samples[n].append(fns[n]())
+
+  n_steps = round(duration / robot.timestep)
+  base_w = float(np.median([w for w, _ in samples["unlogged"]]))
+  base_c = float(np.median([c for _, c in samples["unlogged"]]))
+  base_min = float(np.min([w for w, _ in samples["unlogged"]]))
+  rows = []
+  for name, opts in CASES.items():
+    w = np.array([s[0] for s in samples[name]])
+    c = np.array([s[1] for s in samples[name]])
+    row = {"case": name, "wall_ms": 1e3 * float(np.median(w)), "cpu_ms": 1e3 * float(np.median(c)),
+           "ratio": float(np.median(w)) / base_w, "ratio_cpu": float(np.median(c)) / base_c,
+           "ratio_min": float(np.min(w)) / base_min,
+           "us_per_step": 1e6 * float(np.median(w)) / n_steps,
+           "samples_wall_s": w.tolist(), "samples_cpu_s": c.tolist()}
+    if opts is not None:
+      row["overhead_us_per_step"] = 1e6 * (float(np.median(w)) - base_w) / n_steps
+      row["file_kib"] = sizes[name] / 1024
+      t0 = time.perf_counter()
+      data = read_log(files[name])
+      row["read_ms"] = 1e3 * (time.perf_counter() - t0)
+      row["messages"] = int(sum(ch.messages for ch in data.channels.values()))
+    rows.append(row)
+  for f in files.values():
+    f.unlink()
+  os.rmdir(tmp)
+  main_row = rows[1]
+  table = format_table(rows, [
+      ("case", "case", "s"), ("wall_ms", "wall [ms]", ".1f"), ("ratio", "ratio", ".2f"),
+      ("cpu_ms", "CPU [ms]", ".1f"), ("ratio_cpu", "ratio (CPU)", ".2f"),
+      ("ratio_min", "ratio (min)", ".2f"),
+      ("overhead_us_per_step", "logging/step [us]", ".2f"), ("messages", "messages", "d"),
+      ("file_kib", "file [KiB]", ".0f"), ("read_ms", "read back [ms]", ".0f")])
+  load = getattr(_harness, "loadavg", lambda: None)()
+  table += (f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
+            f"medians of {repeats} interleaved repeats; ratio = logged / unlogged "
+            f"(wall; CPU = this thread's time; min = fastest repeat of each); "
+            f"target <= {TARGET_RATIO} (protobuf, every step): "
+            f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}"
+            + (f"; load {load}" if load else ""))
+  return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
+          "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
+          "ratio_min": main_row["ratio_min"],
+          "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
+
+
+if __name__ == "__main__":
+  sys.exit(_harness.main(NAME, run))

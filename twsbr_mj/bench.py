@@ -1,0 +1,421 @@
+"""The paper's study as one command, and the sweeps beyond it.
+
+``twsbr bench paper [--out DIR]`` runs the seed paper's two cases on the
+MuJoCo robot and on the analytic non-linear model (same controller, same
+zero-order hold) and prints one table per case beside the paper's figures;
+it writes ``paper.json``, one PNG per case and plant, and (unless
+``--no-log``) an MCAP log per run into the output folder.
+
+* Case 1 (the paper's unconstrained comparison): pulses small enough that no
+  controller reaches 5 V. LQR vs MPC.
+* Case 2 (the paper's constrained case): pulses large enough that both
+  unconstrained controllers exceed 5 V. MPC unconstrained; MPC with |u| <= 5 V;
+  MPC with |u| <= 5 V and |psi| <= 0.01 rad (soft, exact penalty); the same
+  with the pitch bound backed off 5% in the prediction (beyond the paper:
+  margin for the model error); LQR clipped at 5 V.
+
+``twsbr bench sweep [--out DIR]`` varies the MPC's horizons (p in {5, 10, 20},
+m in {1, 2, 5}) and the position pulse's amplitude, and reports for each
+controller the largest pulse it survives and its compute time.
+
+The robot is the NXTway-GS (Yamamoto 2008), not the paper's parameter set,
+which is not legible in the seed paper. The motor supply stays at the
+default ``v_supply`` (8 V); every table reports the largest commanded input
+so that supply saturation is visible (in the default cases no controller
+reaches it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from twsbr_mj import metrics, sim
+from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.controllers.mpc import MPCController
+from twsbr_mj.params import RobotParams
+from twsbr_mj.scenarios import Reference, Scenario
+
+U_LIMIT = 5.0        # V, the paper's input constraint
+PSI_BOUND = 0.01     # rad, the paper's pitch interval
+PSI_BACKOFF = 0.05   # relative margin of the backed-off variant
+DEFAULT_OUT = Path("out/paper")
+DEFAULT_SWEEP_OUT = Path("out/sweep")
+PLANTS = ("mujoco", "analytic")
+
+
+def paper_scenario(name: str, *, position: float, yaw: float, description: str = "") -> Scenario:
+  """The paper-style reference: a position pulse (1-9 s) and a yaw pulse (2-10 s), 15 s.
+
+  position [m], yaw [rad]; the pitch reference is 0.
+  """
+  refs = [Reference(signal="position", shape="pulse", amplitude=position, start=1.0, width=8.0)]
+  if yaw:
+    refs.append(Reference(signal="phi", shape="pulse", amplitude=yaw, start=2.0, width=8.0))
+  return Scenario(name=name, duration=15.0, references=tuple(refs), description=description)
+
+
+CASES: dict[str, Scenario] = {
+    "case1": paper_scenario(
+        "paper_case1", position=0.1, yaw=0.5,
+        description="paper case 1: 0.1 m position pulse 1-9 s, 0.5 rad yaw pulse 2-10 s"),
+    "case2": paper_scenario(
+        "paper_case2", position=0.4, yaw=2.0,
+        description="paper case 2: 0.4 m position pulse 1-9 s, 2 rad yaw pulse 2-10 s"),
+}
+
+# What the paper reports (SEED_NOTES.md), keyed by case and controller key.
+PAPER_FIGURES: dict[str, dict[str, str]] = {
+    "case1": {"mpc": "max|psi| 0.042 rad", "lqr": "max|psi| 0.025 rad"},
+    "case2": {"mpc_u_psi": "max|psi| 0.01 rad at |u| <= 5 V"},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerSpec:
+  """A controller of a case: a key, a label and how to build it from parameters."""
+
+  key: str
+  label: str
+  make: Callable[[RobotParams], Any]
+
+
+def case_controllers(case: str) -> list[ControllerSpec]:
+  """The controllers the paper compares in ``case`` ("case1" or "case2")."""
+  lqr = ControllerSpec("lqr", "LQR", lambda p: LQRController(p))
+  mpc = ControllerSpec("mpc", "MPC", lambda p: MPCController(p))
+  if case == "case1":
+    return [lqr, mpc]
+  if case == "case2":
+    return [
+        mpc,
+        ControllerSpec("mpc_u", "MPC |u|<=5V", lambda p: MPCController(p, u_limit=U_LIMIT)),
+        ControllerSpec("mpc_u_psi", "MPC |u|<=5V |psi|<=0.01",
+                       lambda p: MPCController(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND)),
+        ControllerSpec("mpc_u_psi_backoff", f"MPC |u|<=5V |psi|<=0.01 ({PSI_BACKOFF:.0%} back-off)",
+                       lambda p: MPCController(p, u_limit=U_LIMIT,
+                                               psi_limit=PSI_BOUND * (1 - PSI_BACKOFF))),
+        ControllerSpec("lqr_u", "LQR clipped 5V", lambda p: LQRController(p, u_limit=U_LIMIT)),
+    ]
+  raise ValueError(f"case must be one of {', '.join(CASES)}, got {case!r}")
+
+
+def run_one(robot, controller, scenario: Scenario, *, plant: str = "mujoco",
+            observers: Sequence = ()) -> tuple[sim.Episode, dict]:
+  """One run and its metrics (fraction of time at 5 V for every controller).
+
+  Overshoot and settling of a previewing controller are judged up to its
+  preview (p * Ts) before the next reference change, where it starts to
+  anticipate that change (:func:`twsbr_mj.metrics.step_response`).
+  """
+  ep = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, plant),
+               observers=observers)
+  lead = getattr(controller, "preview", 0) * controller.Ts
+  m = metrics.metrics_of(ep, u_limit=U_LIMIT, lead=lead)
+  m["preview_s"] = lead
+  m["message"] = ep.message
+  m["fell_at"] = ep.end_time if ep.status is sim.EpisodeStatus.FELL else None
+  m["supply_saturated"] = bool(m["max_abs_u_cmd"] > robot.params.v_supply)
+  m["periods"] = int(ep.tc.size)
+  return ep, m
+
+
+def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
+             observers_factory: Callable[[str, ControllerSpec, str, Any], Sequence] | None = None,
+             specs: Sequence[ControllerSpec] | None = None) -> dict:
+  """Run every controller of ``case`` on every plant.
+
+  Args:
+    robot: the compiled :class:`twsbr_mj.mjmodel.RobotModel`.
+    plants: "mujoco" and/or "analytic".
+    observers_factory: ``f(case, spec, plant, controller) -> observers`` for
+      each run (e.g. MCAP loggers); anything with a ``close()`` is closed
+      after the run.
+    specs: controllers (default :func:`case_controllers`).
+
+  Returns {"scenario": dict, "rows": [metrics + controller/plant keys],
+  "episodes": {(key, plant): Episode}}.
+  """
+  scenario = CASES[case]
+  specs = case_controllers(case) if specs is None else specs
+  rows, episodes = [], {}
+  for spec in specs:
+    for plant in plants:
+      controller = spec.make(robot.params)
+      observers = list(observers_factory(case, spec, plant, controller)) if observers_factory else []
+      try:
+        ep, m = run_one(robot, controller, scenario, plant=plant, observers=observers)
+      finally:
+        for obs in observers:
+          close = getattr(obs, "close", None)
+          if close is not None:
+            close()
+      m.update({"case": case, "controller": spec.key, "label": spec.label, "plant": plant,
+                "paper": PAPER_FIGURES.get(case, {}).get(spec.key, ""),
+                "settings": controller.settings() if hasattr(controller, "settings") else {}})
+      for obs in observers:
+        if getattr(obs, "path", None) is not None:
+          m["log"] = str(obs.path)
+      rows.append(m)
+      episodes[(spec.key, plant)] = ep
+  return {"scenario": scenario.as_dict(), "rows": rows, "episodes": episodes}
+
+
+def _status_cell(m: dict) -> str:
+  if m["status"] == "fell":
+    return f"fell {m['end_time']:.2f}s"
+  return m["status"]
+
+
+TABLE_COLUMNS = [
+    ("label", "controller", "s"), ("plant", "plant", "s"), ("status_cell", "status", "s"),
+    ("max_abs_psi", "max|psi|", ".4f"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
+    ("max_abs_u_cmd", "max|u|[V]", ".2f"), ("frac_at_limit_pct", "t@5V[%]", ".1f"),
+    ("rms_theta", "rms e_th[rad]", ".3f"), ("overshoot_theta_pct", "os_th[%]", ".1f"),
+    ("settling_theta_s", "ts_th[s]", ".2f"), ("rms_phi", "rms e_phi[rad]", ".3f"),
+    ("overshoot_phi_pct", "os_phi[%]", ".1f"), ("settling_phi_s", "ts_phi[s]", ".2f"),
+    ("solver_failures", "fails", "d"), ("compute_median_us", "med[us]", ".1f"),
+    ("compute_p99_us", "p99[us]", ".1f"), ("paper", "paper", "s"),
+]
+
+
+def format_case_table(rows: list[dict]) -> str:
+  """The table of one case (rows from :func:`run_case`)."""
+  from twsbr_mj.cli import format_table
+  view = []
+  for m in rows:
+    v = dict(m)
+    v["status_cell"] = _status_cell(m)
+    frac = m.get("frac_at_limit")
+    v["frac_at_limit_pct"] = None if frac is None else 100.0 * frac
+    if m["status"] != "completed":
+      # a fallen run's tracking and settling figures describe the fall, not tracking
+      for k in ("rms_theta", "rms_phi", "overshoot_theta_pct", "overshoot_phi_pct",
+                "settling_theta_s", "settling_phi_s"):
+        v[k] = None
+    view.append(v)
+  return format_table(view, TABLE_COLUMNS)
+
+
+def _json_rows(rows: list[dict]) -> list[dict]:
+  return [{k: v for k, v in r.items()} for r in rows]
+
+
+def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PLANTS,
+              figures: bool = True, log_dir: Path | None = None, echo=print) -> dict:
+  """``twsbr bench paper``: both cases, tables, JSON, figures, logs. Returns the JSON dict."""
+  from twsbr_mj.mjmodel import RobotModel
+  t0 = time.perf_counter()
+  robot = robot if robot is not None else RobotModel()
+  out = Path(out)
+  out.mkdir(parents=True, exist_ok=True)
+  factory = _logger_factory(robot, log_dir) if log_dir is not None else None
+  result: dict = {"robot": "NXTway-GS (Yamamoto 2008) default parameters; the paper's own "
+                           "parameter set is not legible",
+                  "params": robot.params.as_dict(), "u_limit": U_LIMIT, "psi_bound": PSI_BOUND,
+                  "psi_backoff": PSI_BACKOFF, "cases": {}}
+  for case in CASES:
+    res = run_case(case, robot=robot, plants=plants, observers_factory=factory)
+    sc = CASES[case]
+    echo(f"\n== {case}: {sc.description} ==")
+    echo(format_case_table(res["rows"]))
+    entry = {"scenario": res["scenario"], "rows": _json_rows(res["rows"]),
+             "paper": PAPER_FIGURES.get(case, {})}
+    if figures:
+      from twsbr_mj import plots
+      entry["figures"] = []
+      for plant in plants:
+        eps = {spec.label: res["episodes"][(spec.key, plant)] for spec in case_controllers(case)
+               if (spec.key, plant) in res["episodes"]}
+        path = out / f"{case}_{plant}.png"
+        plots.paper_figure(eps, path, title=f"{case} ({plant}): {sc.description}",
+                           u_limit=U_LIMIT, psi_bound=PSI_BOUND if case == "case2" else None,
+                           v_supply=robot.params.v_supply, wheel_radius=robot.params.R)
+        entry["figures"].append(str(path))
+    result["cases"][case] = entry
+  result["wall_s"] = time.perf_counter() - t0
+  path = out / "paper.json"
+  path.write_text(json.dumps(_clean(result), indent=2) + "\n")
+  echo(f"\nrobot: NXTway-GS defaults (not the paper's parameter set, which is not legible); "
+       f"pulses: see README; paper figures beside.")
+  echo(f"wrote {path}" + (" and figures" if figures else "") +
+       (f"; logs in {log_dir}" if log_dir is not None else "") + f" into {out}/ "
+       f"({result['wall_s']:.1f} s)")
+  return result
+
+
+def _logger_factory(robot, log_dir: Path):
+  try:
+    from twsbr_mj.log.writer import McapLogger
+  except ImportError:
+    raise RuntimeError("MCAP logging is not available in this build (twsbr_mj.log.writer)") from None
+  log_dir = Path(log_dir)
+  log_dir.mkdir(parents=True, exist_ok=True)
+
+  def factory(case, spec, plant, controller):
+    path = log_dir / f"{case}_{spec.key}_{plant}.mcap"
+    if path.exists():
+      path.unlink()  # a re-run replaces its own earlier log
+    return [McapLogger(path, robot=robot, controller=controller, scenario=CASES[case],
+                       u_limit=U_LIMIT, handle_signals=False,
+                       lead=getattr(controller, "preview", 0) * controller.Ts,
+                       extra={"bench": "paper", "case": case, "controller_key": spec.key})]
+  return factory
+
+
+# --- sweeps ---------------------------------------------------------------------
+
+HORIZONS_P = (5, 10, 20)
+HORIZONS_M = (1, 2, 5)
+# position pulse amplitudes [m] scanned upwards until the first fall
+AMPLITUDES = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.25, 1.5,
+              2.0, 2.5, 3.0)
+SMOKE_AMPLITUDES = (0.1, 0.4, 1.0)
+
+
+def sweep_scenario(position: float) -> Scenario:
+  """The case-2 timing with a position pulse of ``position`` m and no yaw pulse."""
+  return paper_scenario(f"pulse_{position:g}m", position=position, yaw=0.0)
+
+
+def largest_survived(robot, make: Callable[[], Any], *, amplitudes: Sequence[float] = AMPLITUDES,
+                     plant: str = "mujoco") -> dict:
+  """Scan position pulses upwards; the largest amplitude before the first fall.
+
+  Returns {"largest_m": float or None (fell at the smallest), "first_fall_m":
+  float or None (survived all), "runs": [{amplitude, status, max_abs_psi,
+  max_abs_u_cmd}]}.
+  """
+  runs, largest, first_fall = [], None, None
+  for a in amplitudes:
+    _, m = run_one(robot, make(), sweep_scenario(a), plant=plant)
+    runs.append({"amplitude_m": a, "status": m["status"], "max_abs_psi": m["max_abs_psi"],
+                 "max_abs_u_cmd": m["max_abs_u_cmd"]})
+    if m["status"] != "completed":
+      first_fall = a
+      break
+    largest = a
+  return {"largest_m": largest, "first_fall_m": first_fall, "runs": runs}
+
+
+def sweep_variants() -> list[tuple[str, dict]]:
+  """MPC variants of the sweep: (label, MPCController keyword arguments)."""
+  return [("MPC", {}), ("MPC |u|<=5V", {"u_limit": U_LIMIT}),
+          ("MPC |u|<=5V |psi|<=0.01", {"u_limit": U_LIMIT, "psi_limit": PSI_BOUND})]
+
+
+SWEEP_COLUMNS = [
+    ("label", "controller", "s"), ("p", "p", "d"), ("m", "m", "d"),
+    ("case2_status", "case2", "s"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
+    ("max_abs_u_cmd", "max|u|[V]", ".2f"), ("compute_median_us", "med[us]", ".1f"),
+    ("compute_p99_us", "p99[us]", ".1f"), ("largest_m", "survives[m]", ".2f"),
+    ("first_fall_m", "falls at[m]", ".2f"),
+]
+
+
+def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
+              echo=print) -> dict:
+  """``twsbr bench sweep``: horizons x MPC variants, amplitude scan, LQR beside."""
+  from twsbr_mj.cli import format_table
+  from twsbr_mj.mjmodel import RobotModel
+  t0 = time.perf_counter()
+  robot = robot if robot is not None else RobotModel()
+  params = robot.params
+  amps = SMOKE_AMPLITUDES if smoke else AMPLITUDES
+  ps, ms = ((10,), (2,)) if smoke else (HORIZONS_P, HORIZONS_M)
+  rows = []
+
+  def add(label, make, p=None, m=None):
+    _, c2 = run_one(robot, make(), CASES["case2"])
+    scan = largest_survived(robot, make, amplitudes=amps)
+    rows.append({"label": label, "p": p, "m": m, "case2_status": _status_cell(c2),
+                 "max_abs_psi_ctrl": c2["max_abs_psi_ctrl"], "max_abs_u_cmd": c2["max_abs_u_cmd"],
+                 "compute_median_us": c2["compute_median_us"],
+                 "compute_p99_us": c2["compute_p99_us"], "solver_failures": c2["solver_failures"],
+                 **scan})
+
+  add("LQR", lambda: LQRController(params))
+  add("LQR clipped 5V", lambda: LQRController(params, u_limit=U_LIMIT))
+  for label, kw in sweep_variants():
+    for p in ps:
+      for m in ms:
+        if m <= p:
+          add(label, lambda kw=kw, p=p, m=m: MPCController(params, p=p, m=m, **kw), p, m)
+  table = format_table(rows, SWEEP_COLUMNS)
+  echo(f"== sweep: case 2 and position pulses {amps[0]:g}..{amps[-1]:g} m (1-9 s, no yaw), "
+       "MuJoCo ==")
+  echo(table)
+  result = {"smoke": smoke, "amplitudes_m": list(amps), "rows": rows,
+            "wall_s": time.perf_counter() - t0}
+  out = Path(out)
+  out.mkdir(parents=True, exist_ok=True)
+  path = out / "sweep.json"
+  path.write_text(json.dumps(_clean(result), indent=2) + "\n")
+  echo(f"wrote {path} ({result['wall_s']:.1f} s)")
+  return result
+
+
+def _clean(o):
+  if isinstance(o, float) and not math.isfinite(o):
+    return None
+  if isinstance(o, dict):
+    return {str(k): _clean(v) for k, v in o.items()}
+  if isinstance(o, (list, tuple)):
+    return [_clean(v) for v in o]
+  if isinstance(o, (np.floating, np.integer, np.bool_)):
+    return o.item()
+  if hasattr(o, "tolist"):
+    return _clean(o.tolist())
+  return o
+
+
+# --- command line -----------------------------------------------------------------
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+  from twsbr_mj.cli import add_robot_arguments
+  sub = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))
+  sub.required = True
+  paper = sub.add_parser("paper", help="the paper's two cases: tables, JSON, PNG figures, logs",
+                         description="the paper's two cases: tables, JSON, PNG figures, logs")
+  paper.add_argument("--out", default=str(DEFAULT_OUT),
+                     help=f"output folder (default {DEFAULT_OUT})")
+  paper.add_argument("--plants", default=",".join(PLANTS),
+                     help="comma-separated: mujoco, analytic (default both)")
+  paper.add_argument("--log-dir", default=None,
+                     help="folder for one MCAP log per run (default: the output folder)")
+  paper.add_argument("--no-log", action="store_true", help="write no MCAP logs")
+  paper.add_argument("--no-figures", action="store_true", help="write no PNG figures")
+  add_robot_arguments(paper)
+  sweep = sub.add_parser("sweep", help="horizons and pulse amplitude: largest pulse survived",
+                         description="horizons and pulse amplitude: largest pulse survived")
+  sweep.add_argument("--out", default=str(DEFAULT_SWEEP_OUT),
+                     help=f"output folder (default {DEFAULT_SWEEP_OUT})")
+  sweep.add_argument("--smoke", action="store_true", help="a few runs only (CI)")
+  add_robot_arguments(sweep)
+
+
+def _cmd(args) -> int:
+  from twsbr_mj.cli import UsageError, robot_from_args
+  robot = robot_from_args(args)
+  if args.bench == "paper":
+    plants = tuple(s.strip() for s in args.plants.split(",") if s.strip())
+    bad = [p for p in plants if p not in PLANTS]
+    if bad or not plants:
+      raise UsageError(f"--plants must be a comma-separated list of {', '.join(PLANTS)}; "
+                       f"got {args.plants!r}")
+    out = Path(args.out)
+    log_dir = None if args.no_log else Path(args.log_dir) if args.log_dir else out
+    run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir)
+    return 0
+  run_sweep(out=Path(args.out), robot=robot, smoke=args.smoke)
+  return 0
+
+
+CLI_COMMANDS = {"bench": (_add_arguments, _cmd, "benchmarks: the paper's study, sweeps")}

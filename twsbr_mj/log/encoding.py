@@ -1,0 +1,420 @@
+"""Message schemas of the log and fast, lossless encoders for them.
+
+The scalar channels (``/state``, ``/control``, ``/limits``) are defined once here as :class:`MessageSpec` and encoded either
+as protobuf (default) or as JSON with a JSON schema. ``/tf`` uses Foxglove's
+well-known ``foxglove.FrameTransforms`` protobuf schema.
+
+Protobuf rows are encoded for a whole block at once with NumPy (doubles are
+written as their 8 IEEE bytes, so values round-trip exactly); the writer only
+makes one SDK call per message. A per-message Python encoder (the SDK's typed
+messages, or ``json.dumps``) costs 7-14 us per message, more than a physics
+step: see README "Logging" for the measured figures.
+
+Nothing here imports the MCAP or Foxglove libraries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+from google.protobuf import descriptor_pb2
+
+from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.controllers.base import ControlStatus
+
+PROTO_PACKAGE = "twsbr"
+PROTO_FILE = "twsbr/log.proto"
+ENUM_NAME = "ControlStatus"
+
+# protobuf wire types
+_VARINT, _I64, _LEN = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+  """One field of a scalar message.
+
+  kind: "double", "bool", "int32", "enum" (ControlStatus) or "doubles"
+  (a packed repeated double of ``count`` values; ``count`` 0 = variable, given
+  at encoding time).
+  """
+
+  name: str
+  number: int
+  kind: str
+  unit: str
+  doc: str
+  count: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class MessageSpec:
+  name: str          # schema name, e.g. "twsbr.State"
+  doc: str
+  fields: tuple[Field, ...]
+
+  @property
+  def short_name(self) -> str:
+    return self.name.split(".", 1)[1]
+
+  def field(self, name: str) -> Field:
+    for f in self.fields:
+      if f.name == name:
+        return f
+    raise KeyError(name)
+
+  def units(self) -> dict[str, str]:
+    return {f.name: f.unit for f in self.fields}
+
+
+_STATE_DOC = {"theta": ("rad", "mean wheel angle in the world frame (forward travel = R*theta)"),
+              "psi": ("rad", "body pitch, + leans forward"),
+              "dtheta": ("rad/s", "rate of theta"),
+              "dpsi": ("rad/s", "pitch rate"),
+              "phi": ("rad", "yaw, + counter-clockwise seen from above"),
+              "dphi": ("rad/s", "yaw rate")}
+
+STATE = MessageSpec(
+    "twsbr.State",
+    "one physics-rate sample of the loop: state x = [theta, psi, dtheta, dpsi, phi, dphi], axle "
+    "position, the voltages applied from this instant on and the output reference",
+    tuple(Field(n, i + 1, "double", *_STATE_DOC[n]) for i, n in enumerate(STATE_NAMES)) + (
+        Field("x", 7, "double", "m", "axle midpoint, world x"),
+        Field("y", 8, "double", "m", "axle midpoint, world y"),
+        Field("v_l", 9, "double", "V", "left motor voltage applied from this instant on "
+              "(offsets and supply limit included)"),
+        Field("v_r", 10, "double", "V", "right motor voltage applied from this instant on"),
+        Field("theta_ref", 11, "double", "rad", "wheel-angle reference"),
+        Field("psi_ref", 12, "double", "rad", "pitch reference (always 0)"),
+        Field("phi_ref", 13, "double", "rad", "yaw reference"),
+        Field("position_ref", 14, "double", "m", "forward-travel reference R*theta_ref"),
+        Field("qpos", 15, "doubles", "m, quaternion wxyz, rad",
+              "MuJoCo qpos (free joint position and quaternion, wheel hinge angles); "
+              "absent for the analytic plant")))
+
+CONTROL = MessageSpec(
+    "twsbr.Control", "one controller call, control rate",
+    (Field("v_l", 1, "double", "V", "left voltage the controller asked for"),
+     Field("v_r", 2, "double", "V", "right voltage the controller asked for"),
+     Field("v_l_applied", 3, "double", "V", "left voltage the motor got at the call instant"),
+     Field("v_r_applied", 4, "double", "V", "right voltage the motor got at the call instant"),
+     Field("saturated", 5, "bool", "-", "the controller clipped its output to its limit"),
+     Field("status", 6, "enum", "-", "solver status: 0 OK, 1 INACCURATE, 2 FAILED"),
+     Field("compute_time", 7, "double", "s", "wall time of the whole controller call"),
+     Field("solve_time", 8, "double", "s", "wall time inside the numerical solver"),
+     Field("iterations", 9, "int32", "-", "solver iterations"),
+     Field("state", 10, "doubles", "see /state", "the state x the controller saw", 6),
+     Field("reference", 11, "doubles", "rad", "the reference [theta, psi, phi] it was given", 3)))
+
+LIMITS = MessageSpec(
+    "twsbr.Limits", "voltage limits, logged with the scene (about once per simulated second)",
+    (Field("supply_max", 1, "double", "V", "motor driver limit +v_supply"),
+     Field("supply_min", 2, "double", "V", "motor driver limit -v_supply"),
+     Field("controller_max", 3, "double", "V", "controller's own limit (NaN/null if none)"),
+     Field("controller_min", 4, "double", "V", "controller's own lower limit (NaN/null if none)")))
+
+SPECS: tuple[MessageSpec, ...] = (STATE, CONTROL, LIMITS)
+
+METRICS_SCHEMA_NAME = "twsbr.Metrics"
+
+
+# --- schemas -----------------------------------------------------------------
+
+def file_descriptor_set() -> bytes:
+  """A serialised FileDescriptorSet holding every twsbr message (protobuf schema data)."""
+  fd = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PROTO_PACKAGE, syntax="proto3")
+  enum = fd.enum_type.add(name=ENUM_NAME)
+  for member in ControlStatus:
+    enum.value.add(name=f"{member.name}", number=int(member))
+  F = descriptor_pb2.FieldDescriptorProto
+  types = {"double": F.TYPE_DOUBLE, "doubles": F.TYPE_DOUBLE, "bool": F.TYPE_BOOL,
+           "int32": F.TYPE_INT32, "enum": F.TYPE_ENUM}
+  for spec in SPECS:
+    msg = fd.message_type.add(name=spec.short_name)
+    for f in spec.fields:
+      fp = msg.field.add(name=f.name, number=f.number, type=types[f.kind],
+                         label=F.LABEL_REPEATED if f.kind == "doubles" else F.LABEL_OPTIONAL,
+                         json_name=f.name)
+      if f.kind == "enum":
+        fp.type_name = f".{PROTO_PACKAGE}.{ENUM_NAME}"
+      if f.kind == "doubles":
+        fp.options.packed = True
+  return descriptor_pb2.FileDescriptorSet(file=[fd]).SerializeToString()
+
+
+def json_schema(spec: MessageSpec) -> dict:
+  """The JSON schema of ``spec`` (title = schema name, units in the descriptions)."""
+  types = {"double": {"type": ["number", "null"]}, "bool": {"type": "boolean"},
+           "int32": {"type": "integer"}, "enum": {"type": "integer"},
+           "doubles": {"type": "array", "items": {"type": "number"}}}
+  props = {f.name: {**types[f.kind], "description": f"{f.doc} [{f.unit}]"} for f in spec.fields}
+  return {"type": "object", "title": spec.name, "description": spec.doc, "properties": props}
+
+
+def metrics_json_schema(metrics: Mapping[str, object]) -> dict:
+  props = {}
+  for k, v in metrics.items():
+    if isinstance(v, str):
+      props[k] = {"type": "string"}
+    elif isinstance(v, (bool, int)) and not isinstance(v, float):
+      props[k] = {"type": "integer"}
+    else:
+      props[k] = {"type": ["number", "null"], "description": "null = not finite (see metadata)"}
+  return {"type": "object", "title": METRICS_SCHEMA_NAME,
+          "description": "final metrics of the episode (twsbr_mj.metrics.episode_metrics)",
+          "properties": props}
+
+
+# --- vectorised protobuf -----------------------------------------------------
+#
+# Rows of one message type differ only in the lengths of their varints (and of
+# the Timestamp inside a FrameTransform). Rows are grouped by those lengths;
+# within a group every row has the same byte layout: a constant template with
+# the values written into fixed columns of an (n, width) uint8 array.
+
+def _uvarint(value: int) -> bytes:
+  out = bytearray()
+  while True:
+    b = value & 0x7F
+    value >>= 7
+    out.append(b | (0x80 if value else 0))
+    if not value:
+      return bytes(out)
+
+
+def _tag(number: int, wire: int) -> bytes:
+  return _uvarint((number << 3) | wire)
+
+
+def varint(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+  """Protobuf varints of (n,) integers: bytes (n, w) uint8 and lengths (n,).
+
+  Negative values become 10-byte two's complement, as protobuf's int32/int64.
+  """
+  v = np.asarray(values).astype(np.int64).view(np.uint64)
+  n = v.shape[0]
+  out = np.empty((n, 10), np.uint8)
+  length = np.ones(n, np.int64)
+  for j in range(10):
+    low = (v & np.uint64(0x7F)).astype(np.uint8)
+    v = v >> np.uint64(7)
+    more = v != 0
+    out[:, j] = low | (more.astype(np.uint8) << 7)
+    length += more
+    if not more.any():
+      return out[:, :j + 1], length
+  return out, length
+
+
+def _fixed(k: int, parts: Sequence) -> np.ndarray:
+  """Rows of one layout: parts are bytes (the same in every row), (k,) or (k, m)
+  float arrays (little-endian doubles) or (k, w) uint8 arrays. -> (k, width) uint8."""
+  template = bytearray()
+  columns = []
+  for p in parts:
+    if isinstance(p, (bytes, bytearray)):
+      template += p
+      continue
+    a = np.asarray(p)
+    if a.dtype == np.uint8:
+      block = a
+    else:
+      block = np.ascontiguousarray(a, dtype="<f8").reshape(k, -1).view(np.uint8)
+    columns.append((len(template), block))
+    template += bytes(block.shape[1])
+  buf = np.empty((k, len(template)), np.uint8)
+  buf[:] = np.frombuffer(bytes(template), np.uint8)
+  for offset, block in columns:
+    buf[:, offset:offset + block.shape[1]] = block
+  return buf
+
+
+def _rows(buf: np.ndarray) -> list[bytes]:
+  data = buf.tobytes()
+  w = buf.shape[1]
+  return [data[i:i + w] for i in range(0, len(data), w)]
+
+
+def _by_lengths(lengths: np.ndarray) -> list[tuple[np.ndarray, tuple[int, ...]]]:
+  """Rows grouped by their varint lengths: [(row indices, lengths)]; lengths (n, v)."""
+  n, nv = lengths.shape
+  if nv == 0:
+    return [(np.arange(n), ())]
+  key = lengths @ (11 ** np.arange(nv))          # varints are 1..10 bytes long
+  first = key[0]
+  if np.all(key == first):
+    return [(np.arange(n), tuple(lengths[0].tolist()))]
+  out = []
+  for value in np.unique(key):
+    idx = np.flatnonzero(key == value)
+    out.append((idx, tuple(lengths[idx[0]].tolist())))
+  return out
+
+
+def _scatter(n: int, groups: list[tuple[np.ndarray, list[bytes]]]) -> list[bytes]:
+  if len(groups) == 1:
+    return groups[0][1]
+  out: list[bytes] = [b""] * n
+  for idx, msgs in groups:
+    for i, m in zip(idx.tolist(), msgs):
+      out[i] = m
+  return out
+
+
+def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> list[bytes]:
+  """Encode n rows of ``spec``; one array per field present, (n,) or (n, count).
+
+  Fields missing from ``columns`` (or a "doubles" field with 0 columns) are
+  left out of the message.
+  """
+  n = None
+  fields = []   # (field, column)
+  for f in spec.fields:
+    if f.name not in columns:
+      continue
+    col = np.asarray(columns[f.name])
+    if n is None:
+      n = col.shape[0]
+    elif col.shape[0] != n:
+      raise ValueError(f"column {f.name!r} has {col.shape[0]} rows, expected {n}")
+    if f.kind == "doubles":
+      k = col.shape[1] if col.ndim == 2 else 0
+      if f.count and k != f.count:
+        raise ValueError(f"column {f.name!r} must have shape (n, {f.count}), got {col.shape}")
+      if k == 0:
+        continue
+    elif col.ndim != 1:
+      raise ValueError(f"column {f.name!r} must have shape (n,), got {col.shape}")
+    fields.append((f, col))
+  if n is None:
+    raise ValueError(f"no columns given for {spec.name}")
+  varints = [varint(col.astype(np.int64)) for f, col in fields if f.kind in ("bool", "int32", "enum")]
+  lengths = np.stack([ln for _, ln in varints], 1) if varints else np.zeros((n, 0), np.int64)
+  groups = []
+  for idx, widths in _by_lengths(lengths):
+    k = idx.size
+    whole = k == n
+    parts: list = []
+    v = 0
+    for f, col in fields:
+      rows = col if whole else col[idx]
+      if f.kind == "double":
+        parts += [_tag(f.number, _I64), rows]
+      elif f.kind == "doubles":
+        parts += [_tag(f.number, _LEN) + _uvarint(8 * col.shape[1]), rows]
+      else:
+        buf = varints[v][0]
+        parts += [_tag(f.number, _VARINT), (buf if whole else buf[idx])[:, :widths[v]]]
+        v += 1
+    groups.append((idx, _rows(_fixed(k, parts))))
+  return _scatter(n, groups)
+
+
+def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]],
+                            translations: np.ndarray, rotations: np.ndarray) -> list[bytes]:
+  """foxglove.FrameTransforms messages, one per row.
+
+  Args:
+    log_ns: (n,) timestamps [ns] (stamped on every transform).
+    frames: (parent, child) frame ids, m of them.
+    translations: (n, m, 3) [m].
+    rotations: (n, m, 4) quaternions in Foxglove's order x, y, z, w.
+  """
+  log_ns = np.asarray(log_ns, dtype=np.int64)
+  n = log_ns.shape[0]
+  translations = np.asarray(translations, dtype="<f8")
+  rotations = np.asarray(rotations, dtype="<f8")
+  sec, sec_len = varint(log_ns // 1_000_000_000)
+  nsec, nsec_len = varint(log_ns % 1_000_000_000)
+  groups = []
+  for idx, (ls, ln) in _by_lengths(np.stack([sec_len, nsec_len], 1)):
+    k = idx.size
+    stamp = [_tag(1, _VARINT), sec[idx, :ls], _tag(2, _VARINT), nsec[idx, :ln]]
+    stamp_size = 2 + ls + ln
+    parts: list = []
+    for j, (parent, child) in enumerate(frames):
+      p, c = parent.encode(), child.encode()
+      body = ([_tag(1, _LEN) + _uvarint(stamp_size)] + stamp
+              + [_tag(2, _LEN) + _uvarint(len(p)) + p + _tag(3, _LEN) + _uvarint(len(c)) + c
+                 + _tag(4, _LEN) + _uvarint(27)])
+      for i in range(3):
+        body += [_tag(i + 1, _I64), translations[idx, j, i]]
+      body.append(_tag(5, _LEN) + _uvarint(36))
+      for i in range(4):
+        body += [_tag(i + 1, _I64), rotations[idx, j, i]]
+      size = sum(len(b) if isinstance(b, bytes) else
+                 (b.shape[1] if b.dtype == np.uint8 else 8) for b in body)
+      parts += [_tag(1, _LEN) + _uvarint(size)] + body
+    groups.append((idx, _rows(_fixed(k, parts))))
+  return _scatter(n, groups)
+
+
+# --- JSON ----------------------------------------------------------------------
+
+def encode_json(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> list[bytes]:
+  """Encode n rows of ``spec`` as JSON objects; floats in repr precision (lossless),
+  non-finite numbers as null."""
+  names, parts, cols = [], [], []
+  n = None
+  for f in spec.fields:
+    if f.name not in columns:
+      continue
+    col = np.asarray(columns[f.name])
+    n = col.shape[0] if n is None else n
+    if f.kind == "doubles":
+      k = col.shape[1] if col.ndim == 2 else 0
+      if k == 0:
+        continue
+      parts.append(f'"{f.name}":[' + ",".join(["%r"] * k) + "]")
+      cols.extend(col[:, i].astype(float) for i in range(k))
+    elif f.kind == "double":
+      parts.append(f'"{f.name}":%r')
+      cols.append(col.reshape(n).astype(float))
+    elif f.kind == "bool":
+      parts.append(f'"{f.name}":%s')
+      cols.append(np.where(col.reshape(n).astype(bool), "true", "false"))
+    else:
+      parts.append(f'"{f.name}":%d')
+      cols.append(col.reshape(n).astype(np.int64))
+    names.append(f.name)
+  if n is None:
+    raise ValueError(f"no columns given for {spec.name}")
+  template = "{" + ",".join(parts) + "}"
+  floats = [c for c in cols if c.dtype.kind == "f"]
+  finite = np.all(np.isfinite(np.stack(floats, 1)), axis=1) if floats else np.ones(n, bool)
+  rows = list(zip(*[c.tolist() for c in cols]))
+  out = []
+  for i, row in enumerate(rows):
+    if finite[i]:
+      out.append((template % row).encode())
+    else:
+      fixed = tuple((repr(v) if math.isfinite(v) else "null") if isinstance(v, float) else v
+                    for v in row)
+      out.append((template.replace("%r", "%s") % fixed).encode())
+  return out
+
+
+def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray], encoding: str) -> list[bytes]:
+  if encoding == "protobuf":
+    return encode_protobuf(spec, columns)
+  if encoding == "json":
+    return encode_json(spec, columns)
+  raise ValueError(f"scalar encoding must be 'protobuf' or 'json', got {encoding!r}")
+
+
+def dumps_exact(obj) -> str:
+  """JSON for metadata: floats in repr precision, non-finite as Infinity/NaN (read back
+  by :func:`json.loads`)."""
+  return json.dumps(obj, default=json_default)
+
+
+def json_default(o):
+  if hasattr(o, "tolist"):
+    return o.tolist()
+  if isinstance(o, (set, tuple)):
+    return list(o)
+  return str(o)

@@ -1,0 +1,93 @@
+"""Matplotlib figures of runs (Agg backend: files only, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+import numpy as np  # noqa: E402
+
+
+def paper_figure(episodes: Mapping[str, object], path: str | Path, *, title: str = "",
+                 u_limit: float | None = None, psi_bound: float | None = None,
+                 v_supply: float | None = None, wheel_radius: float = 0.04) -> Path:
+  """The paper's figure: pitch, position, yaw, v_l and v_r over time.
+
+  Args:
+    episodes: label -> :class:`twsbr_mj.sim.Episode`, all overlaid.
+    path: PNG file to write.
+    u_limit: input limit [V] drawn on the voltage panels (None: none).
+    psi_bound: pitch bound [rad] drawn on the pitch panel (None: none).
+    v_supply: the motor supply [V], drawn dashed on the voltage panels.
+    wheel_radius: R [m], for the position R * theta.
+  Returns the path written.
+  """
+  path = Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fig, axes = plt.subplots(5, 1, figsize=(10, 13), sharex=True, constrained_layout=True)
+  ax_psi, ax_pos, ax_phi, ax_vl, ax_vr = axes
+  ref_drawn = False
+  for label, ep in episodes.items():
+    status = getattr(ep.status, "value", str(ep.status))
+    lab = label if status == "completed" else f"{label} ({status} at {ep.end_time:.2f} s)"
+    line, = ax_psi.plot(ep.t, ep.x[:, 1], lw=1.2, label=lab)
+    color = line.get_color()
+    ax_pos.plot(ep.t, wheel_radius * ep.x[:, 0], lw=1.2, color=color)
+    ax_phi.plot(ep.t, ep.x[:, 4], lw=1.2, color=color)
+    ax_vl.plot(ep.t, ep.u[:, 0], lw=1.0, color=color)
+    ax_vr.plot(ep.t, ep.u[:, 1], lw=1.0, color=color)
+    if not ref_drawn and ep.t.size:
+      ax_pos.plot(ep.t, wheel_radius * ep.r[:, 0], "k--", lw=1.0, label="reference")
+      ax_phi.plot(ep.t, ep.r[:, 2], "k--", lw=1.0, label="reference")
+      ref_drawn = True
+  if psi_bound is not None:
+    for s in (-1, 1):
+      ax_psi.axhline(s * psi_bound, color="r", ls=":", lw=1.0,
+                     label=f"|psi| <= {psi_bound:g} rad" if s > 0 else None)
+  for ax in (ax_vl, ax_vr):
+    if u_limit is not None:
+      for s in (-1, 1):
+        ax.axhline(s * u_limit, color="r", ls=":", lw=1.0,
+                   label=f"|u| <= {u_limit:g} V" if s > 0 else None)
+    if v_supply is not None:
+      for s in (-1, 1):
+        ax.axhline(s * v_supply, color="0.5", ls="--", lw=0.8,
+                   label=f"supply {v_supply:g} V" if s > 0 else None)
+  ax_psi.set_ylabel("pitch psi [rad]")
+  ax_pos.set_ylabel("position R*theta [m]")
+  ax_phi.set_ylabel("yaw phi [rad]")
+  ax_vl.set_ylabel("v_l [V]")
+  ax_vr.set_ylabel("v_r [V]")
+  ax_vr.set_xlabel("time [s]")
+  # keep the pitch panel readable when a run falls (|psi| up to 1 rad)
+  finite = [np.abs(ep.x[:, 1]).max() for ep in episodes.values()
+            if getattr(ep.status, "value", "") == "completed" and ep.x.size]
+  if finite:
+    lim = 1.15 * max(max(finite), psi_bound or 0.0)
+    ax_psi.set_ylim(-lim, lim)
+  vmax = [np.abs(ep.u).max() for ep in episodes.values() if ep.u.size]
+  if vmax:
+    top = 1.1 * max(max(vmax), u_limit or 0.0)
+    for ax in (ax_vl, ax_vr):
+      ax.set_ylim(-top, top)
+  for ax in axes:
+    ax.grid(True, lw=0.3)
+  # one legend for the runs (below the panels), one per panel for the limits
+  handles, labels = ax_psi.get_legend_handles_labels()
+  runs = [(h, l) for h, l in zip(handles, labels) if not l.startswith("|psi|")]
+  fig.legend([h for h, _ in runs], [l for _, l in runs], loc="outside lower center",
+             ncol=min(3, max(1, len(runs))), fontsize=8)
+  limits = [(h, l) for h, l in zip(handles, labels) if l.startswith("|psi|")]
+  if limits:
+    ax_psi.legend([h for h, _ in limits], [l for _, l in limits], fontsize=8, loc="upper right")
+  ax_pos.legend(fontsize=8, loc="upper right")
+  ax_vl.legend(fontsize=8, loc="upper right")
+  if title:
+    fig.suptitle(title, fontsize=10)
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+  return path
