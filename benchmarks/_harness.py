@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
 PACKAGES = ("twsbr-mj", "mujoco", "numpy", "scipy", "osqp", "control", "mcap", "foxglove-sdk",
             "cvxpy", "do-mpc", "casadi")
@@ -98,13 +97,14 @@ class Timer:
     return False
 
 
-def stats(samples, *, scale: float = 1.0) -> dict:
-  """Median, p99, min and count of ``samples`` (times ``scale``)."""
-  a = np.asarray(samples, dtype=float) * scale
-  if a.size == 0:
-    return {"median": float("nan"), "p99": float("nan"), "min": float("nan"), "n": 0}
-  return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
-          "min": float(a.min()), "n": int(a.size)}
+def paper_mpc_settings() -> dict | None:
+  """The paper's MPC options for MPCController (Ts, p, m from the controller's
+  defaults, the 5 V bound from twsbr_mj.bench), or None without an MPC."""
+  mpc = optional_import("twsbr_mj.controllers.mpc")
+  if mpc is None:
+    return None
+  from twsbr_mj.bench import U_LIMIT
+  return {"Ts": mpc.DEFAULT_TS, "p": mpc.DEFAULT_P, "m": mpc.DEFAULT_M, "u_limit": U_LIMIT}
 
 
 def optional_import(module: str):

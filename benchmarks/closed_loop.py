@@ -38,8 +38,6 @@ TARGET_RATIO = 1.3
 DURATION = 20.0  # s: the episode issue 2 asks for
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
-# the paper's MPC settings (SEED_NOTES.md)
-MPC_SETTINGS = {"Ts": 0.1, "p": 10, "m": 2, "u_limit": 5.0}
 
 
 class _RecordingPlant(MuJoCoPlant):
@@ -58,13 +56,14 @@ class _RecordingPlant(MuJoCoPlant):
 
 def make_mpc(params):
   """The MPC controller with the paper's settings, or (None, reason)."""
-  mod = _harness.optional_import("twsbr_mj.controllers.mpc")
-  if mod is None or not hasattr(mod, "MPCController"):
+  settings = _harness.paper_mpc_settings()
+  if settings is None:
     return None, "not available (twsbr_mj.controllers.mpc not found)"
+  from twsbr_mj.controllers.mpc import MPCController
   try:
-    return mod.MPCController(params, **MPC_SETTINGS), ""
+    return MPCController(params, **settings), ""
   except Exception as e:  # an API mismatch is reported, not fatal
-    return None, f"not available: MPCController(params, {MPC_SETTINGS}) raised {e!r}"
+    return None, f"not available: MPCController(params, **{settings}) raised {e!r}"
 
 
 def bare_replay(robot: RobotModel, periods):
@@ -160,6 +159,8 @@ def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver
         f"us_per_step_bare{sfx}": 1e6 * bare_med / n_steps,
         f"glue_us_per_period{sfx}": 1e6 * (closed_med - ref) / n_periods,
         f"ratio{sfx}": closed_med / ref,
+        f"ratio_paired_median{sfx}": float(np.median(paired)),
+        f"ratio_best{sfx}": float(tt["closed"].min() / (tt["bare"].min() + osqp_s.min())),
         f"ratio_paired_p10{sfx}": float(np.percentile(paired, 10)),
         f"ratio_paired_p90{sfx}": float(np.percentile(paired, 90)),
         f"samples_s{sfx}": {k: v.tolist() for k, v in tt.items()}})
@@ -191,13 +192,14 @@ def run(*, smoke: bool) -> dict:
       ("controller", "ctrl", "s"), ("scenario", "scenario", "s"), ("steps", "mj_steps", "d"),
       ("closed_ms", "closed loop [ms]", ".1f"), ("bare_ms", "bare mj_step [ms]", ".1f"),
       ("solve_ms", "+ OSQP [ms]", ".2f"), ("ratio", "ratio", ".3f"),
+      ("ratio_paired_median", "paired", ".3f"), ("ratio_best", "best", ".3f"),
       ("ratio_paired_p10", "p10", ".2f"), ("ratio_paired_p90", "p90", ".2f"),
-      ("ratio_cpu", "ratio (CPU time)", ".3f"),
-      ("glue_us_per_period_cpu", "glue/period CPU [us]", ".1f"),
+      ("ratio_cpu", "CPU ratio", ".3f"), ("glue_us_per_period_cpu", "glue/period CPU [us]", ".0f"),
       ("us_per_step_bare_cpu", "us/mj_step CPU", ".2f"), ("status", "status", "s")])
-  table += (f"\nmedians of {repeats} interleaved repeats; ratio = closed / (bare + OSQP), "
-            f"wall time (p10/p90 of the paired per-repeat ratios) and CPU time; "
-            f"target <= {TARGET_RATIO}; load {_harness.loadavg()}")
+  table += (f"\n{repeats} interleaved repeats. ratio = median closed / (median bare + median OSQP) "
+            f"(wall); paired = median of the per-repeat ratios, p10/p90 their spread; best = "
+            f"fastest closed / fastest bare; CPU = the same with this thread's CPU time. "
+            f"Target <= {TARGET_RATIO}; load {_harness.loadavg()}")
   return {"target_ratio": TARGET_RATIO, "rows": rows, "table": table}
 
 

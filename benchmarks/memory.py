@@ -43,7 +43,7 @@ _EPISODE = _IMPORT + (
 _LQR = ("from twsbr_mj.controllers.lqr import LQRController\n"
         "ctrl = LQRController(robot.params)")
 _MPC = ("from twsbr_mj.controllers.mpc import MPCController\n"
-        "ctrl = MPCController(robot.params, Ts=0.1, p=10, m=2, u_limit=5.0)")
+        "ctrl = MPCController(robot.params, **{settings!r})")
 
 
 # A small launcher between us and the measured child: a child inherits the
@@ -100,9 +100,11 @@ def run(*, smoke: bool) -> dict:
             f"one {duration:g} s episode (pulse)")]
   if smoke:  # each child pays ~2 s of imports: prove the mechanism on two
     cases = [cases[0], cases[2]]
-  elif _harness.optional_import("twsbr_mj.controllers.mpc") is not None:
-    cases.append(("episode MPC", [py, "-c", _EPISODE.format(duration=duration, make=_MPC)],
-                  f"one {duration:g} s episode (pulse), p = 10"))
+  elif _harness.paper_mpc_settings() is not None:
+    settings = _harness.paper_mpc_settings()
+    cases.append(("episode MPC", [py, "-c", _EPISODE.format(
+        duration=duration, make=_MPC.format(settings=settings))],
+        f"one {duration:g} s episode (pulse), p = {settings['p']}"))
   rows = []
   for name, argv, what in cases:
     r = run_child(argv, timeout=300)

@@ -48,7 +48,6 @@ from twsbr_mj.cli import format_table
 from twsbr_mj.mjmodel import RobotModel
 
 NAME = "mpc_peers"
-PAPER_U_LIMIT = 5.0  # V, the paper's constrained case
 TARGETS = {"median_us": 50.0, "vs_cvxpy": 20.0, "vs_do_mpc": 40.0}
 TOL_V = 1e-4  # expected agreement of the first applied input
 PYTHON_CONTROL_STEPS = 40  # python-control takes ~0.5 s per solve: the first steps only
@@ -58,16 +57,17 @@ def paper_problem(params):
   """The paper's MPC settings and the velocity-form prediction model, built
   here from the analytic model (independently of the controller's code)."""
   from twsbr_mj.controllers import mpc
-  Ts = mpc.DEFAULT_TS
+  settings = _harness.paper_mpc_settings()
+  Ts = settings["Ts"]
   Ad, Bd, C = analytic.discretize(params, Ts)
   n, ny = analytic.NX, analytic.NY
   # x_a = [dx_m; y]: x_a(k+1) = Ae x_a(k) + Be du(k), y = Ce x_a
   Ae = np.block([[Ad, np.zeros((n, ny))], [C @ Ad, np.eye(ny)]])
   Be = np.vstack([Bd, C @ Bd])
   Ce = np.hstack([np.zeros((ny, n)), np.eye(ny)])
-  return {"Ts": Ts, "p": mpc.DEFAULT_P, "m": mpc.DEFAULT_M,
+  return {"Ts": Ts, "p": settings["p"], "m": settings["m"],
           "Qy": mpc.DEFAULT_QY * np.eye(ny), "R_du": mpc.DEFAULT_R_DU * np.eye(analytic.NU),
-          "u_limit": PAPER_U_LIMIT, "Ad": Ad, "Bd": Bd, "C": C, "Ae": Ae, "Be": Be, "Ce": Ce}
+          "u_limit": settings["u_limit"], "Ad": Ad, "Bd": Bd, "C": C, "Ae": Ae, "Be": Be, "Ce": Ce}
 
 
 def episode_scenario() -> scenarios.Scenario:
@@ -228,6 +228,7 @@ class DoMPC:
     mpc.settings.store_full_solution = False
     mpc.settings.supress_ipopt_output()
     mpc.set_objective(lterm=model.aux["track"] + model.aux["moves"], mterm=casadi.DM(0.0))
+    mpc.set_rterm(du=0.0)  # the moves are the input itself: their cost is in lterm
     mpc.bounds["lower", "_x", "up"] = -prob["u_limit"]   # u(k+i) = up at stage i+1
     mpc.bounds["upper", "_x", "up"] = prob["u_limit"]
     tvp = mpc.get_tvp_template()
@@ -430,7 +431,7 @@ def _make_peers(params, prob, *, skip_python_control: bool):
         continue
       make = (lambda mod=mod: PythonControlMPC(params, prob, mod))
     if mod is None:
-      missing.append((key, f"not installed (pip install 'twsbr-mj[bench]')"))
+      missing.append((key, "not installed (pip install 'twsbr-mj[bench]')"))
       continue
     peers.append((key, make))
   return peers, missing
@@ -447,13 +448,13 @@ def run(*, smoke: bool) -> dict:
   X, Xp, Up, R = rec["X"], rec["Xp"], rec["Up"], rec["R"]
   passes = 1 if smoke else 3
 
+  # setup = construction and the first solve (CVXPY compiles then)
   solvers = {}
   setup = {}
-  first_u = {}
   t0 = time.perf_counter()
   ours = Ours(robot.params, prob)
   ours.reset()
-  first_u["ours"] = ours.solve(0, X[0], Xp[0], Up[0], R[0])
+  ours.solve(0, X[0], Xp[0], Up[0], R[0])
   setup["ours"] = time.perf_counter() - t0
   solvers["ours"] = ours
   peer_makers, missing = _make_peers(robot.params, prob, skip_python_control=smoke)
@@ -466,7 +467,7 @@ def run(*, smoke: bool) -> dict:
         warnings.simplefilter("ignore", FutureWarning)
         t0 = time.perf_counter()
         s = make()
-        first_u[key] = s.solve(0, X[0], Xp[0], Up[0], R[0])
+        s.solve(0, X[0], Xp[0], Up[0], R[0])
         setup[key] = time.perf_counter() - t0
       solvers[key] = s
       names[key], notes[key] = s.name, s.note

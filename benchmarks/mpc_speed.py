@@ -135,6 +135,8 @@ def _reference_solver():
 def _exact_du0(c: MPCController, w: np.ndarray, how: str) -> np.ndarray:
   """The exact first move of the controller's (soft) QP at w."""
   qp = c.qp
+  if qp.A.shape[0] == 0:  # unconstrained: the closed form
+    return np.linalg.solve(qp.P, -(qp.Gq @ w))[:2]
   if how == "clarabel":
     import clarabel
     import scipy.sparse as sp
@@ -204,8 +206,10 @@ def part2(robot, episodes) -> list[dict]:
   variants = [("defaults", {}, True, False)]
   for eps in (1e-3, 1e-4, 1e-6):
     variants.append((f"eps {eps:g}", {"eps_abs": eps, "eps_rel": eps}, True, False))
-  for chk in (5, 25):
+  for chk in (5, 10):
     variants.append((f"check_termination {chk}", {"check_termination": chk}, True, False))
+  for rho in (0.1, 1.0):
+    variants.append((f"rho {rho:g}", {"rho": rho}, True, False))
   variants += [("polishing", {"polishing": True}, True, False),
                ("no scaling", {"scaling": 0}, True, False),
                ("no adaptive rho", {"adaptive_rho": False}, True, False),

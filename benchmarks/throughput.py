@@ -5,8 +5,10 @@
    starts). Throughput = episodes / wall time from a common start to the last
    worker's end; 1- and 2-process rounds are interleaved, medians reported.
    Target: 2 processes >= 1.8x the throughput of 1. Each worker also reports
-   its CPU time, so the table shows how much of a core each process got: on
-   a machine shared with other jobs a shortfall is visible as CPU share < 1.
+   its CPU time and the machine's idle fraction is sampled (/proc/stat), so
+   the table shows how much of a core each process got: on a machine shared
+   with other jobs a shortfall is visible as CPU share < 1, and the CPU time
+   per episode gives what two free cores would do.
    Workers run with one BLAS thread each (OPENBLAS_NUM_THREADS=1 etc.), as
    any multi-process sweep should.
 2. Wall time against episode length (LQR, "balance"): should be linear;
@@ -73,16 +75,33 @@ def parallel_round(ctx, n_proc: int, n_episodes: int) -> dict:
         os.environ[k] = v
   for _ in procs:
     ready.acquire()
+  s0 = _cpu_ticks()
   t0 = time.perf_counter()
   start.set()
   res = [out.get() for _ in procs]
   wall = time.perf_counter() - t0
+  s1 = _cpu_ticks()
   for p in procs:
     p.join()
   done = sum(r[2] for r in res)
+  idle = None
+  if s0 is not None and s1 is not None and s1[1] > s0[1]:
+    idle = (s1[0] - s0[0]) / (s1[1] - s0[1])
   return {"wall_s": wall, "episodes": n_proc * n_episodes, "completed": int(done),
           "eps_per_s": n_proc * n_episodes / wall,
-          "cpu_share": float(np.mean([c / w for w, c, _ in res]))}
+          "cpu_share": float(np.mean([c / w for w, c, _ in res])),
+          "cpu_ms_per_episode": 1e3 * sum(c for _, c, _ in res) / (n_proc * n_episodes),
+          "machine_idle": idle}
+
+
+def _cpu_ticks():
+  """(idle, total) jiffies of the whole machine from /proc/stat (None elsewhere)."""
+  try:
+    with open("/proc/stat") as f:
+      v = [int(x) for x in f.readline().split()[1:]]
+  except (OSError, ValueError):
+    return None
+  return v[3] + v[4], sum(v[:8])  # idle + iowait, all but guest
 
 
 def processes(*, rounds: int, n_episodes: int) -> dict:
@@ -93,8 +112,11 @@ def processes(*, rounds: int, n_episodes: int) -> dict:
       samples[n].append(parallel_round(ctx, n, n_episodes))
   out = {}
   for n, rs in samples.items():
+    idle = [r["machine_idle"] for r in rs if r["machine_idle"] is not None]
     out[n] = {"eps_per_s": float(np.median([r["eps_per_s"] for r in rs])),
               "cpu_share": float(np.median([r["cpu_share"] for r in rs])),
+              "cpu_ms_per_episode": float(np.median([r["cpu_ms_per_episode"] for r in rs])),
+              "machine_idle": float(np.median(idle)) if idle else None,
               "completed": int(sum(r["completed"] for r in rs)),
               "episodes": int(sum(r["episodes"] for r in rs)), "rounds": rs}
   speedup = out[2]["eps_per_s"] / out[1]["eps_per_s"]
@@ -138,32 +160,42 @@ def lengths(robot: RobotModel, durations, *, repeats: int) -> dict:
 # --- 3. MPC horizon -------------------------------------------------------------
 
 def horizons(robot: RobotModel, ps, *, duration: float, repeats: int) -> dict:
-  mod = _harness.optional_import("twsbr_mj.controllers.mpc")
-  if mod is None:
+  settings = _harness.paper_mpc_settings()
+  if settings is None:
     return {"available": False, "rows": []}
-  from benchmarks.closed_loop import MPC_SETTINGS
+  from twsbr_mj.controllers.mpc import MPCController
   sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
-  ctrls, setup = {}, {}
+  ctrls, setup, errors = {}, {}, {}
   for p in ps:
     t0 = time.perf_counter()
-    ctrls[p] = mod.MPCController(robot.params, **{**MPC_SETTINGS, "p": p})
+    try:
+      ctrls[p] = MPCController(robot.params, **{**settings, "p": p})
+    except Exception as e:  # a horizon the controller cannot build is a result
+      errors[p] = f"construction failed: {e!r}"
+      continue
     setup[p] = time.perf_counter() - t0
-  compute = {p: [] for p in ps}
+  compute = {p: [] for p in ctrls}
   status = {}
 
   def make(p):
     def case():
       with _harness.Timer() as tm:
         ep = sim.run(robot, ctrls[p], sc)
-      compute[p].append(float(np.median(ep.compute_time)))
+      compute[p].append(float(np.median(ep.compute_time)) if ep.compute_time.size else np.nan)
       status[p] = ep.status.value
       return tm.wall
     return case
-  cases = {p: make(p) for p in ps}
-  t = _harness.interleaved(cases, repeats)
-  rows = [{"p": p, "setup_ms": 1e3 * setup[p], "compute_median_us": 1e6 * float(np.median(compute[p])),
-           "episode_ms": 1e3 * float(np.median(t[p])), "status": status[p]} for p in ps]
-  return {"available": True, "duration_s": duration, "rows": rows}
+  t = _harness.interleaved({p: make(p) for p in ctrls}, repeats)
+  rows = []
+  for p in ps:
+    if p in errors:
+      rows.append({"p": p, "status": errors[p]})
+    else:
+      rows.append({"p": p, "setup_ms": 1e3 * setup[p],
+                   "compute_median_us": 1e6 * float(np.median(compute[p])),
+                   "episode_ms": 1e3 * float(np.median(t[p])), "status": status[p]})
+  return {"available": True, "duration_s": duration, "m": settings["m"],
+          "u_limit": settings["u_limit"], "rows": rows}
 
 
 def run(*, smoke: bool) -> dict:
@@ -171,17 +203,24 @@ def run(*, smoke: bool) -> dict:
   proc = processes(rounds=1 if smoke else 5, n_episodes=3 if smoke else 40)
   lens = lengths(robot, [0.5, 1.0, 2.0] if smoke else [1.0, 2.0, 5.0, 10.0, 20.0, 40.0],
                  repeats=2 if smoke else 7)
-  hz = horizons(robot, [5, 10] if smoke else [2, 5, 10, 20, 40, 80],
+  hz = horizons(robot, [5, 10] if smoke else [2, 5, 10, 15, 20, 25, 30, 40],
                 duration=1.0 if smoke else 16.0, repeats=1 if smoke else 5)
 
   pp = proc["per_processes"]
   t1 = format_table([{"procs": n, "eps": pp[n]["eps_per_s"], "share": pp[n]["cpu_share"],
+                      "cpu": pp[n]["cpu_ms_per_episode"], "idle": pp[n]["machine_idle"],
                       "ok": f"{pp[n]['completed']}/{pp[n]['episodes']}"} for n in (1, 2)],
                     [("procs", "processes", "d"), ("eps", "episodes/s", ".1f"),
-                     ("share", "CPU share/process", ".2f"), ("ok", "completed", "s")])
+                     ("share", "CPU share/process", ".2f"), ("cpu", "CPU ms/episode", ".1f"),
+                     ("idle", "machine idle", ".2f"), ("ok", "completed", "s")])
   t1 += (f"\n2 vs 1 process: {proc['speedup']:.2f}x (paired rounds {proc['speedup_paired_min']:.2f}"
-         f"-{proc['speedup_paired_max']:.2f}x; per CPU received {proc['speedup_cpu_normalised']:.2f}x); "
-         f"target >= {TARGET_SPEEDUP}; episodes: {SHORT.name} (LQR)")
+         f"-{proc['speedup_paired_max']:.2f}x); target >= {TARGET_SPEEDUP}; episodes: "
+         f"{SHORT.name} (LQR)\nper CPU received (2 x CPU per episode on 1 process / on 2): "
+         f"{proc['speedup_cpu_normalised']:.2f}x, what 2 free cores would give")
+  idle1 = pp[1]["machine_idle"]
+  if idle1 is not None and idle1 < 0.35:
+    t1 += (f"\nthe second core was not free (machine idle {idle1:.2f} while 1 process ran; "
+           f"0.5 = free): the wall-time speedup measures the other jobs, not the benchmark")
   t2 = format_table(lens["rows"], [("duration_s", "episode [s]", "g"), ("wall_ms", "wall [ms]", ".1f"),
                                    ("fit_ms", "linear fit [ms]", ".1f"),
                                    ("ms_per_sim_s", "ms per simulated s", ".2f")])
@@ -192,7 +231,7 @@ def run(*, smoke: bool) -> dict:
                                    ("compute_median_us", "compute/period median [us]", ".1f"),
                                    ("episode_ms", f"episode {hz['duration_s']:g} s [ms]", ".1f"),
                                    ("status", "status", "s")])
-    t3 += "\nMPC m = 2, |u| <= 5 V, pulse"
+    t3 += f"\nMPC m = {hz['m']}, |u| <= {hz['u_limit']:g} V, pulse"
   else:
     t3 = "MPC horizon curve: not available (twsbr_mj.controllers.mpc not found)"
   table = "\n\n".join([t1, t2, t3]) + f"\nload {_harness.loadavg()}"

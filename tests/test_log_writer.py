@@ -326,6 +326,47 @@ def test_signal_handlers_set_a_flag_and_are_restored(robot, tmp_path):
     signal.signal(signal.SIGTERM, old)
 
 
+def test_a_second_signal_aborts(robot, tmp_path):
+  old = signal.getsignal(signal.SIGTERM)
+  logger = McapLogger(tmp_path / "r.mcap", robot=robot,
+                      controller=LQRController(robot.params, Ts=TS), scenario=_scenario())
+  try:
+    signal.raise_signal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as exc:
+      signal.raise_signal(signal.SIGTERM)
+    assert exc.value.code == 128 + signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is old   # restored before raising
+  finally:
+    logger.close()
+
+
+def test_a_signal_nobody_polls_still_ends_the_run(robot, tmp_path):
+  """Without stop=logger.stop_requested the logger raises two periods later,
+  as the unhandled signal would have; the .part is a valid MCAP."""
+  path = tmp_path / "r.mcap"
+
+  class Signal:
+    def start(self, *a):
+      pass
+
+    def period(self, k, *a):
+      if k == 3:
+        signal.raise_signal(signal.SIGINT)
+
+    def finish(self, ep):
+      pass
+
+  c, sc = LQRController(robot.params, Ts=TS), _scenario()
+  logger = McapLogger(path, robot=robot, controller=c, scenario=sc)
+  with pytest.raises(KeyboardInterrupt):
+    try:
+      sim.run(robot, c, sc, observers=[logger, Signal()])
+    finally:
+      logger.close()
+  back = read_log(part_path(path)).episode
+  assert back.tc.size == 6 and back.status.value == "interrupted"
+
+
 def test_two_runs_in_one_process_never_mix(robot, tmp_path):
   c = LQRController(robot.params, Ts=TS)
   a_sc, b_sc = _scenario("tilt", 0.5), _scenario("push", 0.8)

@@ -55,12 +55,8 @@ def _random_case(rng, p, *, big=False, u_max=4.0):
 
 
 def _call_at(c: MPCController, x_prev, x, u_prev, ref):
-  """Put the controller at (x_prev, u_prev) and call it at x.
-
-  The controller remembers its last state and input; a first call at x_prev
-  with a reference that makes it output u_prev is not needed: the velocity
-  form only needs x(k-1) and u(k-1), which are set through its state.
-  """
+  """Call the controller at x as if its previous call had been at x_prev and
+  had applied u_prev (the velocity form's memory, set directly)."""
   c.reset()
   c._first = False
   c._xp[:] = x_prev
@@ -407,3 +403,10 @@ def test_bad_reference_shape_raises():
   c = MPCController(P)
   with pytest.raises(ValueError, match="ref must have shape"):
     c(0.0, np.zeros(6), np.zeros((3, 3)))
+
+
+def test_a_horizon_beyond_double_precision_is_refused_clearly():
+  """At p = 30 the unstable mode makes the condensed Hessian numerically
+  indefinite (cond ~4e16): construction must say so, naming p."""
+  with pytest.raises(ValueError, match=r"p = 30: .*not numerically positive definite"):
+    MPCController(p=30, u_limit=5.0)

@@ -11,8 +11,9 @@ it writes ``paper.json``, one PNG per case and plant, and (unless
 * Case 2 (the paper's constrained case): pulses large enough that both
   unconstrained controllers exceed 5 V. MPC unconstrained; MPC with |u| <= 5 V;
   MPC with |u| <= 5 V and |psi| <= 0.01 rad (soft, exact penalty); the same
-  with the pitch bound backed off 5% in the prediction (beyond the paper:
-  margin for the model error); LQR clipped at 5 V.
+  with the pitch bound backed off 2% in the prediction (beyond the paper: a
+  margin for the model error, the bound in the prediction is 0.0098 rad);
+  LQR clipped at 5 V; and, for reference, the unconstrained LQR.
 
 ``twsbr bench sweep [--out DIR]`` varies the MPC's horizons (p in {5, 10, 20},
 m in {1, 2, 5}) and the position pulse's amplitude, and reports for each
@@ -20,9 +21,10 @@ controller the largest pulse it survives and its compute time.
 
 The robot is the NXTway-GS (Yamamoto 2008), not the paper's parameter set,
 which is not legible in the seed paper. The motor supply stays at the
-default ``v_supply`` (8 V); every table reports the largest commanded input
-so that supply saturation is visible (in the default cases no controller
-reaches it).
+default ``v_supply`` (8 V): the tables report the largest *commanded* input
+and mark a run whose command exceeded the supply (the driver then
+saturated). In the default cases only the unconstrained LQR of case 2 does;
+the unconstrained MPC peaks below 8 V, so it runs truly unconstrained.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from twsbr_mj.scenarios import Reference, Scenario
 
 U_LIMIT = 5.0        # V, the paper's input constraint
 PSI_BOUND = 0.01     # rad, the paper's pitch interval
-PSI_BACKOFF = 0.05   # relative margin of the backed-off variant
+PSI_BACKOFF = 0.02   # relative margin of the backed-off variant (chosen by measurement)
 DEFAULT_OUT = Path("out/paper")
 DEFAULT_SWEEP_OUT = Path("out/sweep")
 PLANTS = ("mujoco", "analytic")
@@ -67,8 +69,8 @@ CASES: dict[str, Scenario] = {
         "paper_case1", position=0.1, yaw=0.5,
         description="paper case 1: 0.1 m position pulse 1-9 s, 0.5 rad yaw pulse 2-10 s"),
     "case2": paper_scenario(
-        "paper_case2", position=0.4, yaw=2.0,
-        description="paper case 2: 0.4 m position pulse 1-9 s, 2 rad yaw pulse 2-10 s"),
+        "paper_case2", position=0.5, yaw=3.0,
+        description="paper case 2: 0.5 m position pulse 1-9 s, 3 rad yaw pulse 2-10 s"),
 }
 
 # What the paper reports (SEED_NOTES.md), keyed by case and controller key.
@@ -103,6 +105,7 @@ def case_controllers(case: str) -> list[ControllerSpec]:
                        lambda p: MPCController(p, u_limit=U_LIMIT,
                                                psi_limit=PSI_BOUND * (1 - PSI_BACKOFF))),
         ControllerSpec("lqr_u", "LQR clipped 5V", lambda p: LQRController(p, u_limit=U_LIMIT)),
+        lqr,
     ]
   raise ValueError(f"case must be one of {', '.join(CASES)}, got {case!r}")
 
@@ -157,6 +160,9 @@ def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
           close = getattr(obs, "close", None)
           if close is not None:
             close()
+      if hasattr(controller, "stage_counts"):
+        # periods solved by OSQP (hard pitch bound) / by the exact soft stage
+        m["qp_stage_counts"] = list(controller.stage_counts)
       m.update({"case": case, "controller": spec.key, "label": spec.label, "plant": plant,
                 "paper": PAPER_FIGURES.get(case, {}).get(spec.key, ""),
                 "settings": controller.settings() if hasattr(controller, "settings") else {}})
@@ -169,9 +175,8 @@ def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
 
 
 def _status_cell(m: dict) -> str:
-  if m["status"] == "fell":
-    return f"fell {m['end_time']:.2f}s"
-  return m["status"]
+  cell = f"fell {m['end_time']:.2f}s" if m["status"] == "fell" else m["status"]
+  return cell + ("*" if m.get("supply_saturated") else "")
 
 
 TABLE_COLUMNS = [
@@ -226,13 +231,18 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
     sc = CASES[case]
     echo(f"\n== {case}: {sc.description} ==")
     echo(format_case_table(res["rows"]))
+    if any(r.get("supply_saturated") for r in res["rows"]):
+      echo(f"* commanded more than the {robot.params.v_supply:g} V supply: the motor driver "
+           "saturated (see --set v_supply=...)")
     entry = {"scenario": res["scenario"], "rows": _json_rows(res["rows"]),
              "paper": PAPER_FIGURES.get(case, {})}
     if figures:
       from twsbr_mj import plots
       entry["figures"] = []
       for plant in plants:
-        eps = {spec.label: res["episodes"][(spec.key, plant)] for spec in case_controllers(case)
+        sat = {(r["controller"], r["plant"]) for r in res["rows"] if r.get("supply_saturated")}
+        eps = {spec.label + (" (supply-saturated)" if (spec.key, plant) in sat else ""):
+               res["episodes"][(spec.key, plant)] for spec in case_controllers(case)
                if (spec.key, plant) in res["episodes"]}
         path = out / f"{case}_{plant}.png"
         plots.paper_figure(eps, path, title=f"{case} ({plant}): {sc.description}",
@@ -253,7 +263,7 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
 
 def _logger_factory(robot, log_dir: Path):
   try:
-    from twsbr_mj.log.writer import McapLogger
+    from twsbr_mj.log.writer import McapLogger, part_path
   except ImportError:
     raise RuntimeError("MCAP logging is not available in this build (twsbr_mj.log.writer)") from None
   log_dir = Path(log_dir)
@@ -261,8 +271,9 @@ def _logger_factory(robot, log_dir: Path):
 
   def factory(case, spec, plant, controller):
     path = log_dir / f"{case}_{spec.key}_{plant}.mcap"
-    if path.exists():
-      path.unlink()  # a re-run replaces its own earlier log
+    for old in (path, part_path(path)):  # a re-run replaces its own earlier log
+      if old.exists():
+        old.unlink()
     return [McapLogger(path, robot=robot, controller=controller, scenario=CASES[case],
                        u_limit=U_LIMIT, handle_signals=False,
                        lead=getattr(controller, "preview", 0) * controller.Ts,
@@ -275,8 +286,7 @@ def _logger_factory(robot, log_dir: Path):
 HORIZONS_P = (5, 10, 20)
 HORIZONS_M = (1, 2, 5)
 # position pulse amplitudes [m] scanned upwards until the first fall
-AMPLITUDES = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.25, 1.5,
-              2.0, 2.5, 3.0)
+AMPLITUDES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0, 3.0)
 SMOKE_AMPLITUDES = (0.1, 0.4, 1.0)
 
 
@@ -285,24 +295,41 @@ def sweep_scenario(position: float) -> Scenario:
   return paper_scenario(f"pulse_{position:g}m", position=position, yaw=0.0)
 
 
+TRACK_FRACTION = 0.9  # "tracks" a pulse: the position reaches 90% of it while it lasts
+
+
 def largest_survived(robot, make: Callable[[], Any], *, amplitudes: Sequence[float] = AMPLITUDES,
                      plant: str = "mujoco") -> dict:
   """Scan position pulses upwards; the largest amplitude before the first fall.
 
+  Surviving is not falling; a controller that hardly moves survives
+  everything, so the scan also reports the largest pulse it *tracks* (the
+  position reaches TRACK_FRACTION of the pulse before it ends), counting only
+  amplitudes up to the first fall.
+
   Returns {"largest_m": float or None (fell at the smallest), "first_fall_m":
-  float or None (survived all), "runs": [{amplitude, status, max_abs_psi,
-  max_abs_u_cmd}]}.
+  float or None (survived all), "largest_tracked_m": float or None, "runs":
+  [{amplitude_m, status, tracked, max_abs_psi, max_abs_u_cmd}]}.
   """
-  runs, largest, first_fall = [], None, None
+  runs, largest, first_fall, tracked_max = [], None, None, None
   for a in amplitudes:
-    _, m = run_one(robot, make(), sweep_scenario(a), plant=plant)
-    runs.append({"amplitude_m": a, "status": m["status"], "max_abs_psi": m["max_abs_psi"],
-                 "max_abs_u_cmd": m["max_abs_u_cmd"]})
+    sc = sweep_scenario(a)
+    ep, m = run_one(robot, make(), sc, plant=plant)
+    pulse = sc.references[0]
+    during = (ep.t >= pulse.start) & (ep.t < pulse.start + pulse.width)
+    pos = robot.params.R * ep.x[during, 0]
+    tracked = bool(m["status"] == "completed" and pos.size
+                   and pos.max() >= TRACK_FRACTION * a)
+    runs.append({"amplitude_m": a, "status": m["status"], "tracked": tracked,
+                 "max_abs_psi": m["max_abs_psi"], "max_abs_u_cmd": m["max_abs_u_cmd"]})
     if m["status"] != "completed":
       first_fall = a
       break
     largest = a
-  return {"largest_m": largest, "first_fall_m": first_fall, "runs": runs}
+    if tracked:
+      tracked_max = a
+  return {"largest_m": largest, "first_fall_m": first_fall, "largest_tracked_m": tracked_max,
+          "runs": runs}
 
 
 def sweep_variants() -> list[tuple[str, dict]]:
@@ -315,8 +342,9 @@ SWEEP_COLUMNS = [
     ("label", "controller", "s"), ("p", "p", "d"), ("m", "m", "d"),
     ("case2_status", "case2", "s"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
     ("max_abs_u_cmd", "max|u|[V]", ".2f"), ("compute_median_us", "med[us]", ".1f"),
-    ("compute_p99_us", "p99[us]", ".1f"), ("largest_m", "survives[m]", ".2f"),
-    ("first_fall_m", "falls at[m]", ".2f"),
+    ("compute_p99_us", "p99[us]", ".1f"), ("cond_P", "cond(P)", ".1e"),
+    ("largest_m", "survives[m]", ".2f"), ("first_fall_m", "falls at[m]", ".2f"),
+    ("largest_tracked_m", "tracks[m]", ".2f"),
 ]
 
 
@@ -333,9 +361,16 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   rows = []
 
   def add(label, make, p=None, m=None):
-    _, c2 = run_one(robot, make(), CASES["case2"])
+    ctrl = make()
+    _, c2 = run_one(robot, ctrl, CASES["case2"])
     scan = largest_survived(robot, make, amplitudes=amps)
+    qp = getattr(ctrl, "qp", None)
     rows.append({"label": label, "p": p, "m": m, "case2_status": _status_cell(c2),
+                 # condition number of the QP's Hessian over the moves dU
+                 "cond_P": (float(np.linalg.cond(qp.P[:2 * ctrl.m, :2 * ctrl.m]))
+                            if qp is not None else None),
+                 "exact_stage_periods": (ctrl.stage_counts[-1] if getattr(ctrl, "psi_limit", None)
+                                         else None),
                  "max_abs_psi_ctrl": c2["max_abs_psi_ctrl"], "max_abs_u_cmd": c2["max_abs_u_cmd"],
                  "compute_median_us": c2["compute_median_us"],
                  "compute_p99_us": c2["compute_p99_us"], "solver_failures": c2["solver_failures"],

@@ -253,9 +253,9 @@ class RobotModel:
     # is the cost (benchmarks/closed_loop.py).
     n = qpos.shape[0]
     quat = qpos[:, 3:7]
-    # body rotation matrix, row-major (R[:, 3 i + j] = R_ij), from the
-    # products q_a q_b: R = sum_ab q_a q_b _QUAT_TO_MAT[4 a + b] + _MAT_ONE
-    rot = np.einsum("ni,nj->nij", quat, quat).reshape(n, 16) @ _QUAT_TO_MAT
+    # body rotation matrix, row-major (R[:, 3 i + j] = R_ij), from the ten
+    # products q_a q_b (a <= b): R = sum q_a q_b _QUAT_TO_MAT[ab] + _MAT_ONE
+    rot = (quat[:, _QA] * quat[:, _QB]) @ _QUAT_TO_MAT
     rot += _MAT_ONE
     # axle y_b = column 1, body z_b = column 2
     phi = _unwrap_from(phi_ref, np.arctan2(-rot[:, 1], rot[:, 4]))
@@ -279,22 +279,26 @@ class RobotModel:
     return qpos[:, 0:2].copy()
 
 
-def _quat_to_mat() -> tuple[np.ndarray, np.ndarray]:
-  """Constant maps for R(q) = sum_ab q_a q_b M[4 a + b] + C, q = (w, x, y, z)."""
+def _quat_to_mat() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+  """Constant maps for R(q) = sum_{a<=b} q_a q_b M[ab] + C, q = (w, x, y, z).
+
+  Returns (a, b) index arrays of the ten products, M (10, 9) and C (9,)."""
   w, x, y, z = range(4)
   terms = {0: [(y, y, -2), (z, z, -2)], 1: [(x, y, 2), (w, z, -2)], 2: [(x, z, 2), (w, y, 2)],
            3: [(x, y, 2), (w, z, 2)], 4: [(x, x, -2), (z, z, -2)], 5: [(y, z, 2), (w, x, -2)],
            6: [(x, z, 2), (w, y, -2)], 7: [(y, z, 2), (w, x, 2)], 8: [(x, x, -2), (y, y, -2)]}
-  m = np.zeros((16, 9))
-  for col, pairs in terms.items():
-    for a, b, v in pairs:
-      m[4 * a + b, col] += v
+  pairs = [(a, b) for a in range(4) for b in range(a, 4)]
+  m = np.zeros((len(pairs), 9))
+  for col, entries in terms.items():
+    for a, b, v in entries:
+      m[pairs.index((min(a, b), max(a, b))), col] += v
   one = np.zeros(9)
   one[[0, 4, 8]] = 1.0
-  return m, one
+  qa, qb = (np.array(v) for v in zip(*pairs))
+  return qa, qb, m, one
 
 
-_QUAT_TO_MAT, _MAT_ONE = _quat_to_mat()
+_QA, _QB, _QUAT_TO_MAT, _MAT_ONE = _quat_to_mat()
 
 
 def _unwrap_from(ref: float, raw: np.ndarray) -> np.ndarray:

@@ -28,14 +28,20 @@ def paper_figure(episodes: Mapping[str, object], path: str | Path, *, title: str
   """
   path = Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fig, axes = plt.subplots(5, 1, figsize=(10, 13), sharex=True, constrained_layout=True)
-  ax_psi, ax_pos, ax_phi, ax_vl, ax_vr = axes
+  zoom = psi_bound is not None  # a second pitch panel at the bound's scale
+  n = 6 if zoom else 5
+  fig, axes = plt.subplots(n, 1, figsize=(10, 2.6 * n + 0.6), sharex=True,
+                           constrained_layout=True)
+  ax_psi, ax_pos, ax_phi, ax_vl, ax_vr = axes[0], *axes[-4:]
+  ax_zoom = axes[1] if zoom else None
   ref_drawn = False
   for label, ep in episodes.items():
     status = getattr(ep.status, "value", str(ep.status))
     lab = label if status == "completed" else f"{label} ({status} at {ep.end_time:.2f} s)"
     line, = ax_psi.plot(ep.t, ep.x[:, 1], lw=1.2, label=lab)
     color = line.get_color()
+    if ax_zoom is not None:
+      ax_zoom.plot(ep.t, ep.x[:, 1], lw=1.2, color=color)
     ax_pos.plot(ep.t, wheel_radius * ep.x[:, 0], lw=1.2, color=color)
     ax_phi.plot(ep.t, ep.x[:, 4], lw=1.2, color=color)
     ax_vl.plot(ep.t, ep.u[:, 0], lw=1.0, color=color)
@@ -48,6 +54,9 @@ def paper_figure(episodes: Mapping[str, object], path: str | Path, *, title: str
     for s in (-1, 1):
       ax_psi.axhline(s * psi_bound, color="r", ls=":", lw=1.0,
                      label=f"|psi| <= {psi_bound:g} rad" if s > 0 else None)
+      ax_zoom.axhline(s * psi_bound, color="r", ls=":", lw=1.0)
+    ax_zoom.set_ylim(-1.6 * psi_bound, 1.6 * psi_bound)
+    ax_zoom.set_ylabel("pitch psi [rad] (zoom)")
   for ax in (ax_vl, ax_vr):
     if u_limit is not None:
       for s in (-1, 1):

@@ -33,9 +33,13 @@ constant input disturbance leaves no steady-state error on the tracked outputs.
 The QP is condensed and built once: its Hessian and constraint matrix are
 constant, and its gradient and bounds are one matrix-vector product with
 w = [x, x_prev, r(k+1..k+p), u_prev, 1]. Each period only those vectors go to
-OSQP (warm-started). Without any constraint the QP's minimiser is linear in w
-and is applied in closed form (``solver="auto"``), which is the same problem
-solved exactly; ``solver="osqp"`` forces OSQP anyway.
+OSQP (warm-started), in preconditioned variables (:class:`QPStage`). Without
+any constraint the QP's minimiser is linear in w and is applied in closed form
+(``solver="auto"``), which is the same problem solved exactly;
+``solver="osqp"`` forces OSQP anyway. With a pitch bound, OSQP solves the
+hard-bounded QP and a certificate (multipliers, predicted pitch) shows when its
+answer is the soft QP's; otherwise the soft QP is solved exactly by
+:class:`ActiveSetStage` (:class:`MPCController` explains why).
 
 The controller remembers the state and input of its previous call (the
 velocity form needs x(k-1) and u(k-1)); on its first call after ``reset()``
@@ -72,7 +76,7 @@ PSI_ROW = 1  # index of psi in y = [theta, psi, phi]
 # OSQP settings chosen by measurement (benchmarks/mpc_speed.py): accuracy of
 # the applied input against a tight reference vs time per solve.
 DEFAULT_OSQP_SETTINGS = {
-    "eps_abs": 1e-5, "eps_rel": 1e-5, "polishing": False, "scaling": 10,
+    "eps_abs": 1e-7, "eps_rel": 1e-7, "rho": 3.0, "polishing": False, "scaling": 10,
     "adaptive_rho": True, "max_iter": 4000, "warm_starting": True, "verbose": False,
 }
 # The soft QP (reached only when the hard-bounded one is infeasible or its
@@ -81,6 +85,9 @@ DEFAULT_OSQP_SETTINGS = {
 # OSQP sometimes declares it (always feasible) infeasible (measured, README
 # "MPC settings"). It is solved exactly by a dense active-set method instead.
 ACTIVE_SET_MAX_ITER = 200
+# a hard-stage solution is accepted if its predicted pitch exceeds the bound
+# by at most this fraction of the bound (else the exact stage solves)
+PSI_TOL = 1e-3
 # a "solved inaccurate" result is used (status INACCURATE) if its primal and
 # dual residuals are below this; beyond it the period counts as FAILED.
 DEFAULT_INACCURATE_TOL = 1e-3
@@ -264,11 +271,15 @@ class QPStage:
   """One condensed QP on one OSQP instance, in preconditioned variables.
 
   OSQP (ADMM) converges slowly on the condensed problem as it stands: the
-  Hessian's condition number is about 5e4 (the unstable pitch mode grows
-  2.1x per period over the horizon). With P = L L' the stage solves for
-  v = L' z, whose Hessian is the identity, and scales each constraint row to
-  unit norm; the minimiser is the same (z = L'^-1 v), the iterations are
-  several times fewer (README "MPC settings").
+  Hessian's condition number is about 5e4 at p = 10, m = 2 (the unstable
+  pitch mode grows 2.1x per period over the horizon). With P = L L' the
+  stage solves for v = L' z, whose Hessian is the identity; the minimiser is
+  the same (z = L'^-1 v) and the answers are more accurate for the same
+  iterations (README "MPC settings"). The constraint rows keep their units
+  (rad, V), so OSQP's absolute tolerance is in those units; rows scaled to
+  unit norm would loosen it by the row norm, up to 1e6 for the last pitch
+  rows of a 20-step horizon (measured: predicted pitch 0.2 rad against a
+  0.01 rad bound, "solved").
 
   ``solve(w)`` returns the OSQP status code; afterwards ``z`` (nz,) holds the
   minimiser and ``multipliers(rows)`` the multipliers of the original rows.
@@ -284,10 +295,7 @@ class QPStage:
     else:  # the condensed QP as it stands (for measurements)
       self.T = np.eye(nz)
     Av = qp.A @ self.T
-    nrm = np.linalg.norm(Av, axis=1) if nc else np.ones(0)
-    nrm[nrm == 0] = 1.0
-    if not precondition:
-      nrm[:] = 1.0
+    nrm = np.ones(nc)
     self.row_norm = nrm
     Av = Av / nrm[:, None]
     Gl, Gu = qp.Gl / nrm[:, None], qp.Gu / nrm[:, None]
@@ -542,6 +550,17 @@ class MPCController:
                 psi_limit=self.psi_limit, soft_weights=self.soft_weights)
     # the problem the controller solves (soft pitch bound if any)
     self.qp = build_condensed_qp(Ad, Bd, C, soft=True, **opts)
+    # The unstable pitch mode grows ~2.1x per period over the horizon, so the
+    # condensed Hessian's condition number grows geometrically with p (5.5e4
+    # at p = 10, 2.5e14 at 25): past double precision it is not numerically
+    # positive definite, and no solver can honour the QP. Say so up front.
+    try:
+      np.linalg.cholesky(self.qp.P)
+    except np.linalg.LinAlgError:
+      raise ValueError(
+          f"p = {self.p}: the condensed QP's Hessian (condition number "
+          f"{np.linalg.cond(self.qp.P):.1e}) is not numerically positive definite for this "
+          f"open-loop unstable model at Ts = {self.Ts:g} s; use a shorter prediction horizon") from None
     nw = self.qp.nw
     self._ndu = self.m * analytic.NU
     self.closed_form = solver == "auto" and self.qp.A.shape[0] == 0
@@ -556,6 +575,8 @@ class MPCController:
         hard = build_condensed_qp(Ad, Bd, C, soft=False, **opts)
         self._stages.append(QPStage(hard, settings))
         self._psi_rows = hard.rows["psi"]
+        self._A_psi = np.ascontiguousarray(hard.A[slice(*self._psi_rows)])
+        self._psi_tol = PSI_TOL * self.psi_limit
       if self.psi_limit is not None:
         self._stages.append(ActiveSetStage(self.qp, self._soft_start))
       else:
@@ -669,8 +690,14 @@ class MPCController:
           ok = True
           status = ControlStatus.INACCURATE
         if ok and i == 0 and self._psi_rows is not None:
-          # hard stage: the soft QP has eps = 0 iff the multipliers allow it
-          ok = float(np.abs(stage.multipliers(self._psi_rows)).sum()) <= self.soft_weights[0]
+          # hard stage: the soft QP has eps = 0 iff the multipliers allow it,
+          # and "solved" must mean the pitch bound holds in rad (OSQP's
+          # relative tolerance is loose where long-horizon predictions cancel)
+          a, b = self._psi_rows
+          pred = np.dot(self._A_psi, stage.z)
+          ok = (float(np.abs(stage.multipliers(self._psi_rows)).sum()) <= self.soft_weights[0]
+                and bool(np.all(pred <= stage.u[a:b] + self._psi_tol))
+                and bool(np.all(pred >= stage.l[a:b] - self._psi_tol)))
         if ok:
           zb, n = self._last_z, stage.z.size
           zb[:n] = stage.z

@@ -33,10 +33,12 @@ i % decimation == 0, so a run of duration T gives T * rate + 1 rows.
 Crash safety: the file is written as ``NAME.mcap.part`` and renamed to
 ``NAME.mcap`` by :meth:`McapLogger.close` only once the run has finished.
 Rows are buffered for at most ``flush_every`` simulated seconds, then written
-and the chunk flushed to the OS: a ``kill -9`` loses less than that. SIGINT
-and SIGTERM set a flag that the runner polls through :meth:`stop_requested`
-(the run ends INTERRUPTED and the file is completed); a second signal raises
-(KeyboardInterrupt / SystemExit) and the .part is still closed as valid MCAP.
+and the chunk flushed to the OS: a ``kill -9`` loses at most that much
+(``twsbr recover`` restores the rest). SIGINT and SIGTERM set a flag that the
+runner polls through :meth:`stop_requested` (the run ends INTERRUPTED and the
+file is completed); a second signal, or a run that does not poll the flag
+within two control periods, raises (KeyboardInterrupt / SystemExit) and the
+.part is still closed as valid MCAP by :meth:`McapLogger.close`.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ TOPICS = {"tf": "/tf", "scene": "/scene", "state": "/state", "control": "/contro
 SCALAR_SPECS = {"state": enc.STATE, "control": enc.CONTROL, "limits": enc.LIMITS}
 
 
-class LogWriteError(RuntimeError):
+class LogWriteError(ValueError):
   """The log cannot be written (bad path, a .part left by another run)."""
 
 

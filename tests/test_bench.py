@@ -1,0 +1,135 @@
+"""`twsbr bench paper` and `twsbr bench sweep`: the cases mean what they say,
+the issue's done-when holds on the MuJoCo robot, and the outputs are written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from twsbr_mj import bench, cli, metrics, sim
+from twsbr_mj.mjmodel import RobotModel
+
+
+@pytest.fixture(scope="module")
+def robot():
+  return RobotModel()
+
+
+@pytest.fixture(scope="module")
+def case2(robot):
+  return bench.run_case("case2", robot=robot, plants=("mujoco",))
+
+
+def _row(res, key, plant="mujoco"):
+  return next(r for r in res["rows"] if r["controller"] == key and r["plant"] == plant)
+
+
+def test_case1_stays_below_the_limit(robot):
+  res = bench.run_case("case1", robot=robot, plants=("mujoco",))
+  assert {r["controller"] for r in res["rows"]} == {"lqr", "mpc"}
+  for r in res["rows"]:
+    assert r["status"] == "completed"
+    assert r["max_abs_u_cmd"] < bench.U_LIMIT  # "no controller reaches 5 V"
+
+
+def test_case2_unconstrained_controllers_exceed_the_limit(case2, robot):
+  mpc, lqr = _row(case2, "mpc"), _row(case2, "lqr")
+  assert mpc["max_abs_u_cmd"] > bench.U_LIMIT and lqr["max_abs_u_cmd"] > bench.U_LIMIT
+  # the unconstrained MPC stays below the supply: it really runs unconstrained
+  assert mpc["max_abs_u_cmd"] < robot.params.v_supply and not mpc["supply_saturated"]
+  assert lqr["supply_saturated"] == (lqr["max_abs_u_cmd"] > robot.params.v_supply)
+
+
+def test_case2_pitch_bounded_mpc_done_when(case2):
+  """Issue 3's done-when on MuJoCo: never more than 5 V, no fall, |psi| <= 0.011
+  at every physics step; at the control instants the paper's bound is exceeded
+  by the model error (measured 0.0101), the 2% back-off meets 0.01."""
+  r = _row(case2, "mpc_u_psi")
+  ep = case2["episodes"][("mpc_u_psi", "mujoco")]
+  assert r["status"] == "completed" and r["solver_failures"] == 0
+  assert np.abs(ep.u_cmd).max() <= bench.U_LIMIT and np.abs(ep.u).max() <= bench.U_LIMIT
+  assert r["max_abs_u_cmd"] >= bench.U_LIMIT - 1e-6  # it runs at the limit
+  assert r["max_abs_psi"] <= 0.011
+  assert r["max_abs_psi_ctrl"] <= 0.0102
+  b = _row(case2, "mpc_u_psi_backoff")
+  assert b["status"] == "completed" and b["max_abs_psi_ctrl"] <= bench.PSI_BOUND
+  assert b["max_abs_psi"] <= 0.011 and b["max_abs_u_cmd"] <= bench.U_LIMIT
+
+
+def test_case2_input_bound_alone_and_clipped_lqr_fall(case2):
+  for key in ("mpc_u", "lqr_u"):
+    r = _row(case2, key)
+    assert r["status"] == "fell" and r["fell_at"] is not None and r["max_abs_u_cmd"] <= 5.0
+
+
+def test_run_paper_writes_tables_json_figures_and_logs(robot, tmp_path, capsys, monkeypatch):
+  specs = {c: bench.case_controllers(c)[:2] for c in bench.CASES}
+  monkeypatch.setattr(bench, "case_controllers", lambda case: specs[case])  # 2 per case: quick
+  out = tmp_path / "paper"
+  bench.run_paper(out=out, robot=robot, plants=("mujoco",), log_dir=out)
+  text = capsys.readouterr().out
+  assert "case1" in text and "case2" in text and "max|psi|@Ts" in text and str(out) in text
+  data = json.loads((out / "paper.json").read_text())
+  assert set(data["cases"]) == {"case1", "case2"}
+  assert "NXTway-GS" in data["robot"]
+  for case, entry in data["cases"].items():
+    assert len(entry["rows"]) == 2
+    for fig in entry["figures"]:
+      assert Path(fig).exists()
+    for r in entry["rows"]:
+      assert r["log"].endswith(".mcap")
+  assert len(list(out.glob("*.png"))) == 2
+  assert len(list(out.glob("*.mcap"))) == 4
+  assert not list(out.glob("*.part"))
+
+
+def test_cli_rejects_bad_plants(capsys):
+  assert cli.main(["bench", "paper", "--plants", "gazebo", "--no-log"]) == cli.EXIT_USAGE
+  assert "--plants" in capsys.readouterr().err
+
+
+def test_sweep_smoke(robot, tmp_path):
+  res = bench.run_sweep(out=tmp_path, robot=robot, smoke=True, echo=lambda *_: None)
+  assert (tmp_path / "sweep.json").exists()
+  labels = [r["label"] for r in res["rows"]]
+  assert labels[:2] == ["LQR", "LQR clipped 5V"] and len(labels) == 2 + len(bench.sweep_variants())
+  for r in res["rows"]:
+    runs = r["runs"]
+    # the scan stops at the first fall and reports the amplitude before it
+    statuses = [x["status"] for x in runs]
+    assert all(s == "completed" for s in statuses[:-1])
+    if r["first_fall_m"] is not None:
+      assert statuses[-1] != "completed" and runs[-1]["amplitude_m"] == r["first_fall_m"]
+    if r["largest_tracked_m"] is not None:
+      assert r["largest_tracked_m"] <= r["largest_m"]
+  bounded = next(r for r in res["rows"] if r["label"] == "MPC |u|<=5V |psi|<=0.01")
+  lqr_u = next(r for r in res["rows"] if r["label"] == "LQR clipped 5V")
+  assert bounded["largest_m"] == max(bench.SMOKE_AMPLITUDES)
+  assert lqr_u["first_fall_m"] is not None
+
+
+def test_step_response_lead_ignores_anticipation():
+  """A previewing controller leaves the old reference before the next change."""
+  t = np.arange(0, 10, 0.01)
+  r = np.where((t >= 1) & (t < 6), 1.0, 0.0)
+  y = np.clip((t - 1.0) / 0.5, 0, 1)                        # reaches 1 at t = 1.5
+  y = np.where(t >= 5.2, np.clip(1 - (t - 5.2) / 0.5, 0, 1), y)  # leaves 0.8 s early
+  ov0, ts0 = metrics.step_response(t, y, r)
+  ov1, ts1 = metrics.step_response(t, y, r, lead=1.0)
+  assert ts0 == float("inf")               # judged up to the next change: never settled
+  assert ts1 == pytest.approx(0.48, abs=0.011)   # |y - 1| <= 0.05 from t = 1.475 on
+  assert ov1 == 0.0
+
+
+def test_metrics_of_reports_control_instant_pitch(robot):
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.scenarios import Scenario
+  sc = Scenario(name="tilt", duration=1.0, initial=(0.0, 0.05, 0.0, 0.0, 0.0, 0.0))
+  ep = sim.run(robot, LQRController(robot.params), sc)
+  m = metrics.metrics_of(ep)
+  assert m["max_abs_psi_ctrl"] == pytest.approx(np.abs(ep.xc[:, 1]).max())
+  assert m["max_abs_psi_ctrl"] <= m["max_abs_psi"]
+  assert m["max_abs_u_cmd"] == pytest.approx(np.abs(ep.u_cmd).max())
