@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
-import json
-import math
 import os
 import platform
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Callable
+
+from twsbr_mj.jsonio import write_json
 
 
 PACKAGES = ("twsbr-mj", "mujoco", "numpy", "scipy", "osqp", "control", "mcap", "foxglove-sdk",
@@ -116,22 +115,8 @@ def optional_import(module: str):
     return None
 
 
-def _clean(o):
-  """JSON without NaN/inf (they become null)."""
-  if isinstance(o, float) and not math.isfinite(o):
-    return None
-  if isinstance(o, dict):
-    return {str(k): _clean(v) for k, v in o.items()}
-  if isinstance(o, (list, tuple)):
-    return [_clean(v) for v in o]
-  if hasattr(o, "tolist"):
-    return _clean(o.tolist())
-  return o
 
 
-def write_json(path: Path, data: dict) -> None:
-  path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(json.dumps(_clean(data), indent=2) + "\n")
 
 
 def parser(name: str) -> argparse.ArgumentParser:

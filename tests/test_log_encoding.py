@@ -133,7 +133,6 @@ def test_frame_transforms_equal_the_sdk_encoding():
 
 def test_json_rows_are_lossless_and_valid_json():
   y = _special_floats()
-  n = y.size
   cols = {name: y for name in ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "x", "y")}
   cols["qpos"] = np.tile(y[:, None], (1, 3))
   for i, data in enumerate(enc.encode_json(enc.STATE, cols)):

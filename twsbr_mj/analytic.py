@@ -41,7 +41,7 @@ NX, NU, NY = 6, 2, 3
 
 def mass_matrix(p: RobotParams, psi: float) -> np.ndarray:
   """D(q), shape (3, 3), symmetric positive definite; depends on pitch only."""
-  s, c = np.sin(psi), np.cos(psi)
+  c = np.cos(psi)
   rotor = 2 * p.n**2 * p.J_m
   d_tt = (2 * p.m + p.M) * p.R**2 + 2 * p.J_w + rotor
   d_tp = p.M * p.L * p.R * c - rotor

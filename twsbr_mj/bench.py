@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import math
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -40,6 +38,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from twsbr_mj import metrics, sim
+from twsbr_mj.jsonio import write_json
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.params import RobotParams
@@ -252,12 +251,12 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
     result["cases"][case] = entry
   result["wall_s"] = time.perf_counter() - t0
   path = out / "paper.json"
-  path.write_text(json.dumps(_clean(result), indent=2) + "\n")
-  echo(f"\nrobot: NXTway-GS defaults (not the paper's parameter set, which is not legible); "
-       f"pulses: see README; paper figures beside.")
+  write_json(path, result)
+  echo("\nrobot: NXTway-GS defaults (not the paper's parameter set, which is not legible); "
+       "pulses: see README; paper figures beside.")
   echo(f"wrote {path}" + (" and figures" if figures else "") +
-       (f"; logs in {log_dir}" if log_dir is not None else "") + f" into {out}/ "
-       f"({result['wall_s']:.1f} s)")
+       (f"; logs in {log_dir}/" if log_dir is not None else "") +
+       f" ({result['wall_s']:.1f} s)")
   return result
 
 
@@ -392,23 +391,11 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   out = Path(out)
   out.mkdir(parents=True, exist_ok=True)
   path = out / "sweep.json"
-  path.write_text(json.dumps(_clean(result), indent=2) + "\n")
+  write_json(path, result)
   echo(f"wrote {path} ({result['wall_s']:.1f} s)")
   return result
 
 
-def _clean(o):
-  if isinstance(o, float) and not math.isfinite(o):
-    return None
-  if isinstance(o, dict):
-    return {str(k): _clean(v) for k, v in o.items()}
-  if isinstance(o, (list, tuple)):
-    return [_clean(v) for v in o]
-  if isinstance(o, (np.floating, np.integer, np.bool_)):
-    return o.item()
-  if hasattr(o, "tolist"):
-    return _clean(o.tolist())
-  return o
 
 
 # --- command line -----------------------------------------------------------------

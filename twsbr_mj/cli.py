@@ -8,14 +8,17 @@ one-line message on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
+from twsbr_mj.jsonio import dumps
 from twsbr_mj.params import ParameterError, RobotParams
 from twsbr_mj.scenarios import ScenarioError
+
+if TYPE_CHECKING:
+  from twsbr_mj.mjmodel import RobotModel
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
@@ -46,19 +49,24 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument("--motor", help="motor backend: affine (default), callback or dcmotor")
 
 
+def parse_assignments(items: list[str], option: str) -> dict[str, float]:
+  """``["M=0.7", ...]`` -> ``{"M": 0.7}``; errors name ``option`` and the item."""
+  values = {}
+  for item in items:
+    name, sep, value = item.partition("=")
+    if not sep:
+      raise UsageError(f"{option} expects NAME=VALUE, got {item!r}")
+    try:
+      values[name.strip()] = float(value)
+    except ValueError:
+      raise UsageError(f"{option} {name.strip()}: {value!r} is not a number") from None
+  return values
+
+
 def robot_from_args(args) -> "RobotModel":
   from twsbr_mj.mjmodel import RobotModel, SimOptions
   params = RobotParams.from_toml(args.params) if args.params else RobotParams()
-  overrides = {}
-  for item in args.set:
-    name, sep, value = item.partition("=")
-    if not sep:
-      raise UsageError(f"--set expects NAME=VALUE, got {item!r}")
-    try:
-      overrides[name.strip()] = float(value)
-    except ValueError:
-      raise UsageError(f"--set {name.strip()}: {value!r} is not a number") from None
-  params = params.replace(**overrides)
+  params = params.replace(**parse_assignments(args.set, "--set"))
   opts = {}
   if args.timestep is not None:
     opts["timestep"] = args.timestep
@@ -151,7 +159,7 @@ def _cmd_run(args) -> int:
   if args.log:
     m["log"] = str(Path(args.log))
   if args.json:
-    print(json.dumps(m, default=_json_default))
+    print(dumps(m))
   else:
     print(f"{m['controller']} on scenario {scenario.name!r} ({args.plant}): {ep.status.value}"
           + (f" - {ep.message}" if ep.message else ""))
@@ -161,12 +169,6 @@ def _cmd_run(args) -> int:
   return EXIT_OK
 
 
-def _json_default(o):
-  if isinstance(o, float) and not math.isfinite(o):
-    return None
-  if hasattr(o, "tolist"):
-    return o.tolist()
-  return str(o)
 
 
 def _add_params(p: argparse.ArgumentParser) -> None:
@@ -176,7 +178,7 @@ def _add_params(p: argparse.ArgumentParser) -> None:
 def _cmd_params(args) -> int:
   rows = RobotParams.field_table()
   if args.json:
-    print(json.dumps({n: v for n, v, _, _ in rows}))
+    print(dumps({n: v for n, v, _, _ in rows}))
   else:
     for n, v, unit, doc in rows:
       print(f"{n:9s} {v:<10g} {unit:10s} {doc}")

@@ -169,21 +169,21 @@ class Scenario:
 
   def push_force(self, t: np.ndarray) -> np.ndarray:
     """World-frame force on the body COM at times ``t`` (N,) -> (N, 3) [N]."""
-    t = np.atleast_1d(np.asarray(t, dtype=float))
-    f = np.zeros((t.size, 3))
-    for d in self.disturbances:
-      if d.kind == "push":
-        f[:, :2] += np.outer(d.active(t), d.value)
-    return f
+    total = self._disturbance_sum("push", t)
+    return np.hstack([total, np.zeros((total.shape[0], 1))])
 
   def voltage_offset(self, t: np.ndarray) -> np.ndarray:
     """Offset added to the applied motor voltages at ``t`` (N,) -> (N, 2) [V]."""
+    return self._disturbance_sum("voltage", t)
+
+  def _disturbance_sum(self, kind: str, t) -> np.ndarray:
+    """Sum of the active disturbances of one kind, (N,) -> (N, 2)."""
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    v = np.zeros((t.size, 2))
+    total = np.zeros((t.size, 2))
     for d in self.disturbances:
-      if d.kind == "voltage":
-        v += np.outer(d.active(t), d.value)
-    return v
+      if d.kind == kind:
+        total += np.outer(d.active(t), d.value)
+    return total
 
   def with_changes(self, **changes) -> "Scenario":
     return dataclasses.replace(self, **changes)

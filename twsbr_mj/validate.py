@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import json
 import math
 import time
 from pathlib import Path
@@ -44,6 +43,7 @@ import numpy as np
 from scipy import optimize
 
 from twsbr_mj import analytic, scenarios, sim, twin
+from twsbr_mj.jsonio import dumps
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.mjmodel import MOTORS, WHEEL_JOINTS, Integrator, RobotModel, SimOptions
 from twsbr_mj.motor import DCMotor, MotorBackend
@@ -848,21 +848,13 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _handler(args) -> int:
-  from twsbr_mj.cli import UsageError, robot_from_args
+  from twsbr_mj.cli import parse_assignments, robot_from_args
 
   robot = robot_from_args(args)
   if args.contact_timeconst is not None:
     robot = RobotModel(robot.params, dataclasses.replace(
         robot.options, contact_timeconst=args.contact_timeconst))
-  overrides = {}
-  for item in args.analytic_set:
-    name, sep, value = item.partition("=")
-    if not sep:
-      raise UsageError(f"--analytic-set expects NAME=VALUE, got {item!r}")
-    try:
-      overrides[name.strip()] = float(value)
-    except ValueError:
-      raise UsageError(f"--analytic-set {name.strip()}: {value!r} is not a number") from None
+  overrides = parse_assignments(args.analytic_set, "--analytic-set")
   ap = robot.params.replace(**overrides) if overrides else None
   lines = None
   if args.lines is not None:
@@ -870,22 +862,12 @@ def _handler(args) -> int:
   report = validate(params=robot.params, analytic_params=ap, options=robot.options,
                     out=args.out, lines=lines)
   if args.json:
-    print(json.dumps(_clean(report.as_dict())))
+    print(dumps(report.as_dict()))
   else:
     print(format_report(report))
   return report.exit_code
 
 
-def _clean(o):
-  if isinstance(o, float) and not math.isfinite(o):
-    return None
-  if isinstance(o, dict):
-    return {k: _clean(v) for k, v in o.items()}
-  if isinstance(o, (list, tuple)):
-    return [_clean(v) for v in o]
-  if isinstance(o, np.generic):
-    return o.item()
-  return o
 
 
 CLI_COMMANDS = {

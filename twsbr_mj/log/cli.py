@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 EXIT_OK, EXIT_FAIL = 0, 1
@@ -18,7 +17,8 @@ def _add_report(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_report(args) -> int:
-  from twsbr_mj.cli import RUN_COLUMNS, _json_default, format_table
+  from twsbr_mj.cli import RUN_COLUMNS, format_table
+  from twsbr_mj.jsonio import dumps
   from twsbr_mj.log import report
   from twsbr_mj.log.reader import read_log
 
@@ -32,8 +32,7 @@ def _cmd_report(args) -> int:
   files.append(report.write_metrics(m, data.stored_metrics, out, stem=stem))
   ep = data.episode
   if args.json:
-    print(json.dumps({**m, "log": str(path), "matches_run": ok, "max_abs_diff": worst},
-                     default=_json_default))
+    print(dumps({**m, "log": str(path), "matches_run": ok, "max_abs_diff": worst}))
   else:
     print(f"{ep.meta.get('controller', '?')} on scenario {ep.meta.get('scenario', '?')!r} "
           f"({ep.meta.get('plant', '?')}): {ep.status.value}" + (f" - {ep.message}" if ep.message else ""))
