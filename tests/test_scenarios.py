@@ -70,33 +70,17 @@ def test_disturbance_signals():
                                                    [0.3, 0], [0, 0]])
 
 
-DOC_EXAMPLE = """\
-name = "my_pulse"
-description = "free text"
-duration = 12.0                 # s
+def _doc_example() -> str:
+  """The schema example of the scenarios module's docstring, dedented: the
+  test loads what the documentation shows, not a copy of it."""
+  import textwrap
+  doc = scenarios.__doc__
+  start = doc.index("Schema (all SI; angles in rad)::") + len("Schema (all SI; angles in rad)::")
+  end = doc.index("References add up")
+  return textwrap.dedent(doc[start:end]).strip() + "\n"
 
-[initial]                       # any subset of the state, default 0
-psi = 0.05                      # theta, psi, dtheta, dpsi, phi, dphi
 
-[[reference]]
-signal = "position"             # "theta" (rad), "position" (m), "phi" (rad)
-shape = "pulse"                 # "step", "pulse" or "constant"
-amplitude = 0.2
-start = 1.0                     # s (step, pulse)
-width = 4.0                     # s (pulse only)
-
-[[disturbance]]
-kind = "push"                   # horizontal force at the body's COM
-force = [1.0, 0.0]              # N, world x and y
-start = 2.0
-duration = 0.1
-
-[[disturbance]]
-kind = "voltage"                # offset added to the motor voltages
-offset = [0.3, 0.0]             # V on [left, right]
-start = 0.0
-duration = 1e9
-"""
+DOC_EXAMPLE = _doc_example()
 
 
 def test_documented_schema_loads(tmp_path):
