@@ -33,6 +33,7 @@ import numpy as np
 from benchmarks import _harness
 from twsbr_mj import scenarios, sim
 from twsbr_mj.cli import format_table
+from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
@@ -40,7 +41,7 @@ from twsbr_mj.mjmodel import RobotModel
 
 NAME = "logging_cost"
 TARGET_RATIO = 2.0
-TS = 0.1
+TS = DEFAULT_TS
 
 CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
     "unlogged": None,

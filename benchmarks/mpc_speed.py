@@ -29,6 +29,7 @@ import numpy as np
 from benchmarks import _harness
 from twsbr_mj import bench, sim
 from twsbr_mj.cli import format_table
+from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import DEFAULT_OSQP_SETTINGS, MPCController, QPStage
 from twsbr_mj.mjmodel import RobotModel
@@ -41,8 +42,8 @@ CONFIGS = [
     ("LQR (floor)", None, "case2"),
     ("MPC closed form", {}, "case2"),
     ("MPC via OSQP, unconstrained", {"solver": "osqp"}, "case2"),
-    ("MPC |u|<=5V (case 1: bound inactive)", {"u_limit": 5.0}, "case1"),
-    ("MPC |u|<=5V |psi|<=0.01", {"u_limit": 5.0, "psi_limit": 0.01}, "case2"),
+    ("MPC |u|<=5V (case 1: bound inactive)", {"u_limit": bench.U_LIMIT}, "case1"),
+    ("MPC |u|<=5V |psi|<=0.01", {"u_limit": bench.U_LIMIT, "psi_limit": bench.PSI_BOUND}, "case2"),
 ]
 
 
@@ -81,9 +82,8 @@ def _episode(robot, kw, case):
   sc = bench.CASES[case]
   ep = sim.run(robot, c, sc)
   # the previewed reference at every control instant (as the runner builds it)
-  Ts = c.Ts
-  n = ep.tc.size
-  ep.meta["_ref_ctrl"] = sc.reference(Ts * np.arange(n + 12 + 25), robot.params.R)
+  ep.meta["_ref_ctrl"] = sc.reference(c.Ts * np.arange(ep.tc.size + c.preview + 1),
+                                      robot.params.R)
   return c, ep
 
 
@@ -102,7 +102,7 @@ def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
                  "solver_us": float(np.median(ep.solve_time) * 1e6),
                  "iter_median": float(np.median(ep.iterations)),
                  "iter_p99": float(np.percentile(ep.iterations, 99)),
-                 "failures": int(np.sum(ep.ctrl_status == 2)),
+                 "failures": int(np.sum(ep.ctrl_status == ControlStatus.FAILED)),
                  "meets_target": bool(kw is None or rp["median_us"] <= TARGET_MEDIAN_US)})
   return rows, episodes
 
@@ -125,11 +125,7 @@ def _quiet_stdout():
 
 
 def _reference_solver():
-  try:
-    import clarabel  # noqa: F401
-    return "clarabel"
-  except ImportError:
-    return "active-set"
+  return "clarabel" if _harness.optional_import("clarabel") is not None else "active-set"
 
 
 def _exact_du0(c: MPCController, w: np.ndarray, how: str) -> np.ndarray:
@@ -189,7 +185,7 @@ def _replay_with(robot, kw, ep, *, settings=None, precondition=True, public_api=
       times[r, k] = perf() - t0
       if r == 0:
         its[k] = info.iterations
-        fails += int(info.status) == 2
+        fails += info.status == ControlStatus.FAILED
         du = _exact_du0(c, w_before, how)
         u_exact = np.clip(w_before[-3:-1] + du, -c.u_limit, c.u_limit)
         err[k] = float(np.abs(u - u_exact).max())
@@ -216,8 +212,9 @@ def part2(robot, episodes) -> list[dict]:
                ("no preconditioning", {}, False, False),
                ("public OSQP API", {}, True, True)]
   rows = []
-  for cfg_label, kw in (("|u|<=5V |psi|<=0.01", {"u_limit": 5.0, "psi_limit": 0.01}),
-                        ("|u|<=5V", {"u_limit": 5.0})):
+  for cfg_label, kw in (("|u|<=5V |psi|<=0.01", {"u_limit": bench.U_LIMIT,
+                                                  "psi_limit": bench.PSI_BOUND}),
+                        ("|u|<=5V", {"u_limit": bench.U_LIMIT})):
     for label, settings, pre, public in variants:
       with _quiet_stdout():
         res = _replay_with(robot, kw, ep, settings=settings, precondition=pre,

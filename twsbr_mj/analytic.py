@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import control
 
-from twsbr_mj.params import RobotParams
+from twsbr_mj.params import RobotParams, check_seconds
 
 STATE_NAMES = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")
 INPUT_NAMES = ("v_l", "v_r")
@@ -86,23 +86,41 @@ def bias(p: RobotParams, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
   return np.array([h_theta, h_psi, h_phi])
 
 
-def dynamics(p: RobotParams, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-  """x' = f(x, u) for one state, shapes x (6,), u (2,) -> (6,)."""
+def dynamics(p: RobotParams, x: np.ndarray, u: np.ndarray,
+             q_ext: np.ndarray | None = None) -> np.ndarray:
+  """x' = f(x, u) for one state, shapes x (6,), u (2,) -> (6,).
+
+  ``q_ext`` (3,): external generalised forces on q = [theta, psi, phi], e.g.
+  :func:`push_forces` (None: none).
+  """
   x = np.asarray(x, dtype=float)
   u = np.asarray(u, dtype=float)
   q = x[[0, 1, 4]]
   dq = x[[2, 3, 5]]
   rhs = input_matrix(p) @ u - bias(p, q, dq)
+  if q_ext is not None:
+    rhs += q_ext
   ddq = _solve_block(mass_matrix(p, q[1]), rhs)
   return np.array([dq[0], dq[1], ddq[0], ddq[1], dq[2], ddq[2]])
 
 
-def dynamics_with_position(p: RobotParams, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+def push_forces(p: RobotParams, x: np.ndarray, force) -> np.ndarray:
+  """Generalised forces (3,) on [theta, psi, phi] of a horizontal force
+  ``force`` = (f_x, f_y) [N], world frame, at the body's centre of mass."""
+  psi, phi = x[1], x[4]
+  fx, fy = force[0], force[1]
+  forward = fx * np.cos(phi) + fy * np.sin(phi)
+  leftward = -fx * np.sin(phi) + fy * np.cos(phi)
+  return np.array([p.R * forward, p.L * np.cos(psi) * forward, p.L * np.sin(psi) * leftward])
+
+
+def dynamics_with_position(p: RobotParams, z: np.ndarray, u: np.ndarray,
+                           q_ext: np.ndarray | None = None) -> np.ndarray:
   """f extended by the axle midpoint's planar position, z = [x(6), px, py].
 
   The rolling constraint gives px' = R theta' cos(phi), py' = R theta' sin(phi).
   """
-  dx = dynamics(p, z[:6], u)
+  dx = dynamics(p, z[:6], u, q_ext)
   v = p.R * z[2]
   return np.concatenate([dx, [v * np.cos(z[4]), v * np.sin(z[4])]])
 
@@ -152,8 +170,7 @@ def discretize(p: RobotParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.nd
 
   Returns Ad (6, 6), Bd (6, 2), C (3, 6).
   """
-  if isinstance(Ts, bool) or not (isinstance(Ts, (int, float)) and Ts > 0 and np.isfinite(Ts)):
-    raise ValueError(f"Ts must be a positive number of seconds, got {Ts!r}")
+  check_seconds("Ts", Ts)
   A, B, C = linearize(p)
   sysd = control.c2d(control.ss(A, B, C, np.zeros((NY, NU))), Ts, method="zoh")
   return np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C)

@@ -109,6 +109,12 @@ def case_controllers(case: str) -> list[ControllerSpec]:
   raise ValueError(f"case must be one of {', '.join(CASES)}, got {case!r}")
 
 
+def preview_lead(controller) -> float:
+  """How long before a reference change a previewing controller reacts to it,
+  preview * Ts [s] (0 for one that does not preview)."""
+  return getattr(controller, "preview", 0) * controller.Ts
+
+
 def run_one(robot, controller, scenario: Scenario, *, plant: str = "mujoco",
             observers: Sequence = ()) -> tuple[sim.Episode, dict]:
   """One run and its metrics (fraction of time at 5 V for every controller).
@@ -119,7 +125,7 @@ def run_one(robot, controller, scenario: Scenario, *, plant: str = "mujoco",
   """
   ep = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, plant),
                observers=observers)
-  lead = getattr(controller, "preview", 0) * controller.Ts
+  lead = preview_lead(controller)
   m = metrics.metrics_of(ep, u_limit=U_LIMIT, lead=lead)
   m["preview_s"] = lead
   m["message"] = ep.message
@@ -208,10 +214,6 @@ def format_case_table(rows: list[dict]) -> str:
   return format_table(view, TABLE_COLUMNS)
 
 
-def _json_rows(rows: list[dict]) -> list[dict]:
-  return [{k: v for k, v in r.items()} for r in rows]
-
-
 def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PLANTS,
               figures: bool = True, log_dir: Path | None = None, echo=print) -> dict:
   """``twsbr bench paper``: both cases, tables, JSON, figures, logs. Returns the JSON dict."""
@@ -233,13 +235,13 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
     if any(r.get("supply_saturated") for r in res["rows"]):
       echo(f"* commanded more than the {robot.params.v_supply:g} V supply: the motor driver "
            "saturated (see --set v_supply=...)")
-    entry = {"scenario": res["scenario"], "rows": _json_rows(res["rows"]),
+    entry = {"scenario": res["scenario"], "rows": res["rows"],
              "paper": PAPER_FIGURES.get(case, {})}
     if figures:
       from twsbr_mj import plots
       entry["figures"] = []
+      sat = {(r["controller"], r["plant"]) for r in res["rows"] if r.get("supply_saturated")}
       for plant in plants:
-        sat = {(r["controller"], r["plant"]) for r in res["rows"] if r.get("supply_saturated")}
         eps = {spec.label + (" (supply-saturated)" if (spec.key, plant) in sat else ""):
                res["episodes"][(spec.key, plant)] for spec in case_controllers(case)
                if (spec.key, plant) in res["episodes"]}
@@ -275,7 +277,7 @@ def _logger_factory(robot, log_dir: Path):
         old.unlink()
     return [McapLogger(path, robot=robot, controller=controller, scenario=CASES[case],
                        u_limit=U_LIMIT, handle_signals=False,
-                       lead=getattr(controller, "preview", 0) * controller.Ts,
+                       lead=preview_lead(controller),
                        extra={"bench": "paper", "case": case, "controller_key": spec.key})]
   return factory
 

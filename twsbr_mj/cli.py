@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.jsonio import dumps
 from twsbr_mj.params import ParameterError, RobotParams
 from twsbr_mj.scenarios import ScenarioError
@@ -28,8 +29,9 @@ class UsageError(Exception):
 
 
 # errors that mean "the user's input is wrong": one line, exit 2
+# (OSError: a path that cannot be read or written; its message names the path)
 INPUT_ERRORS: tuple[type[BaseException], ...] = (UsageError, ParameterError, ScenarioError,
-                                                  ValueError, FileNotFoundError)
+                                                  ValueError, OSError)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -122,7 +124,8 @@ RUN_COLUMNS = [("status", "status", "s"), ("end_time", "t_end[s]", ".2f"),
 def _add_run(p: argparse.ArgumentParser) -> None:
   p.add_argument("--controller", default="lqr", help="lqr (default) or mpc")
   p.add_argument("--scenario", default="tilt", help="built-in name or FILE.toml (default tilt)")
-  p.add_argument("--Ts", type=float, default=0.1, help="control period [s] (default 0.1)")
+  p.add_argument("--Ts", type=float, default=DEFAULT_TS,
+                 help=f"control period [s] (default {DEFAULT_TS:g})")
   p.add_argument("--u-limit", type=float, default=None,
                  help="controller's input limit [V] (default: none)")
   p.add_argument("--plant", default="mujoco", help="mujoco (default) or analytic")

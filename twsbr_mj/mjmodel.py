@@ -26,7 +26,7 @@ import numpy as np
 from scipy import optimize
 
 from twsbr_mj.motor import DCMotor, MotorBackend
-from twsbr_mj.params import RobotParams
+from twsbr_mj.params import RobotParams, check_seconds
 
 WHEEL_JOINTS = ("wheel_l", "wheel_r")
 MOTORS = ("motor_l", "motor_r")
@@ -41,6 +41,15 @@ class Integrator(str, enum.Enum):
   IMPLICITFAST = "implicitfast"
   IMPLICIT = "implicit"
   RK4 = "rk4"
+
+  @classmethod
+  def parse(cls, value: "str | Integrator", name: str = "integrator") -> "Integrator":
+    """The member for ``value``; a ValueError naming ``name`` and the choices."""
+    try:
+      return cls(value)
+    except ValueError:
+      raise ValueError(f"{name} must be one of {', '.join(i.value for i in cls)}; "
+                       f"got {value!r}") from None
 
   @property
   def mj(self) -> int:
@@ -71,14 +80,8 @@ class SimOptions:
 
   def __post_init__(self):
     for name in ("timestep", "contact_timeconst"):
-      v = getattr(self, name)
-      if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-        raise ValueError(f"SimOptions.{name} must be a positive number of seconds, got {v!r}")
-    try:
-      Integrator(self.integrator)
-    except ValueError:
-      raise ValueError(f"SimOptions.integrator must be one of "
-                       f"{', '.join(i.value for i in Integrator)}; got {self.integrator!r}") from None
+      check_seconds(f"SimOptions.{name}", getattr(self, name))
+    Integrator.parse(self.integrator, "SimOptions.integrator")
     MotorBackend.parse(self.motor_backend)
 
 
@@ -224,7 +227,7 @@ class RobotModel:
     k = p.W / (2 * p.R)
     qpos = d.qpos
     qpos[0:3] = [position[0], position[1], self.rest_height]
-    qpos[3:7] = _quat_yaw_pitch(ph, ps)
+    qpos[3:7] = quat_yaw_pitch(ph, ps)
     il, ir = self.idx.wheel_qpos
     qpos[il] = th - k * ph - ps
     qpos[ir] = th + k * ph - ps
@@ -320,11 +323,11 @@ def _unwrap_from(ref: float, raw: np.ndarray) -> np.ndarray:
   return raw + (mod - d0)
 
 
-def _quat_yaw_pitch(phi: float, psi: float) -> np.ndarray:
-  """wxyz quaternion of R_z(phi) R_y(psi)."""
+def quat_yaw_pitch(phi, psi) -> np.ndarray:
+  """wxyz quaternion of R_z(phi) R_y(psi): scalars -> (4,), arrays (n,) -> (n, 4)."""
   cf, sf = np.cos(phi / 2), np.sin(phi / 2)
   cp, sp = np.cos(psi / 2), np.sin(psi / 2)
-  return np.array([cf * cp, -sf * sp, cf * sp, sf * cp])
+  return np.stack([cf * cp, -sf * sp, cf * sp, sf * cp], axis=-1)
 
 
 def _resting_height(m: mujoco.MjModel, wheel_radius: float) -> float:

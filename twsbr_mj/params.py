@@ -135,12 +135,7 @@ class RobotParams:
   def from_toml(cls, path: str | Path, *, base: "RobotParams | None" = None) -> "RobotParams":
     """Parameters from a TOML file: top-level keys or a ``[robot]`` table."""
     path = Path(path)
-    try:
-      data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-      raise ParameterError(f"parameter file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-      raise ParameterError(f"parameter file {str(path)!r} is not valid TOML: {e}") from None
+    data = read_toml(path, f"parameter file {str(path)!r}", ParameterError)
     if "robot" in data:
       data = data["robot"]
     if not isinstance(data, dict):
@@ -155,6 +150,28 @@ class RobotParams:
     """(name, default, unit, description) for every field, for docs and CLI."""
     return [(f.name, f.default, f.metadata["unit"], f.metadata["doc"])
             for f in dataclasses.fields(cls)]
+
+
+def check_seconds(name: str, value: Any) -> float:
+  """``value`` as a float if it is a positive finite number (not a bool), else
+  a ValueError naming ``name``: the one check of every duration/step option."""
+  if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+      or value <= 0:
+    raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+  return float(value)
+
+
+def read_toml(path: str | Path, label: str, error: type[ValueError]) -> dict[str, Any]:
+  """The TOML file at ``path`` as a dict; any failure raises ``error`` with a
+  one-line message starting with ``label`` (e.g. "parameter file 'x.toml'")."""
+  try:
+    return tomllib.loads(Path(path).read_text())
+  except FileNotFoundError:
+    raise error(f"{label} does not exist") from None
+  except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    raise error(f"{label} is not valid TOML: {e}") from None
+  except OSError as e:  # a directory, no permission, ...
+    raise error(f"{label} cannot be read: {e.strerror or e}") from None
 
 
 def _check_names(values: Mapping[str, Any]) -> None:

@@ -163,23 +163,10 @@ class AnalyticPlant:
 
   def _rhs(self, u: np.ndarray, force: np.ndarray):
     p = self.params
-    W = analytic.input_matrix(p)
-    fx, fy = force[0], force[1]
-
-    def f(_t, z):
-      x = z[:6]
-      psi, phi = x[1], x[4]
-      c, s = np.cos(psi), np.sin(psi)
-      e1 = fx * np.cos(phi) + fy * np.sin(phi)     # forward component
-      e2 = -fx * np.sin(phi) + fy * np.cos(phi)    # leftward component
-      q_ext = np.array([p.R * e1, p.L * c * e1, p.L * s * e2])
-      q = x[[0, 1, 4]]
-      dq = x[[2, 3, 5]]
-      rhs = W @ u - analytic.bias(p, q, dq) + q_ext
-      ddq = np.linalg.solve(analytic.mass_matrix(p, psi), rhs)
-      v = p.R * x[2]
-      return np.array([dq[0], dq[1], ddq[0], ddq[1], dq[2], ddq[2], v * np.cos(phi), v * np.sin(phi)])
-    return f
+    if not np.any(force):
+      return lambda _t, z: analytic.dynamics_with_position(p, z, u)
+    return lambda _t, z: analytic.dynamics_with_position(p, z, u,
+                                                         analytic.push_forces(p, z, force))
 
   def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
     n = ctrl.shape[0]

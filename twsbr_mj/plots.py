@@ -12,18 +12,18 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
 
-def paper_figure(episodes: Mapping[str, object], path: str | Path, *, title: str = "",
-                 u_limit: float | None = None, psi_bound: float | None = None,
-                 v_supply: float | None = None, wheel_radius: float = 0.04) -> Path:
+def paper_figure(episodes: Mapping[str, object], path: str | Path, *, wheel_radius: float,
+                 title: str = "", u_limit: float | None = None, psi_bound: float | None = None,
+                 v_supply: float | None = None) -> Path:
   """The paper's figure: pitch, position, yaw, v_l and v_r over time.
 
   Args:
     episodes: label -> :class:`twsbr_mj.sim.Episode`, all overlaid.
     path: PNG file to write.
+    wheel_radius: R [m] of the robot that ran, for the position R * theta.
     u_limit: input limit [V] drawn on the voltage panels (None: none).
     psi_bound: pitch bound [rad] drawn on the pitch panel (None: none).
     v_supply: the motor supply [V], drawn dashed on the voltage panels.
-    wheel_radius: R [m], for the position R * theta.
   Returns the path written.
   """
   path = Path(path)

@@ -38,13 +38,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.params import read_toml
 
 
 class ScenarioError(ValueError):
@@ -200,6 +200,13 @@ class Scenario:
     return out
 
 
+def _array_of_tables(data: Mapping[str, Any], key: str) -> list:
+  value = data.get(key, [])
+  if not isinstance(value, (list, tuple)):
+    raise ScenarioError(f"{key} must be an array of tables ([[{key}]]), got {value!r}")
+  return value
+
+
 def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
   """Build and validate a scenario from the TOML schema (module docstring)."""
   _check_keys("scenario", data, ("name", "description", "duration", "initial", "reference",
@@ -210,7 +217,7 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
   _check_keys("initial", initial, STATE_NAMES)
   x0 = tuple(_number(f"initial.{n}", initial.get(n, 0.0)) for n in STATE_NAMES)
   refs = []
-  for i, r in enumerate(data.get("reference", [])):
+  for i, r in enumerate(_array_of_tables(data, "reference")):
     _check_keys(f"reference[{i}]", r, ("signal", "shape", "amplitude", "start", "width"))
     for key in ("signal", "shape", "amplitude"):
       if key not in r:
@@ -223,7 +230,7 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
     except ScenarioError as e:
       raise ScenarioError(f"reference[{i}]: {e}") from None
   dists = []
-  for i, d in enumerate(data.get("disturbance", [])):
+  for i, d in enumerate(_array_of_tables(data, "disturbance")):
     _check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"))
     kind = d.get("kind", "push")
     if kind not in DISTURBANCES:  # before looking for its value field, which depends on it
@@ -255,12 +262,7 @@ def load(name_or_path: str | Path) -> Scenario:
   if path.suffix != ".toml" and not path.exists():
     raise ScenarioError(f"unknown scenario {key!r}; built-in: {', '.join(BUILTIN)}; "
                         "or give a path to a .toml file")
-  try:
-    data = tomllib.loads(path.read_text())
-  except FileNotFoundError:
-    raise ScenarioError(f"scenario file {key!r} does not exist") from None
-  except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-    raise ScenarioError(f"scenario file {key!r} is not valid TOML: {e}") from None
+  data = read_toml(path, f"scenario file {key!r}", ScenarioError)
   return from_dict(data, default_name=path.stem)
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from twsbr_mj.controllers.base import ControlInfo, ControlStatus
 from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.params import check_seconds
 from twsbr_mj.plants import AnalyticPlant, Block, MuJoCoPlant
 from twsbr_mj.scenarios import Scenario
 
@@ -35,9 +36,8 @@ class EpisodeStatus(str, enum.Enum):
 
 def compute_n_steps(control_period: float, physics_timestep: float) -> int:
   """Physics steps per control period; refuses a period that is no multiple of the step."""
-  for name, v in (("control period Ts", control_period), ("physics timestep", physics_timestep)):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-      raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+  check_seconds("control period Ts", control_period)
+  check_seconds("physics timestep", physics_timestep)
   n = round(control_period / physics_timestep)
   if n < 1 or abs(n * physics_timestep - control_period) > 1e-9 * control_period:
     raise ValueError(f"control period Ts = {control_period!r} s is not an integer multiple of the "
@@ -233,7 +233,7 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
       message = f"interrupted at t = {t[end]:.3f} s"
       break
 
-  kc = k_done if status is not EpisodeStatus.CONTROLLER_ERROR else k
+  kc = k_done  # periods whose input was applied (a failed call is not recorded)
   sl = slice(0, end + 1)
   ep = Episode(
       status=status, message=message, end_time=float(t[end]), dt=dt, Ts=Ts,

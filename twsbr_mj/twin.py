@@ -37,21 +37,13 @@ import numpy as np
 from twsbr_mj import analytic
 from twsbr_mj.mjmodel import Integrator
 from twsbr_mj.motor import DCMotor
-from twsbr_mj.params import RobotParams
+from twsbr_mj.params import RobotParams, check_seconds
 
 TWIN_JOINTS = ("x", "yaw", "pitch")
 TWIN_MOTORS = ("motor_l", "motor_r")
 # indices of q = [theta, psi, phi] and of their rates in x
 _Q = (0, 1, 4)
 _DQ = (2, 3, 5)
-
-
-def _integrator(value: str) -> Integrator:
-  try:
-    return Integrator(value)
-  except ValueError:
-    raise ValueError(f"integrator must be one of {', '.join(i.value for i in Integrator)}; "
-                     f"got {value!r}") from None
 
 
 def _f(v: float) -> str:
@@ -61,12 +53,10 @@ def _f(v: float) -> str:
 
 def twin_xml(p: RobotParams, *, timestep: float, integrator: str) -> str:
   """MJCF text of the twin for parameters ``p``."""
-  integ = _integrator(integrator)
+  integ = Integrator.parse(integrator)
   name = {Integrator.EULER: "Euler", Integrator.IMPLICITFAST: "implicitfast",
           Integrator.IMPLICIT: "implicit", Integrator.RK4: "RK4"}[integ]
-  if isinstance(timestep, bool) or not isinstance(timestep, (int, float)) \
-      or not np.isfinite(timestep) or timestep <= 0:
-    raise ValueError(f"timestep must be a positive number of seconds, got {timestep!r}")
+  check_seconds("timestep", timestep)
   motor = DCMotor.from_params(p)
   k = p.W / (2 * p.R)
   inv_r = 1.0 / p.R
@@ -265,9 +255,8 @@ def analytic_step(params: RobotParams, dt: float, integrator: str) -> tuple[np.n
 
   Returns Ad (6, 6), Bd (6, 2) for x = [theta, psi, theta', psi', phi, phi'].
   """
-  integ = _integrator(integrator)
-  if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
-    raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+  integ = Integrator.parse(integrator)
+  check_seconds("dt", dt)
   A, B, _ = analytic.linearize(params)
   n = analytic.NX
   if integ is Integrator.RK4:

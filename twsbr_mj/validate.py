@@ -44,6 +44,7 @@ from scipy import optimize
 
 from twsbr_mj import analytic, scenarios, sim, twin
 from twsbr_mj.jsonio import dumps
+from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.mjmodel import MOTORS, WHEEL_JOINTS, Integrator, RobotModel, SimOptions
 from twsbr_mj.motor import DCMotor, MotorBackend
@@ -63,7 +64,7 @@ TOL_BACKEND = 1e-9     # rad: backends with the same law and integration
 FD_EPS = 1e-6
 PITCH_ANGLES = (-1.0, -0.4, 0.0, 0.3, 0.9)      # rad, for D(q)
 YAW_ANGLES = (0.0, 0.7, -2.5)                   # rad, for the projected mass matrix
-CONTROL_PERIOD = 0.1                            # s, the paper's Ts
+CONTROL_PERIOD = DEFAULT_TS                     # s, the paper's Ts
 TURN_AMPLITUDE = 5.0                            # V on each wheel, opposite signs
 TURN_FREQUENCY = 2.0                            # rad/s
 
@@ -647,8 +648,7 @@ def fidelity_checks(results: dict[str, CaseResult], options: SimOptions,
   psi = max((float(results[k].error[1]), k) for k in keys)
   out.append(_check("6a", "worst max |dpsi| on (a), (b)", psi[0], TOL_PSI, "rad",
                     f"at {psi[1]}{note}"))
-  for j, (sig, cid) in enumerate((("theta", "6b"), ("phi", "6c"))):
-    idx = 0 if sig == "theta" else 2
+  for sig, cid, idx in (("theta", "6b", 0), ("phi", "6c", 2)):  # idx: in CaseResult.error
     rel = [(float(results[k].error[idx] / results[k].peak[idx]), k) for k in keys
            if results[k].peak[idx] >= ABSENT_PEAK]
     if rel:

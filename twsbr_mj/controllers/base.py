@@ -23,6 +23,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+# The paper's control period [s]: every controller's and command's default Ts.
+DEFAULT_TS = 0.1
+
 
 class ControlStatus(enum.IntEnum):
   """Outcome of one controller call (stable integer codes for logs)."""

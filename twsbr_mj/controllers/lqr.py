@@ -17,8 +17,8 @@ import control
 import numpy as np
 
 from twsbr_mj import analytic
-from twsbr_mj.controllers.base import (ControlInfo, check_positive, check_weight, clip_input,
-                                       reference_state)
+from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, check_positive, check_weight,
+                                       clip_input, reference_state)
 from twsbr_mj.params import RobotParams
 
 # Paper's structure Q = diag(q_theta, q_psi, 1, 1, q_phi, 1), R = r I, with the
@@ -40,7 +40,7 @@ class LQRDesign:
   continuous: bool
 
 
-def design_lqr(params: RobotParams, *, Ts: float = 0.1, Q=None, R=None,
+def design_lqr(params: RobotParams, *, Ts: float = DEFAULT_TS, Q=None, R=None,
                continuous: bool = False) -> LQRDesign:
   """The LQR gain for ``params``.
 
@@ -78,7 +78,7 @@ class LQRController:
 
   preview = 0
 
-  def __init__(self, params: RobotParams | None = None, *, Ts: float = 0.1, Q=None, R=None,
+  def __init__(self, params: RobotParams | None = None, *, Ts: float = DEFAULT_TS, Q=None, R=None,
                continuous: bool = False, u_limit: float | None = None):
     self.params = params if params is not None else RobotParams()
     self.Ts = check_positive("Ts", Ts)

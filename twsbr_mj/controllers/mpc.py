@@ -57,11 +57,12 @@ import osqp
 import scipy.sparse as sp
 
 from twsbr_mj import analytic
-from twsbr_mj.controllers.base import ControlInfo, ControlStatus, check_positive, check_weight
+from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, ControlStatus, check_positive,
+                                       check_weight)
 from twsbr_mj.params import RobotParams
 
-# The paper's settings (SEED_NOTES.md; also the MATLAB MPC Toolbox defaults).
-DEFAULT_TS = 0.1
+# The paper's settings (SEED_NOTES.md; also the MATLAB MPC Toolbox defaults);
+# DEFAULT_TS, the paper's control period, comes from controllers.base.
 DEFAULT_P = 10
 DEFAULT_M = 2
 DEFAULT_QY = 1.0
@@ -294,11 +295,8 @@ class QPStage:
       self.T = np.ascontiguousarray(np.linalg.inv(L.T))  # z = T v
     else:  # the condensed QP as it stands (for measurements)
       self.T = np.eye(nz)
-    Av = qp.A @ self.T
-    nrm = np.ones(nc)
-    self.row_norm = nrm
-    Av = Av / nrm[:, None]
-    Gl, Gu = qp.Gl / nrm[:, None], qp.Gu / nrm[:, None]
+    Av = qp.A @ self.T  # rows keep their units (class docstring): no row scaling
+    Gl, Gu = qp.Gl.copy(), qp.Gu.copy()
     # keep infinite bounds exactly +-OSQP_INFTY
     Gl[qp.Gl[:, -1] <= -_INF] = 0.0
     Gl[qp.Gl[:, -1] <= -_INF, -1] = -_INF
@@ -346,7 +344,7 @@ class QPStage:
   def multipliers(self, rows: tuple[int, int]) -> np.ndarray:
     """Multipliers of rows [a, b) of the original constraints (last solve)."""
     a, b = rows
-    return np.asarray(self._sol.y)[a:b] / self.row_norm[a:b]
+    return np.asarray(self._sol.y)[a:b]
 
 
 class _Info:
@@ -572,12 +570,12 @@ class MPCController:
     else:
       self._K = None
       if self.psi_limit is not None:
+        # the hard-bounded QP first, the exact soft stage if its answer is not the soft QP's
         hard = build_condensed_qp(Ad, Bd, C, soft=False, **opts)
         self._stages.append(QPStage(hard, settings))
         self._psi_rows = hard.rows["psi"]
         self._A_psi = np.ascontiguousarray(hard.A[slice(*self._psi_rows)])
         self._psi_tol = PSI_TOL * self.psi_limit
-      if self.psi_limit is not None:
         self._stages.append(ActiveSetStage(self.qp, self._soft_start))
       else:
         self._stages.append(QPStage(self.qp, settings))

@@ -19,7 +19,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.mjmodel import RobotModel, quat_yaw_pitch
 
 WORLD = "world"
 VISIBLE_GROUPS = 3          # geoms in groups 0-2 are visual (MuJoCo viewer default)
@@ -246,9 +246,7 @@ def qpos_from_state(robot: RobotModel, x: np.ndarray, pos: np.ndarray) -> np.nda
   qpos = np.zeros((n, robot.model.nq))
   qpos[:, 0:2] = pos
   qpos[:, 2] = robot.rest_height
-  cf, sf = np.cos(ph / 2), np.sin(ph / 2)
-  cp, sp = np.cos(ps / 2), np.sin(ps / 2)
-  qpos[:, 3:7] = np.stack([cf * cp, -sf * sp, cf * sp, sf * cp], 1)
+  qpos[:, 3:7] = quat_yaw_pitch(ph, ps)
   il, ir = robot.idx.wheel_qpos
   qpos[:, il] = th - k * ph - ps
   qpos[:, ir] = th + k * ph - ps

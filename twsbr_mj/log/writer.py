@@ -67,9 +67,11 @@ from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTra
 
 from twsbr_mj import metrics as metrics_mod
 from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.jsonio import dumps
 from twsbr_mj.log import encoding as enc
 from twsbr_mj.log.layout import LAYOUT_FILE, layout_text
 from twsbr_mj.log.scene import SceneModel, qpos_from_state
+from twsbr_mj.params import check_seconds
 
 PART_SUFFIX = ".part"
 PROFILE = "twsbr"
@@ -181,9 +183,7 @@ class McapLogger:
       raise ValueError(f"log path must be a file name, got {path!r}")
     if scalar_encoding not in ("protobuf", "json"):
       raise ValueError(f"scalar_encoding must be 'protobuf' or 'json', got {scalar_encoding!r}")
-    if isinstance(flush_every, bool) or not isinstance(flush_every, (int, float)) \
-        or not np.isfinite(flush_every) or flush_every <= 0:
-      raise ValueError(f"flush_every must be a positive number of seconds, got {flush_every!r}")
+    check_seconds("flush_every", flush_every)
     comp = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, None: None}
     if compression not in comp:
       raise ValueError(f"compression must be 'lz4', 'zstd' or None, got {compression!r}")
@@ -226,7 +226,10 @@ class McapLogger:
     self._ctx = foxglove.Context()   # one context per run: runs in one process never mix
     opts = MCAPWriteOptions(compression=comp[compression], profile=PROFILE, chunk_size=4 * 2**20,
                             compression_threads=0)
-    self._writer = foxglove.open_mcap(str(self.part), context=self._ctx, writer_options=opts)
+    try:
+      self._writer = foxglove.open_mcap(str(self.part), context=self._ctx, writer_options=opts)
+    except OSError as e:  # the SDK's message does not name the file
+      raise LogWriteError(f"cannot write log {str(self.part)!r}: {e}") from None
     try:
       self._open_channels()
       self._write_static_records(extra)
@@ -302,10 +305,7 @@ class McapLogger:
   def _on_signal(self, signum, frame) -> None:
     if self._stop_signal is not None:
       # second signal: stop now; close() still leaves a valid (.part) file
-      self._restore_signals()
-      if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-      raise SystemExit(128 + signum)
+      self._raise_for(signum)
     self._stop_signal = signum
     self._signal_period = self._periods
 
@@ -315,6 +315,13 @@ class McapLogger:
       self._polled = True
       return True
     return False
+
+  def _raise_for(self, signum: int) -> None:
+    """End the run as the unhandled signal would (the previous handlers restored)."""
+    self._restore_signals()
+    if signum == signal.SIGINT:
+      raise KeyboardInterrupt
+    raise SystemExit(128 + signum)
 
   def _restore_signals(self) -> None:
     for sig, handler in self._prev_handlers.items():
@@ -377,11 +384,7 @@ class McapLogger:
       self._last_flush_t = t_end
     if self._stop_signal is not None and not self._polled and self._periods - self._signal_period >= 2:
       # nobody polls stop_requested(): end the run by raising, as an unhandled signal would
-      signum = self._stop_signal
-      self._restore_signals()
-      if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-      raise SystemExit(128 + signum)
+      self._raise_for(self._stop_signal)
 
   def finish(self, episode) -> None:
     if self._held is not None:
@@ -398,8 +401,7 @@ class McapLogger:
     ch = foxglove.Channel(TOPICS["metrics"], schema=enc.metrics_json_schema(m), context=self._ctx,
                           metadata={"description": "final metrics; exact values in the 'metrics' "
                                                    "metadata record"})
-    shown = {k: (v if not isinstance(v, float) or np.isfinite(v) else None) for k, v in m.items()}
-    ch.log(json.dumps(shown).encode(), log_time=t_end)
+    ch.log(dumps(m).encode(), log_time=t_end)  # non-finite -> null; exact values in metadata
     self._writer.write_metadata("metrics", _strings(m))
     self._writer.write_metadata("episode", _strings({
         "status": episode.status.value, "message": episode.message, "end_time": episode.end_time,
