@@ -125,3 +125,16 @@ def test_console_script():
                        capture_output=True, text=True, timeout=120)
   assert out.returncode == 0, out.stderr
   assert json.loads(out.stdout)["status"] == "completed"
+
+
+def test_log_refuses_to_replace_an_existing_file_without_force(tmp_path, capsys):
+  """A typo such as --log README.md must not destroy the file."""
+  from twsbr_mj import cli
+  victim = tmp_path / "notes.md"
+  victim.write_text("keep me\n")
+  rc = cli.main(["run", "--scenario", "tilt", "--log", str(victim)])
+  err = capsys.readouterr().err
+  assert rc == 2 and "--force" in err and len(err.strip().splitlines()) == 1
+  assert victim.read_text() == "keep me\n"
+  rc = cli.main(["run", "--scenario", "tilt", "--log", str(victim), "--force"])
+  assert rc == 0 and victim.read_bytes()[:8] == b"\x89MCAP0\r\n"

@@ -131,6 +131,7 @@ def _add_run(p: argparse.ArgumentParser) -> None:
   p.add_argument("--plant", default="mujoco", help="mujoco (default) or analytic")
   p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
   p.add_argument("--log", metavar="FILE.mcap", help="write the run to an MCAP log")
+  p.add_argument("--force", action="store_true", help="let --log replace an existing file")
   add_robot_arguments(p)
 
 
@@ -144,6 +145,9 @@ def _cmd_run(args) -> int:
   observers = []
   logger = None
   if args.log:
+    if Path(args.log).exists() and not args.force:
+      # a typo such as --log README.md must not destroy a file
+      raise UsageError(f"--log {args.log!r} exists; pass --force to replace it")
     try:
       from twsbr_mj.log.writer import McapLogger
     except ImportError:
@@ -167,11 +171,12 @@ def _cmd_run(args) -> int:
     print(f"{m['controller']} on scenario {scenario.name!r} ({args.plant}): {ep.status.value}"
           + (f" - {ep.message}" if ep.message else ""))
     print(format_table([m], RUN_COLUMNS))
+    if m.get("max_abs_u_cmd", 0.0) > robot.params.v_supply:
+      print(f"note: the controller commanded up to {m['max_abs_u_cmd']:.3g} V; the motor driver "
+            f"saturated at the {robot.params.v_supply:g} V supply (max|u| is what it applied)")
     if args.log:
       print(f"log: {args.log}")
   return EXIT_OK
-
-
 
 
 def _add_params(p: argparse.ArgumentParser) -> None:
