@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 OUT    ?= out
 
-.PHONY: setup test paper bench-smoke bench clean
+.PHONY: setup install test paper bench clean
 
 $(BIN)/twsbr: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,14 +16,19 @@ $(BIN)/twsbr: pyproject.toml
 
 setup: $(BIN)/twsbr
 
-test: setup
+# the package itself is reinstalled every time (not its dependencies), so the
+# targets below always run the current tree, installed as a user would have it
+install: setup
+	$(BIN)/pip install --quiet --no-deps --force-reinstall .
+
+test: install
 	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider
 	$(BIN)/python -m benchmarks --smoke --out $(OUT)/bench-smoke
 
-paper: setup
+paper: install
 	$(BIN)/twsbr bench paper --out $(OUT)/paper
 
-bench: setup
+bench: install
 	$(BIN)/pip install --quiet ".[bench]"
 	$(BIN)/python -m benchmarks --out $(OUT)/bench
 
