@@ -135,7 +135,8 @@ class MuJoCoPlant:
       self._state0[:] = rows[-1]
       self._phi = float(x[-1, 4])
     mujoco.mj_setState(m, d, self._state0, self._spec)
-    return Block(x=x, pos=qpos[:, 0:2].copy(), qpos=qpos.copy(), body_contact=contact, error=error)
+    return Block(x=x, pos=self.robot.positions(qpos), qpos=qpos.copy(), body_contact=contact,
+                 error=error)
 
 
 class AnalyticPlant:
