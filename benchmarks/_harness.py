@@ -96,27 +96,28 @@ class Timer:
     return False
 
 
-def paper_mpc_settings() -> dict | None:
+def paper_mpc_settings() -> dict:
   """The paper's MPC options for MPCController (Ts, p, m from the controller's
-  defaults, the 5 V bound from twsbr_mj.bench), or None without an MPC."""
-  mpc = optional_import("twsbr_mj.controllers.mpc")
-  if mpc is None:
-    return None
+  defaults, the 5 V bound from twsbr_mj.bench)."""
+  # Imported here, not at module level, so that benchmarks which never touch
+  # the MPC do not pay for importing it (and OSQP).
   from twsbr_mj.bench import U_LIMIT
+  from twsbr_mj.controllers import mpc
   return {"Ts": mpc.DEFAULT_TS, "p": mpc.DEFAULT_P, "m": mpc.DEFAULT_M, "u_limit": U_LIMIT}
 
 
 def optional_import(module: str):
-  """The module, or None if it is not installed (peers in the ``bench`` extra)."""
+  """The module, or None if it is not installed.
+
+  Only for genuinely optional dependencies (the peers in the ``bench`` extra,
+  clarabel): required parts of twsbr_mj are imported directly so that a broken
+  install fails loudly instead of being reported as "not available".
+  """
   import importlib
   try:
     return importlib.import_module(module)
   except ImportError:
     return None
-
-
-
-
 
 
 def parser(name: str) -> argparse.ArgumentParser:

@@ -11,10 +11,9 @@ all). A second reference, ``mj_step(m, d, nstep=N)`` in one call from rest, is
 shown for information. Cases are interleaved (A, B, A, B, ...) and the ratio
 is of medians. Target (issues 2 and 6): ratio <= 1.3.
 
-MPC (when ``twsbr_mj.controllers.mpc`` exists): the reference is the bare
-physics plus the time the controller reports inside OSQP (``solve_time``,
-summed over the episode, taken from the same timed runs), so the ratio is the
-glue's cost over physics + solver.
+MPC: the reference is the bare physics plus the time the controller reports
+inside OSQP (``solve_time``, summed over the episode, taken from the same
+timed runs), so the ratio is the glue's cost over physics + solver.
 
 ``python -m benchmarks.closed_loop [--smoke]``
 """
@@ -28,8 +27,9 @@ import numpy as np
 
 from benchmarks import _harness
 from twsbr_mj import scenarios, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.mjmodel import RobotModel
 from twsbr_mj.plants import MuJoCoPlant
 
@@ -55,15 +55,18 @@ class _RecordingPlant(MuJoCoPlant):
 
 
 def make_mpc(params):
-  """The MPC controller with the paper's settings, or (None, reason)."""
+  """The MPC controller with the paper's settings.
+
+  The MPC is a required part of the package: if it cannot be built the
+  benchmark fails rather than reporting its rows as missing.
+  """
   settings = _harness.paper_mpc_settings()
-  if settings is None:
-    return None, "not available (twsbr_mj.controllers.mpc not found)"
-  from twsbr_mj.controllers.mpc import MPCController
   try:
-    return MPCController(params, **settings), ""
-  except Exception as e:  # an API mismatch is reported, not fatal
-    return None, f"not available: MPCController(params, **{settings}) raised {e!r}"
+    return MPCController(params, **settings)
+  except Exception as e:
+    # keep the original exception (type and traceback); only say which call failed
+    e.add_note(f"closed_loop: building MPCController(params, **{settings})")
+    raise
 
 
 def bare_replay(robot: RobotModel, periods):
@@ -172,21 +175,16 @@ def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   duration = 2.0 if smoke else DURATION
   repeats = 3 if smoke else 25
-  controllers = [("LQR", LQRController(robot.params), "")]
-  mpc, why = make_mpc(robot.params)
-  controllers.append(("MPC", mpc, why))
+  controllers = [("LQR", LQRController(robot.params)), ("MPC", make_mpc(robot.params))]
   rows = []
-  for cname, ctrl, why in controllers:
+  for cname, ctrl in controllers:
     for sname in ("balance", "pulse"):
       sc = scenarios.BUILTIN[sname].with_changes(duration=duration)
       row = {"controller": cname, "scenario": sname, "duration_s": duration}
-      if ctrl is None:
-        row.update(status=why)
-      else:
-        row.update(measure(robot, ctrl, sc, repeats=repeats, add_solver=cname == "MPC"))
-        if "ratio" in row:
-          row["meets_target"] = bool(row["ratio"] <= TARGET_RATIO)
-          row["meets_target_cpu"] = bool(row["ratio_cpu"] <= TARGET_RATIO)
+      row.update(measure(robot, ctrl, sc, repeats=repeats, add_solver=cname == "MPC"))
+      if "ratio" in row:  # absent when the episode did not complete (status says why)
+        row["meets_target"] = bool(row["ratio"] <= TARGET_RATIO)
+        row["meets_target_cpu"] = bool(row["ratio_cpu"] <= TARGET_RATIO)
       rows.append(row)
   table = format_table(rows, [
       ("controller", "ctrl", "s"), ("scenario", "scenario", "s"), ("steps", "mj_steps", "d"),

@@ -26,11 +26,15 @@ import dataclasses
 import sys
 
 from benchmarks import _harness
-from twsbr_mj import scenarios, sim, validate
+from twsbr_mj import scenarios, sim
+from twsbr_mj.checks import ABSENT_PEAK, TOL_PEAK, TOL_PSI
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.mjmodel import RobotModel, SimOptions
 from twsbr_mj.params import RobotParams
 from twsbr_mj.plants import AnalyticPlant
+from twsbr_mj.probes import step_cost_us
+from twsbr_mj.tables import format_table
+from twsbr_mj.trajectories import CONTROL_PERIOD, run_case, trajectory_cases
 
 NAME = "fidelity"
 MARGIN = 2.0                       # errors at most 1/MARGIN of the target for the choice
@@ -38,7 +42,6 @@ REF_DT = 0.00025                   # s: the analytic reference's sampling (divid
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
 TIMESTEPS = (0.00025, 0.0005, 0.001, 0.002)
 TIMECONSTS = ("2dt", "5dt", 0.02)  # multiples of dt, or seconds (0.02: MuJoCo's default)
-FIDELITY_CASES = ("4a", "4b.lqr", "4b.mpc")
 ROBUST_VARIANTS = ({}, {"m": 0.005}, {"R": 0.02}, {"J_m": 1e-6, "R_m": 2.0})
 ROBUST_SCENARIOS = ("turn", "push")
 
@@ -65,7 +68,7 @@ def robust(options: SimOptions) -> tuple[bool, str]:
   for variant in ROBUST_VARIANTS:
     p = RobotParams().replace(**variant)
     robot = RobotModel(p, options)
-    controller = LQRController(p, Ts=validate.CONTROL_PERIOD)
+    controller = LQRController(p, Ts=CONTROL_PERIOD)
     for name in ROBUST_SCENARIOS:
       ep = sim.run(robot, controller, scenarios.BUILTIN[name])
       if ep.status is sim.EpisodeStatus.DIVERGED:
@@ -75,7 +78,7 @@ def robust(options: SimOptions) -> tuple[bool, str]:
 
 def run(*, smoke: bool) -> dict:
   params = RobotParams()
-  cases = [c for c in validate.trajectory_cases() if c.key in FIDELITY_CASES]
+  cases = [c for c in trajectory_cases() if c.fidelity]
   if smoke:
     cases = [c for c in cases if c.key == "4a"]
   available = [c for c in cases if c.make_controller is not None]
@@ -96,22 +99,22 @@ def run(*, smoke: bool) -> dict:
            "timeconst_ms": 1e3 * opts.contact_timeconst}
     worst_psi, worst_theta, worst_phi, problems = 0.0, 0.0, 0.0, []
     for case in available:
-      res = validate.run_case(case, robot, params, reference=references[case.key])
+      res = run_case(case, robot, params, reference=references[case.key])
       if res.status:
         problems.append(f"{case.key}: {res.status}")
       e_theta, e_psi, e_phi = (float(v) for v in res.error)
       row[f"psi_{case.key}"] = e_psi
       worst_psi = max(worst_psi, e_psi)
       worst_theta = max(worst_theta, e_theta / res.peak[0])
-      if res.peak[2] >= validate.ABSENT_PEAK:
+      if res.peak[2] >= ABSENT_PEAK:
         worst_phi = max(worst_phi, e_phi / res.peak[2])
     row.update({"worst_psi": worst_psi, "worst_theta_rel": worst_theta, "worst_phi_rel": worst_phi,
                 "problems": "; ".join(problems)})
-    ok = (not problems and worst_psi <= validate.TOL_PSI and worst_theta <= validate.TOL_PEAK
-          and worst_phi <= validate.TOL_PEAK)
-    spare = (ok and worst_psi <= validate.TOL_PSI / MARGIN
-             and worst_theta <= validate.TOL_PEAK / MARGIN
-             and worst_phi <= validate.TOL_PEAK / MARGIN)
+    ok = (not problems and worst_psi <= TOL_PSI and worst_theta <= TOL_PEAK
+          and worst_phi <= TOL_PEAK)
+    spare = (ok and worst_psi <= TOL_PSI / MARGIN
+             and worst_theta <= TOL_PEAK / MARGIN
+             and worst_phi <= TOL_PEAK / MARGIN)
     row["meets_target"] = ok
     row["meets_with_margin"] = spare
     row["robust"], row["robust_detail"] = (robust(opts) if (spare and not smoke) else (None, ""))
@@ -121,7 +124,7 @@ def run(*, smoke: bool) -> dict:
   for r in range(3):
     order = grid if r % 2 == 0 else grid[::-1]
     for opts in order:
-      timings[_key(opts)].append(validate.step_cost_us(robots[_key(opts)], repeats=1))
+      timings[_key(opts)].append(step_cost_us(robots[_key(opts)], repeats=1))
   for opts, row in zip(grid, rows):
     us = min(timings[_key(opts)])
     row["us_per_step"] = us
@@ -135,9 +138,9 @@ def run(*, smoke: bool) -> dict:
                 == (default.integrator, 1e3 * default.timestep, 1e3 * default.contact_timeconst)),
                None)
   table = _table(rows, available)
-  lines = [table, "", f"target: max |dpsi| <= {validate.TOL_PSI:g} rad on "
+  lines = [table, "", f"target: max |dpsi| <= {TOL_PSI:g} rad on "
            + ", ".join(c.key for c in available)
-           + f"; theta, phi <= {100 * validate.TOL_PEAK:g}% of peak. "
+           + f"; theta, phi <= {100 * TOL_PEAK:g}% of peak. "
            + f"'margin': within 1/{MARGIN:g} of it. "
            + "robust: no divergence on turn/push for " + ", ".join(
                str(v or "defaults") for v in ROBUST_VARIANTS)]
@@ -164,8 +167,6 @@ def _name(r: dict) -> str:
 
 
 def _table(rows: list[dict], cases) -> str:
-  from twsbr_mj.cli import format_table
-
   cols = [("integrator", "integrator", "s"), ("dt_ms", "dt[ms]", "g"),
           ("timeconst_ms", "tc[ms]", "g")]
   cols += [(f"psi_{c.key}", f"|dpsi| {c.key}", ".2e") for c in cases]

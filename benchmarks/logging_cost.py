@@ -7,15 +7,18 @@ interleaved (A, B, C, D, then D, C, B, A, ...) so that a busy machine slows
 all of them alike:
 
 * unlogged: ``sim.run`` alone;
-* logged (the default): every physics step, protobuf scalar channels, lz4 chunks;
+* logged (the default): the exact record in Arrow blocks, the ``/state``
+  viewer channel at every physics step (protobuf), ``/tf`` at 100 Hz, lz4;
 * the same with zstd chunks (smaller files, slower);
-* logged, JSON scalar channels (the alternative the issue names);
-* logged at the control rate.
+* logged, JSON viewer channels;
+* logged, ``/state`` at the control rate (the record still whole).
 
 A logged case's time is the whole cost a user pays: creating the
-:class:`~twsbr_mj.log.writer.McapLogger` (file, metadata, attachments), the
-run, and ``close()`` (last chunk, summary, rename). Figures are medians;
-ratio = logged / unlogged. Target (issue 4): ratio <= 2.0 at the physics rate.
+:class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
+attachments, blocks, messages), and ``close()`` (last chunk, summary,
+rename). Figures are medians; ratio = logged / unlogged. Target (issue 9):
+ratio <= 1.25 at the physics rate. Each logged file is read back whole
+(``read_log``) and its time reported beside.
 
 ``python -m benchmarks.logging_cost [--smoke]``
 """
@@ -32,15 +35,16 @@ import numpy as np
 
 from benchmarks import _harness
 from twsbr_mj import scenarios, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
 from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.tables import format_table
 
 NAME = "logging_cost"
-TARGET_RATIO = 2.0
+TARGET_RATIO = 1.25
 TS = DEFAULT_TS
 
 CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
@@ -77,12 +81,8 @@ def run(*, smoke: bool) -> dict:
         return
       counter[0] += 1
       path = tmp / f"{counter[0]}.mcap"
-      logger = McapLogger(path, robot=robot, controller=ctrl, scenario=sc, handle_signals=False,
-                          **opts)
-      try:
-        sim.run(robot, ctrl, sc, observers=[logger], stop=logger.stop_requested)
-      finally:
-        logger.close()
+      with McapLogger(path, robot=robot, **opts) as logger:
+        sim.run(robot, ctrl, sc, observers=[logger])
       sizes[name] = path.stat().st_size
       old = files.get(name)
       files[name] = path

@@ -13,8 +13,8 @@ import sys
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import metrics, scenarios, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj import scenarios, sim
+from twsbr_mj.tables import format_table
 from twsbr_mj.controllers import lqr
 from twsbr_mj.mjmodel import RobotModel
 
@@ -39,10 +39,10 @@ def run(*, smoke: bool) -> dict:
     cont = lqr.design_lqr(robot.params, Q=Q, continuous=True)
     ctrl = lqr.LQRController(robot.params, Q=Q)
     tilt = sim.run(robot, ctrl, scenarios.BUILTIN["tilt"])
-    pulse = metrics.metrics_of(sim.run(robot, ctrl, scenarios.BUILTIN["pulse"]))
+    pulse = sim.run(robot, ctrl, scenarios.BUILTIN["pulse"]).metrics()
     rows.append({"q_psi": q_psi, "Kc_theta": cont.K[0, 0], "Kc_phi": cont.K[0, 4],
                  "tilt_recovery_s": recovery_time(tilt),
-                 "tilt_max_u": metrics.metrics_of(tilt)["max_abs_u"],
+                 "tilt_max_u": tilt.metrics()["max_abs_u"],
                  "pulse_max_psi": pulse["max_abs_psi"], "pulse_max_u": pulse["max_abs_u"],
                  "pulse_rms_theta": pulse["rms_theta"],
                  "closed_loop_radius": float(np.abs(ctrl.design.E).max())})

@@ -26,7 +26,7 @@ import sys
 import tempfile
 
 from benchmarks import _harness
-from twsbr_mj.cli import format_table
+from twsbr_mj.tables import format_table
 
 NAME = "memory"
 
@@ -78,20 +78,28 @@ def run_child(argv: list[str], *, timeout: float, cwd: str | None = None) -> dic
           "error": None if res["rc"] is not None else res["err"]}
 
 
-def bench_paper_available() -> tuple[list[str] | None, str]:
+def bench_paper_argv() -> list[str]:
+  """The command that starts ``twsbr``, checked with ``twsbr bench paper --help``.
+
+  ``twsbr bench paper`` is a required part of the package: if the probe
+  fails, the install is broken and the benchmark fails with the reason.
+  """
+  # the venv's own script first: PATH may hold another install's twsbr
   exe = shutil.which("twsbr", path=os.path.dirname(sys.executable) + os.pathsep
                      + os.environ.get("PATH", ""))
   argv = [exe] if exe else [sys.executable, "-m", "twsbr_mj.cli"]
-  try:
-    r = subprocess.run(argv + ["bench", "paper", "--help"], capture_output=True, timeout=60)
-  except (OSError, subprocess.SubprocessError) as e:
-    return None, f"not available: {e!r}"
+  r = subprocess.run(argv + ["bench", "paper", "--help"], capture_output=True, text=True,
+                     timeout=60)
   if r.returncode != 0:
-    return None, "not available (twsbr bench paper not found)"
-  return argv, ""
+    raise RuntimeError(f"{' '.join(argv)} bench paper --help exited {r.returncode}: "
+                       f"{r.stderr.strip()[-500:]}")
+  return argv
 
 
 def run(*, smoke: bool) -> dict:
+  # probed first, and in smoke mode too: a broken ``twsbr bench paper`` fails
+  # the run before minutes go into the other cases
+  paper_argv = bench_paper_argv()
   py = sys.executable
   duration = 2.0 if smoke else 20.0
   cases = [("python", [py, "-c", "pass"], "an empty interpreter"),
@@ -100,7 +108,7 @@ def run(*, smoke: bool) -> dict:
             f"one {duration:g} s episode (pulse)")]
   if smoke:  # each child pays ~2 s of imports: prove the mechanism on two
     cases = [cases[0], cases[2]]
-  elif _harness.paper_mpc_settings() is not None:
+  else:
     settings = _harness.paper_mpc_settings()
     cases.append(("episode MPC", [py, "-c", _EPISODE.format(
         duration=duration, make=_MPC.format(settings=settings))],
@@ -109,12 +117,9 @@ def run(*, smoke: bool) -> dict:
   for name, argv, what in cases:
     r = run_child(argv, timeout=300)
     rows.append({"case": name, "what": what, **r})
-  paper_argv, why = bench_paper_available()
   if smoke:
     rows.append({"case": "bench paper", "what": "twsbr bench paper", "ok": None,
                  "note": "skipped in smoke mode (~25 s)"})
-  elif paper_argv is None:
-    rows.append({"case": "bench paper", "what": "twsbr bench paper", "ok": None, "note": why})
   else:
     with tempfile.TemporaryDirectory() as tmp:
       r = run_child(paper_argv + ["bench", "paper", "--out", tmp], timeout=900, cwd=tmp)

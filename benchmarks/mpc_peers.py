@@ -27,7 +27,8 @@ du after m moves (a time-varying mask); python-control's cost cannot depend
 on time, so a step counter state picks the reference. The problem solved is
 the same; the work each tool does for it is not.
 
-Peers are optional (the ``bench`` extra): missing ones are reported and
+Our MPC is a required part of the package and is imported directly; the
+peers are optional (the ``bench`` extra): missing ones are reported and
 skipped. ``python -m benchmarks.mpc_peers [--smoke]``
 """
 
@@ -44,7 +45,8 @@ import numpy as np
 
 from benchmarks import _harness
 from twsbr_mj import analytic, scenarios, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj.controllers.mpc import DEFAULT_QY, DEFAULT_R_DU, MPCController
+from twsbr_mj.tables import format_table
 from twsbr_mj.mjmodel import RobotModel
 
 NAME = "mpc_peers"
@@ -56,7 +58,6 @@ PYTHON_CONTROL_STEPS = 40  # python-control takes ~0.5 s per solve: the first st
 def paper_problem(params):
   """The paper's MPC settings and the velocity-form prediction model, built
   here from the analytic model (independently of the controller's code)."""
-  from twsbr_mj.controllers import mpc
   settings = _harness.paper_mpc_settings()
   Ts = settings["Ts"]
   Ad, Bd, C = analytic.discretize(params, Ts)
@@ -66,7 +67,7 @@ def paper_problem(params):
   Be = np.vstack([Bd, C @ Bd])
   Ce = np.hstack([np.zeros((ny, n)), np.eye(ny)])
   return {"Ts": Ts, "p": settings["p"], "m": settings["m"],
-          "Qy": mpc.DEFAULT_QY * np.eye(ny), "R_du": mpc.DEFAULT_R_DU * np.eye(analytic.NU),
+          "Qy": DEFAULT_QY * np.eye(ny), "R_du": DEFAULT_R_DU * np.eye(analytic.NU),
           "u_limit": settings["u_limit"], "Ad": Ad, "Bd": Bd, "C": C, "Ae": Ae, "Be": Be, "Ce": Ce}
 
 
@@ -81,7 +82,6 @@ def episode_scenario() -> scenarios.Scenario:
 
 def record(robot: RobotModel, prob: dict, scenario: scenarios.Scenario, n_max: int | None):
   """Run our MPC in closed loop; return every step's QP data."""
-  from twsbr_mj.controllers.mpc import MPCController
   ctrl = MPCController(robot.params, Ts=prob["Ts"], p=prob["p"], m=prob["m"],
                        u_limit=prob["u_limit"])
   ep = sim.run(robot, ctrl, scenario)
@@ -104,7 +104,6 @@ class Ours:
   key = "ours"
 
   def __init__(self, params, prob):
-    from twsbr_mj.controllers.mpc import MPCController
     self.ctrl = MPCController(params, Ts=prob["Ts"], p=prob["p"], m=prob["m"],
                               u_limit=prob["u_limit"])
     self.Ts = prob["Ts"]
@@ -389,7 +388,6 @@ def exact_solution(H, g, S, lo, hi) -> np.ndarray:
 def tolerance_diagnosis(params, prob, rec, make_qp, *, eps: float = 1e-7) -> dict:
   """Our controller with tighter OSQP tolerances: its distance from the exact
   solution (of the QP posed with its own previous input) and its speed."""
-  from twsbr_mj.controllers.mpc import MPCController
   ctrl = MPCController(params, Ts=prob["Ts"], p=prob["p"], m=prob["m"], u_limit=prob["u_limit"],
                        osqp_settings={"eps_abs": eps, "eps_rel": eps})
   errs, times = [], []
@@ -438,8 +436,6 @@ def _make_peers(params, prob, *, skip_python_control: bool):
 
 
 def run(*, smoke: bool) -> dict:
-  if _harness.optional_import("twsbr_mj.controllers.mpc") is None:
-    return {"table": "not available: twsbr_mj.controllers.mpc not found", "available": False}
   robot = RobotModel()
   prob = paper_problem(robot.params)
   n_max = 12 if smoke else None

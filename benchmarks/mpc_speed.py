@@ -20,6 +20,7 @@ the public OSQP wrapper instead of its extension object.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
 import time
@@ -28,10 +29,12 @@ import numpy as np
 
 from benchmarks import _harness
 from twsbr_mj import bench, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.controllers.mpc import DEFAULT_OSQP_SETTINGS, MPCController, QPStage
+from twsbr_mj.controllers.mpc import DEFAULT_OSQP_SETTINGS, MPCController
+from twsbr_mj.controllers.mpc_formulation import soft_feasible_point
+from twsbr_mj.controllers.qp import ActiveSetStage
 from twsbr_mj.mjmodel import RobotModel
 
 NAME = "mpc_speed"
@@ -51,7 +54,7 @@ def _make(params, kw):
   return LQRController(params) if kw is None else MPCController(params, **kw)
 
 
-def _replay(controller, ep, *, repeats: int = 1) -> np.ndarray:
+def _replay(controller, ep, refs, *, repeats: int = 1) -> np.ndarray:
   """Per-call times [s] of the episode's (x, ref) sequence, median over repeats."""
   preview = int(getattr(controller, "preview", 0))
   times = np.empty((repeats, ep.tc.size))
@@ -59,15 +62,14 @@ def _replay(controller, ep, *, repeats: int = 1) -> np.ndarray:
   for r in range(repeats):
     controller.reset()
     for k in range(ep.tc.size):
-      ref = _preview(ep, k, preview)
+      ref = _preview(refs, k, preview)
       t0 = perf()
       controller(ep.tc[k], ep.xc[k], ref)
       times[r, k] = perf() - t0
   return np.median(times, axis=0)
 
 
-def _preview(ep, k, preview):
-  refs = ep.meta["_ref_ctrl"]
+def _preview(refs, k, preview):
   return refs[k:k + preview + 1]
 
 
@@ -78,21 +80,21 @@ def _stats(times: np.ndarray) -> dict:
 
 
 def _episode(robot, kw, case):
+  """(controller, its run record, the reference at every control instant
+  and the preview beyond, (periods + preview + 1, 3), as the runner builds it)."""
   c = _make(robot.params, kw)
   sc = bench.CASES[case]
   ep = sim.run(robot, c, sc)
-  # the previewed reference at every control instant (as the runner builds it)
-  ep.meta["_ref_ctrl"] = sc.reference(c.Ts * np.arange(ep.tc.size + c.preview + 1),
-                                      robot.params.R)
-  return c, ep
+  refs = sc.reference(c.Ts * np.arange(ep.tc.size + c.preview + 1), robot.params.R)
+  return c, ep, refs
 
 
 def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
   rows, episodes = [], {}
   for label, kw, case in CONFIGS:
-    c, ep = _episode(robot, kw, case)
-    episodes[label] = (kw, case, ep)
-    rep = _replay(_make(robot.params, kw), ep, repeats=1 if smoke else 5)
+    c, ep, refs = _episode(robot, kw, case)
+    episodes[label] = (kw, case, ep, refs)
+    rep = _replay(_make(robot.params, kw), ep, refs, repeats=1 if smoke else 5)
     run = _stats(ep.compute_time)
     rp = _stats(rep)
     rows.append({"config": label, "case": case, "status": ep.status.value,
@@ -146,26 +148,22 @@ def _exact_du0(c: MPCController, w: np.ndarray, how: str) -> np.ndarray:
     solver = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(A), b,
                                     [clarabel.NonnegativeConeT(b.size)], s)
     return np.asarray(solver.solve().x)[:2]
-  from twsbr_mj.controllers.mpc import ActiveSetStage
-  st = ActiveSetStage(qp, c._soft_start if c.psi_limit is not None else lambda w: np.zeros(qp.nz))
+  if c.psi_limit is not None:
+    start = functools.partial(soft_feasible_point, qp, u_limit=c.u_limit, psi_limit=c.psi_limit)
+  else:
+    start = lambda w: np.zeros(qp.nz)  # noqa: E731 (only the input bound: 0 is feasible)
+  st = ActiveSetStage(qp, start)
   st.solve(w)
   return st.z[:2].copy()
 
 
-def _replay_with(robot, kw, ep, *, settings=None, precondition=True, public_api=False,
+def _replay_with(robot, kw, ep, refs, *, settings=None, precondition=True, public_api=False,
                  how="clarabel", repeats=3):
   """Replay ep's states; per call: time, iterations, |u - u_exact|."""
-  c = MPCController(robot.params, osqp_settings=settings, **kw)
-  if not precondition or public_api:
-    for i, st in enumerate(c._stages):
-      if isinstance(st, QPStage):
-        c._stages[i] = new = QPStage(st.qp, {**c.osqp_settings}, precondition=precondition)
-        if public_api:
-          def setup(new=new):
-            QPStage.setup(new)
-            new.ext = None  # the wrapper's update()/solve()
-          new.setup = setup
-          setup()
+  # the measurement knobs of the OSQP stages: condensed QP as it stands, or
+  # the wrapper's update()/solve() instead of its extension object
+  c = MPCController(robot.params, osqp_settings=settings, precondition=precondition,
+                    osqp_extension=not public_api, **kw)
   times = np.empty((repeats, ep.tc.size))
   its = np.zeros(ep.tc.size)
   err = np.zeros(ep.tc.size)
@@ -174,7 +172,7 @@ def _replay_with(robot, kw, ep, *, settings=None, precondition=True, public_api=
   for r in range(repeats):
     c.reset()
     for k in range(ep.tc.size):
-      ref = _preview(ep, k, c.preview)
+      ref = _preview(refs, k, c.preview)
       w_before = None
       if r == 0:
         up = c.last_input
@@ -198,7 +196,7 @@ def _replay_with(robot, kw, ep, *, settings=None, precondition=True, public_api=
 
 def part2(robot, episodes) -> list[dict]:
   how = _reference_solver()
-  _, _, ep = episodes["MPC |u|<=5V |psi|<=0.01"]
+  _, _, ep, refs = episodes["MPC |u|<=5V |psi|<=0.01"]
   variants = [("defaults", {}, True, False)]
   for eps in (1e-3, 1e-4, 1e-6):
     variants.append((f"eps {eps:g}", {"eps_abs": eps, "eps_rel": eps}, True, False))
@@ -217,7 +215,7 @@ def part2(robot, episodes) -> list[dict]:
                         ("|u|<=5V", {"u_limit": bench.U_LIMIT})):
     for label, settings, pre, public in variants:
       with _quiet_stdout():
-        res = _replay_with(robot, kw, ep, settings=settings, precondition=pre,
+        res = _replay_with(robot, kw, ep, refs, settings=settings, precondition=pre,
                            public_api=public, how=how)
       rows.append({"config": cfg_label, "variant": label, **res})
   return rows, how

@@ -30,7 +30,7 @@ import numpy as np
 
 from benchmarks import _harness
 from twsbr_mj import scenarios, sim
-from twsbr_mj.cli import format_table
+from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.mjmodel import RobotModel
 
@@ -160,10 +160,10 @@ def lengths(robot: RobotModel, durations, *, repeats: int) -> dict:
 # --- 3. MPC horizon -------------------------------------------------------------
 
 def horizons(robot: RobotModel, ps, *, duration: float, repeats: int) -> dict:
-  settings = _harness.paper_mpc_settings()
-  if settings is None:
-    return {"available": False, "rows": []}
+  # imported here, not at the top: the spawned workers of part 1 import this
+  # module and run LQR only, so they need not load the MPC (and OSQP)
   from twsbr_mj.controllers.mpc import MPCController
+  settings = _harness.paper_mpc_settings()
   sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
   ctrls, setup, errors = {}, {}, {}
   for p in ps:
@@ -194,8 +194,8 @@ def horizons(robot: RobotModel, ps, *, duration: float, repeats: int) -> dict:
       rows.append({"p": p, "setup_ms": 1e3 * setup[p],
                    "compute_median_us": 1e6 * float(np.median(compute[p])),
                    "episode_ms": 1e3 * float(np.median(t[p])), "status": status[p]})
-  return {"available": True, "duration_s": duration, "m": settings["m"],
-          "u_limit": settings["u_limit"], "rows": rows}
+  return {"duration_s": duration, "m": settings["m"], "u_limit": settings["u_limit"],
+          "rows": rows}
 
 
 def run(*, smoke: bool) -> dict:
@@ -226,14 +226,11 @@ def run(*, smoke: bool) -> dict:
                                    ("ms_per_sim_s", "ms per simulated s", ".2f")])
   t2 += (f"\nwall = {lens['slope_ms_per_s']:.2f} ms/s * T + {lens['intercept_ms']:.2f} ms; "
          f"largest residual {100 * lens['max_rel_residual']:.1f}% (LQR, balance)")
-  if hz["available"]:
-    t3 = format_table(hz["rows"], [("p", "horizon p", "d"), ("setup_ms", "setup [ms]", ".1f"),
-                                   ("compute_median_us", "compute/period median [us]", ".1f"),
-                                   ("episode_ms", f"episode {hz['duration_s']:g} s [ms]", ".1f"),
-                                   ("status", "status", "s")])
-    t3 += f"\nMPC m = {hz['m']}, |u| <= {hz['u_limit']:g} V, pulse"
-  else:
-    t3 = "MPC horizon curve: not available (twsbr_mj.controllers.mpc not found)"
+  t3 = format_table(hz["rows"], [("p", "horizon p", "d"), ("setup_ms", "setup [ms]", ".1f"),
+                                 ("compute_median_us", "compute/period median [us]", ".1f"),
+                                 ("episode_ms", f"episode {hz['duration_s']:g} s [ms]", ".1f"),
+                                 ("status", "status", "s")])
+  t3 += f"\nMPC m = {hz['m']}, |u| <= {hz['u_limit']:g} V, pulse"
   table = "\n\n".join([t1, t2, t3]) + f"\nload {_harness.loadavg()}"
   return {"processes": proc, "lengths": lens, "horizons": hz, "target_speedup": TARGET_SPEEDUP,
           "table": table}

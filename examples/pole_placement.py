@@ -5,7 +5,7 @@ Run from the repository root: ``.venv/bin/python examples/pole_placement.py``
 """
 
 import control
-from twsbr_mj import analytic, metrics, scenarios, sim
+from twsbr_mj import analytic, scenarios, sim
 from twsbr_mj.controllers.base import ControlInfo, clip_input, reference_state
 from twsbr_mj.mjmodel import RobotModel
 
@@ -36,7 +36,7 @@ def main() -> dict:
   results = {}
   for name in ("tilt", "pulse", "push"):
     ep = sim.run(robot, ctrl, scenarios.load(name))   # or a path to a TOML scenario
-    m = metrics.metrics_of(ep, u_limit=ctrl.u_limit)
+    m = ep.metrics()   # the run record's metrics (its controller's u_limit)
     results[name] = m
     print(f"{name:6s} {ep.status.value:10s} max|psi| {m['max_abs_psi']:.4f} rad  "
           f"max|u| {m['max_abs_u']:.2f} V  rms e_theta {m['rms_theta']:.3f} rad")

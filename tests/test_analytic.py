@@ -19,7 +19,8 @@ import pytest
 import scipy.linalg
 
 from twsbr_mj import analytic
-from twsbr_mj.params import RobotParams
+from twsbr_mj.errors import InputError
+from twsbr_mj.params import RobotParams, sagittal_det
 
 # Parameter sets: the NXTway-GS defaults and one where every term is "on"
 # (wheel-floor friction, a gearbox, different geometry), so that no
@@ -423,5 +424,35 @@ def test_discretized_unstable_pole():
 
 @pytest.mark.parametrize("Ts", [0.0, -0.1, float("nan"), float("inf"), "0.1", True])
 def test_discretize_refuses_bad_period(Ts):
-  with pytest.raises(ValueError, match="Ts"):
+  with pytest.raises(InputError, match="Ts"):
     analytic.discretize(PARAM_SETS["nxtway"], Ts)
+
+
+@pytest.mark.parametrize("n", [1.0, 1e4, 1e8, 1e12])
+def test_sagittal_determinant_keeps_its_precision_with_heavy_rotors(n):
+  # det(D_s) = (a + r)(c + r) - (b - r)^2 cancels to noise once the rotors'
+  # r = 2 n^2 J_m dwarf the body; params.sagittal_det expands it into
+  # positive terms. Reference: exact rational arithmetic on the fields.
+  from fractions import Fraction as F
+  p = RobotParams(n=n)
+  m, R, M, L, Jm, nn = (F(v) for v in (p.m, p.R, p.M, p.H, p.J_m, p.n))
+  L = L / 2
+  r = 2 * nn**2 * Jm
+  a = (2 * m + M) * R**2 + 2 * (m * R**2 / 2) + r
+  c = M * L**2 + M * L**2 / 3 + r
+  b = M * L * R - r
+  exact = a * c - b * b
+  assert abs(F(sagittal_det(p)) - exact) / exact < 1e-14
+  # the linear model built on it stays finite and consistent with the dynamics
+  A, B, _ = analytic.linearize(p)
+  assert np.all(np.isfinite(A)) and np.all(np.isfinite(B))
+
+
+@pytest.mark.filterwarnings("error")
+def test_discretize_names_ts_when_the_zoh_model_overflows():
+  with pytest.raises(InputError) as e:
+    analytic.discretize(PARAM_SETS["nxtway"], 1e6)
+  assert "Ts = 1e+06 s" in str(e.value) and "7.44" in str(e.value)
+  with pytest.raises(InputError) as e:
+    analytic.discretize(RobotParams(K_t=1e300), 0.1)
+  assert "'K_t' = 1e+300" in str(e.value) and "fastest pole" in str(e.value)

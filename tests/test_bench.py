@@ -14,11 +14,6 @@ from twsbr_mj.mjmodel import RobotModel
 
 
 @pytest.fixture(scope="module")
-def robot():
-  return RobotModel()
-
-
-@pytest.fixture(scope="module")
 def case2(robot):
   return bench.run_case("case2", robot=robot, plants=("mujoco",))
 
@@ -124,12 +119,12 @@ def test_step_response_lead_ignores_anticipation():
   assert ov1 == 0.0
 
 
-def test_metrics_of_reports_control_instant_pitch(robot):
+def test_record_metrics_report_control_instant_pitch(robot):
   from twsbr_mj.controllers.lqr import LQRController
   from twsbr_mj.scenarios import Scenario
   sc = Scenario(name="tilt", duration=1.0, initial=(0.0, 0.05, 0.0, 0.0, 0.0, 0.0))
   ep = sim.run(robot, LQRController(robot.params), sc)
-  m = metrics.metrics_of(ep)
+  m = ep.metrics()
   assert m["max_abs_psi_ctrl"] == pytest.approx(np.abs(ep.xc[:, 1]).max())
   assert m["max_abs_psi_ctrl"] <= m["max_abs_psi"]
   assert m["max_abs_u_cmd"] == pytest.approx(np.abs(ep.u_cmd).max())

@@ -12,18 +12,8 @@ from twsbr_mj.params import RobotParams
 from twsbr_mj.scenarios import BUILTIN
 
 
-def _run(capsys, argv):
-  """(exit code, stdout, stderr) of cli.main(argv), argparse's SystemExit included."""
-  try:
-    code = cli.main(argv)
-  except SystemExit as e:
-    code = e.code
-  out, err = capsys.readouterr()
-  return code, out, err
-
-
-def test_run_prints_the_table(capsys):
-  code, out, err = _run(capsys, ["run", "--controller", "lqr", "--scenario", "tilt"])
+def test_run_prints_the_table(capsys, cli_run):
+  code, out, err = cli_run(["run", "--controller", "lqr", "--scenario", "tilt"])
   assert code == 0, err
   lines = out.strip().splitlines()
   assert "tilt" in lines[0] and "completed" in lines[0]
@@ -36,8 +26,8 @@ def test_run_prints_the_table(capsys):
   assert float(row[2]) == pytest.approx(0.1, abs=1e-4)   # max |psi| is the initial tilt
 
 
-def test_run_json(capsys):
-  code, out, err = _run(capsys, ["run", "--controller", "lqr", "--scenario", "tilt", "--json"])
+def test_run_json(capsys, cli_run):
+  code, out, err = cli_run(["run", "--controller", "lqr", "--scenario", "tilt", "--json"])
   assert code == 0, err
   m = json.loads(out)                                     # exactly one JSON object
   assert isinstance(m, dict)
@@ -48,28 +38,28 @@ def test_run_json(capsys):
     assert isinstance(m[key], float) and m[key] >= 0, key
 
 
-def test_run_options(capsys, tmp_path):
+def test_run_options(capsys, tmp_path, cli_run):
   params = tmp_path / "robot.toml"
   params.write_text("[robot]\nM = 0.7\n")
   scenario = tmp_path / "short.toml"
   scenario.write_text("duration = 1.0\n[initial]\npsi = 0.05\n")
-  code, out, err = _run(capsys, ["run", "--scenario", str(scenario), "--params", str(params),
+  code, out, err = cli_run(["run", "--scenario", str(scenario), "--params", str(params),
                                  "--set", "m=0.035", "--Ts", "0.05", "--integrator", "rk4",
                                  "--motor", "dcmotor", "--json"])
   assert code == 0, err
   m = json.loads(out)
   assert m["status"] == "completed" and m["scenario"] == "short" and m["end_time"] == 1.0
-  code, out, err = _run(capsys, ["run", "--scenario", str(scenario), "--plant", "analytic",
+  code, out, err = cli_run(["run", "--scenario", str(scenario), "--plant", "analytic",
                                  "--json"])
   assert code == 0, err
   assert json.loads(out)["plant"] == "analytic"
 
 
-def test_a_fall_is_a_result_not_an_error(capsys, tmp_path):
+def test_a_fall_is_a_result_not_an_error(capsys, tmp_path, cli_run):
   # a weak controller (|u| <= 0.05 V) cannot hold a 0.3 rad tilt
   scenario = tmp_path / "fall.toml"
   scenario.write_text("duration = 3.0\n[initial]\npsi = 0.3\n")
-  code, out, err = _run(capsys, ["run", "--scenario", str(scenario), "--u-limit", "0.05",
+  code, out, err = cli_run(["run", "--scenario", str(scenario), "--u-limit", "0.05",
                                  "--json"])
   assert code == 0, err
   m = json.loads(out)
@@ -86,15 +76,15 @@ def test_a_fall_is_a_result_not_an_error(capsys, tmp_path):
     (["run", "--Ts", "0"], "Ts"),
     (["run", "--controller", "pid"], "--controller"),
     (["run", "--integrator", "leapfrog"], "integrator"),
-    (["run", "--motor", "steam"], "motor backend"),
+    (["run", "--motor", "steam"], "--motor must be one of affine, callback, dcmotor"),
     (["run", "--plant", "toy"], "plant"),
     (["run", "--timestep", "-0.001"], "timestep"),
     (["run", "--scenario", "missing.toml"], "does not exist"),
     (["run", "--params", "missing.toml"], "does not exist"),
     (["run", "--set", "f_w=0.1"], "'f_w'"),
 ])
-def test_bad_arguments_exit_2_with_one_line(capsys, argv, needle):
-  code, out, err = _run(capsys, argv)
+def test_bad_arguments_exit_2_with_one_line(capsys, argv, needle, cli_run):
+  code, out, err = cli_run(argv)
   assert code == 2
   assert "Traceback" not in err and out == ""
   lines = err.strip().splitlines()
@@ -103,17 +93,17 @@ def test_bad_arguments_exit_2_with_one_line(capsys, argv, needle):
 
 
 @pytest.mark.parametrize("argv", [["run", "--Ts", "abc"], ["run", "--bogus"], ["fly"], []])
-def test_argparse_errors_exit_2(capsys, argv):
-  code, out, err = _run(capsys, argv)
+def test_argparse_errors_exit_2(capsys, argv, cli_run):
+  code, out, err = cli_run(argv)
   assert code == 2
   assert "Traceback" not in err
   assert err.strip().splitlines()[-1].startswith("twsbr: error:")
 
 
-def test_params_and_scenarios_commands(capsys):
-  code, out, _ = _run(capsys, ["params", "--json"])
+def test_params_and_scenarios_commands(capsys, cli_run):
+  code, out, _ = cli_run(["params", "--json"])
   assert code == 0 and json.loads(out) == RobotParams().as_dict()
-  code, out, _ = _run(capsys, ["scenarios"])
+  code, out, _ = cli_run(["scenarios"])
   assert code == 0
   assert [line.split()[0] for line in out.strip().splitlines()] == list(BUILTIN)
 

@@ -24,3 +24,29 @@ def test_pole_placement_example_balances_and_places_its_poles(capsys):
   poles = np.sort(np.linalg.eigvals(Ad - Bd @ ctrl.K).real)
   np.testing.assert_allclose(poles, [0.6, 0.65, 0.7, 0.75, 0.8, 0.85], atol=1e-8)
   assert "tilt" in capsys.readouterr().out
+
+
+def test_readme_shows_the_example_file():
+  """The README's code block is the example file, from its first import on."""
+  readme = (EXAMPLE.parent.parent / "README.md").read_text()
+  code = EXAMPLE.read_text()
+  code = code[code.index("import control"):]
+  assert f"```python\n{code}```" in readme
+
+
+def test_readme_pole_list_is_the_models():
+  """README "The robot and its parameters": the poles it lists are the
+  eigenvalues of the linearised model (4 sagittal states, 2 yaw states)."""
+  from twsbr_mj import analytic
+  from twsbr_mj.params import RobotParams
+  A, _, _ = analytic.linearize(RobotParams())
+  # listed as the README does: the zero pole first, then descending
+  order = lambda ev: sorted(ev.real, key=lambda v: (abs(v) > 1e-9, -v))
+  sag, yaw = order(np.linalg.eigvals(A[:4, :4])), order(np.linalg.eigvals(A[4:, 4:]))
+
+  def fmt(v):
+    return "0" if abs(v) < 1e-9 else f"{v:+.3g}".replace("-", "−").replace("+", "+" if v > 0 else "")
+
+  text = ", ".join(fmt(v) for v in sag)
+  readme = (EXAMPLE.parent.parent / "README.md").read_text()
+  assert f"poles {text} s⁻¹\n(sagittal) and {', '.join(fmt(v) for v in yaw)} s⁻¹" in readme, text

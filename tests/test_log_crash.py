@@ -20,42 +20,43 @@ SCENARIO = "tilt"   # 5 s
 TS = 0.1
 
 
-def _child(path: str, mode: str) -> int:
+def _child(path: str, mode: str, log: str) -> int:
   from twsbr_mj import cli, sim
 
   class Gate:
-    def __init__(self, logger):
-      self.logger, self.done = logger, False
+    def __init__(self, stop):
+      self.stop, self.done = stop, False
 
-    def start(self, *a):
+    def start(self, rec):
       pass
 
-    def period(self, k, tk, *a):
-      if not self.done and tk + TS >= T_BLOCK - 1e-9:
+    def period(self, rec, period):
+      if not self.done and rec.tc[period.k] + TS >= T_BLOCK - 1e-9:
         self.done = True
         print("BLOCKED", flush=True)
         if mode == "kill":
           time.sleep(120)
-        else:  # wait for the signal; the runner then polls stop_requested itself
+        else:  # wait for the signal; the runner then polls its stop flag itself
           deadline = time.monotonic() + 120
-          while self.logger._stop_signal is None and time.monotonic() < deadline:
+          while not self.stop() and time.monotonic() < deadline:
             time.sleep(0.01)
 
-    def finish(self, ep):
+    def finish(self, rec):
       pass
 
   run = sim.run
 
-  def gated_run(*args, observers=(), **kw):
-    return run(*args, observers=[*observers, Gate(observers[0])], **kw)
+  def gated_run(*args, observers=(), stop=None, **kw):
+    return run(*args, observers=[*observers, Gate(stop)], stop=stop, **kw)
 
   sim.run = gated_run
-  return cli.main(["run", "--scenario", SCENARIO, "--Ts", str(TS), "--log", path])
+  argv = ["run", "--scenario", SCENARIO, "--Ts", str(TS)]
+  return cli.main(argv + (["--log", path] if log == "log" else []))
 
 
-def _start(tmp_path, mode):
+def _start(tmp_path, mode, log="log"):
   path = tmp_path / "run.mcap"
-  proc = subprocess.Popen([sys.executable, __file__, "child", str(path), mode],
+  proc = subprocess.Popen([sys.executable, __file__, "child", str(path), mode, log],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
   line = proc.stdout.readline()
   if line.strip() != "BLOCKED":
@@ -111,11 +112,12 @@ def test_sigkill_leaves_a_part_that_recover_turns_into_a_valid_log(tmp_path, ref
     summary = r.get_summary()
     assert summary is not None and summary.statistics.message_count == _complete_chunk_messages(part)
     assert {c.topic for c in summary.channels.values()} >= {"/tf", "/scene", "/state", "/control"}
-    assert {a.name for a in r.iter_attachments()} == {"robot.xml", "config.json",
-                                                      "foxglove_layout.json"}
+    names = {a.name for a in r.iter_attachments()}
+    assert {"robot.xml", "config.json", "foxglove_layout.json"} <= names
+    assert "record/physics/000000000000" in names
 
   data = read_log(path)
-  ep = data.episode
+  ep = data.record
   assert ep.status.value == "interrupted" and data.stored_metrics is None
   n = ep.t.size
   # every row up to the last flush, none missing, equal to the run; at most 1 s lost
@@ -127,33 +129,40 @@ def test_sigkill_leaves_a_part_that_recover_turns_into_a_valid_log(tmp_path, ref
   np.testing.assert_array_equal(ep.u_cmd, reference.u_cmd[:ep.tc.size])
 
   # the .part itself reads too (up to its last complete chunk)
-  np.testing.assert_array_equal(read_log(part).episode.x, ep.x)
+  np.testing.assert_array_equal(read_log(part).record.x, ep.x)
   # recovering again does not overwrite without --force
   assert main(["recover", str(part)]) == 2
   assert main(["recover", str(part), "--force"]) == 0
 
 
-def test_sigterm_finishes_the_file_cleanly(tmp_path, reference):
-  from twsbr_mj import metrics
+@pytest.mark.parametrize("log", ["log", "nolog"])
+def test_sigterm_ends_the_run_with_its_table_and_exit_143(tmp_path, reference, log):
+  """One behaviour with or without --log: the run stops at the end of the
+  period the signal came in, prints its partial table and exits 128 + SIGTERM;
+  with --log the file is complete (renamed, with metrics)."""
   from twsbr_mj.log.reader import read_log
 
-  path, proc = _start(tmp_path, "term")
+  path, proc = _start(tmp_path, "term", log)
   proc.send_signal(signal.SIGTERM)
   out, err = proc.communicate(timeout=60)
-  assert proc.returncode == 0, err
-  assert "interrupted" in out
+  assert proc.returncode == 128 + signal.SIGTERM, err
+  assert "interrupted" in out and "t_end[s]" in out     # the partial table
+  assert "interrupted by SIGTERM" in err and "Traceback" not in err
+  if log == "nolog":
+    assert not path.exists()
+    return
   assert path.exists() and not path.with_name(path.name + ".part").exists()
   data = read_log(path)
-  ep = data.episode
+  ep = data.record
   assert data.complete and ep.status.value == "interrupted"
   # the run stopped at the end of the period during which the signal came
   assert ep.end_time == pytest.approx(np.ceil(T_BLOCK / TS) * TS)
   n = ep.t.size
   np.testing.assert_array_equal(ep.x, reference.x[:n])
-  m = metrics.metrics_of(ep)
+  m = ep.metrics()
   assert m["end_time"] == data.stored_metrics["end_time"]
   assert m["max_abs_psi"] == data.stored_metrics["max_abs_psi"]
 
 
-if __name__ == "__main__" and len(sys.argv) == 4 and sys.argv[1] == "child":
-  sys.exit(_child(sys.argv[2], sys.argv[3]))
+if __name__ == "__main__" and len(sys.argv) == 5 and sys.argv[1] == "child":
+  sys.exit(_child(sys.argv[2], sys.argv[3], sys.argv[4]))

@@ -21,11 +21,6 @@ from twsbr_mj.params import RobotParams
 FRAMES = [("world", "chassis"), ("chassis", "wheel_l"), ("chassis", "wheel_r")]
 
 
-@pytest.fixture(scope="module")
-def robot():
-  return RobotModel()
-
-
 def _decoder(name, data=None, sid=1):
   schema = Schema(id=sid, data=enc.file_descriptor_set() if data is None else data,
                   encoding="protobuf", name=name)

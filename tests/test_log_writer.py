@@ -5,13 +5,12 @@ of twsbr_mj.log.reader, wherever the reader itself is not under test."""
 
 import dataclasses
 import json
-import signal
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from twsbr_mj import metrics, scenarios, sim
+from twsbr_mj import record, scenarios, sim
 from twsbr_mj.cli import main
 from twsbr_mj.controllers.base import ControlInfo, ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
@@ -22,11 +21,6 @@ from twsbr_mj.mjmodel import RobotModel
 
 DURATION = 2.0
 TS = 0.1
-
-
-@pytest.fixture(scope="module")
-def robot():
-  return RobotModel()
 
 
 def _scenario(name="pulse", duration=DURATION):
@@ -45,24 +39,21 @@ def _run(robot, path, *, controller=None, scenario=None, plant=None, u_limit=Non
   ctrl = controller if controller is not None else LQRController(robot.params, Ts=TS,
                                                                  u_limit=u_limit)
   sc = scenario if scenario is not None else _scenario()
-  logger = McapLogger(path, robot=robot, controller=ctrl, scenario=sc, **kw)
-  try:
-    ep = sim.run(robot, ctrl, sc, plant=plant, observers=[logger], stop=logger.stop_requested)
-  finally:
-    logger.close()
+  with McapLogger(path, robot=robot, **kw) as logger:
+    ep = sim.run(robot, ctrl, sc, plant=plant, observers=[logger])
   return ep, logger
 
 
-def _assert_same_metrics(a, b):
-  """Equal to 1e-12 (NaN equals NaN: no step in the reference gives NaN settling times)."""
-  assert set(a) == set(b)
-  for k in a:
-    if isinstance(a[k], float) and np.isnan(a[k]):
-      assert isinstance(b[k], float) and np.isnan(b[k]), k
-    elif isinstance(a[k], float):
-      assert b[k] == pytest.approx(a[k], rel=1e-12, abs=1e-12), k
-    else:
-      assert a[k] == b[k], k
+def _assert_same_record(a, b):
+  """Bit-for-bit equal columns (same dtype and shape), settings and status."""
+  assert a.settings == b.settings
+  assert (a.status, a.message, a.n_phys, a.n_ctrl) == (b.status, b.message, b.n_phys, b.n_ctrl)
+  names_a = [c.name for c, _ in a.columns()]
+  assert names_a == [c.name for c, _ in b.columns()]
+  for c, col in a.columns():
+    other = b.column(c.name)
+    assert col.dtype == other.dtype and col.shape == other.shape, c.name
+    np.testing.assert_array_equal(col, other, err_msg=c.name)
 
 
 def _messages(path):
@@ -103,10 +94,10 @@ def test_counts_are_duration_times_rate_and_stamps_are_sim_time(logged, robot):
   msgs, _, _, _ = _messages(path)
   dt = robot.timestep
   n = round(DURATION / dt)
-  for topic in ("/state", "/tf"):
+  for topic, every in (("/state", 1), ("/tf", 20)):   # every step; 3D view at 100 Hz
     times = np.array([t for t, _, _ in msgs[topic]])   # in file order
-    assert times.size == n + 1, topic
-    np.testing.assert_array_equal(times, np.rint(np.arange(n + 1) * dt * 1e9))
+    assert times.size == n // every + 1, topic
+    np.testing.assert_array_equal(times, np.rint(np.arange(0, n + 1, every) * dt * 1e9))
     assert np.all(np.diff(times) > 0)
   ctrl = np.array(sorted(t for t, _, _ in msgs["/control"]))
   np.testing.assert_array_equal(ctrl, np.rint(np.arange(round(DURATION / TS)) * TS * 1e9))
@@ -124,8 +115,8 @@ def test_tf_follows_qpos_and_scene_holds_the_robot(logged):
     r = make_reader(f, decoder_factories=[DecoderFactory()])
     tfs = [(m.log_time, d) for _, _, m, d in r.iter_decoded_messages(topics=["/tf"])]
     scene = next(d for _, _, _, d in r.iter_decoded_messages(topics=["/scene"]))
-  i = 1234
-  t, tf = tfs[i]
+  i = 1240
+  t, tf = tfs[i // 20]
   assert t == round(ep.t[i] * 1e9)
   world = tf.transforms[0]
   assert (world.parent_frame_id, world.child_frame_id) == ("world", "chassis")
@@ -145,39 +136,63 @@ def test_tf_follows_qpos_and_scene_holds_the_robot(logged):
 def test_log_describes_itself(logged, robot, u_limit):
   path, ep, logger = logged
   _, _, meta, att = _messages(path)
-  assert {"twsbr", "params", "options", "controller", "scenario", "log", "run", "metrics",
-          "episode"} <= set(meta)
+  assert {"twsbr", "settings", "params", "options", "log", "metrics", "episode"} <= set(meta)
   assert meta["twsbr"]["mujoco"] and meta["twsbr"]["foxglove-sdk"] and "git" in meta["twsbr"]
+  import os
+  assert meta["twsbr"]["pid"] == str(os.getpid())
   params = {k: json.loads(v) for k, v in meta["params"].items()}
   assert params == dataclasses.asdict(robot.params)
-  ctrl = json.loads(meta["controller"]["settings"])
+  settings = {k: json.loads(v) for k, v in meta["settings"].items()}
+  assert settings == ep.settings.as_dict()   # the run's settings, exactly
+  ctrl = settings["controller"]["settings"]
   assert ctrl["type"] == "lqr" and ctrl["u_limit"] == u_limit
-  assert json.loads(meta["scenario"]["name"]) == "pulse"
-  assert json.loads(meta["log"]["seed"]) is None and json.loads(meta["log"]["dt"]) == robot.timestep
+  assert settings["scenario"] == _scenario().as_dict()
+  assert settings["dt"] == robot.timestep and settings["metrics"] == {"u_limit": u_limit, "lead": 0.0}
+  assert json.loads(meta["log"]["seed"]) is None
   assert json.loads(meta["episode"]["status"]) == ep.status.value
   assert att["robot.xml"] == ("application/xml", robot.xml.encode())
   cfg = json.loads(att["config.json"][1])
-  assert cfg["scenario"] == _scenario().as_dict() and cfg["params"] == dataclasses.asdict(robot.params)
+  assert cfg["settings"]["scenario"] == _scenario().as_dict()
+  assert cfg["params"] == dataclasses.asdict(robot.params)
   assert att["foxglove_layout.json"][1].decode() == layout.layout_text()
+  # the exact record: one Arrow block per rate per flush (2 s: 2 physics flushes
+  # of 1 s and the last row, control blocks alike), readable by pyarrow alone
+  import pyarrow as pa
+  names = sorted(n for n in att if n.startswith("record/"))
+  assert names == ["record/control/000000000000", "record/control/000000000010",
+                   "record/physics/000000000000", "record/physics/000000002000",
+                   "record/physics/000000004000"]
+  table = pa.ipc.open_stream(att["record/physics/000000002000"][1]).read_all()
+  assert table.num_rows == 2000 and table.column_names == [c.name for c, _ in ep.columns("physics")]
+  np.testing.assert_array_equal(np.stack(table.column("x").to_numpy(zero_copy_only=False)),
+                                ep.x[2000:4000])
+  assert table.schema.field("u").metadata[b"unit"] == b"V, V"
 
 
-def test_round_trip_gives_the_runs_arrays_and_metrics(logged, u_limit):
+def test_round_trip_gives_the_runs_record_and_metrics(logged, u_limit):
   path, ep, logger = logged
   data = read_log(path)
-  back = data.episode
-  for f in dataclasses.fields(sim.Episode):
-    a, b = getattr(ep, f.name), getattr(back, f.name)
-    if isinstance(a, np.ndarray):
-      assert a.dtype == b.dtype and a.shape == b.shape, f.name
-      np.testing.assert_array_equal(a, b, err_msg=f.name)
-    else:
-      assert a == b, f.name
+  _assert_same_record(ep, data.record)
   assert ep.status.value == "completed" and ep.saturated.any()   # the limit was hit
-  m_run = metrics.metrics_of(ep, u_limit=u_limit)
-  _assert_same_metrics(metrics.metrics_of(back, u_limit=data.u_limit), m_run)
-  _assert_same_metrics(data.stored_metrics, m_run)
-  _assert_same_metrics(logger.metrics, m_run)
-  assert data.complete
+  m_run = ep.metrics()
+  # exactly equal: the same record, the same settings, the same function
+  assert data.record.metrics() == m_run or _nan_equal(data.record.metrics(), m_run)
+  assert _nan_equal(data.stored_metrics, m_run) and _nan_equal(logger.metrics, m_run)
+  assert data.complete and data.gaps == []
+  assert data.channels["/state"].messages == ep.n_phys
+  assert data.channels["/tf"].messages == round(DURATION * 100) + 1   # 100 Hz
+
+
+def _nan_equal(a, b):
+  if set(a) != set(b):
+    return False
+  for k in a:
+    x, y = a[k], b[k]
+    if isinstance(x, float) and isinstance(y, float) and np.isnan(x) and np.isnan(y):
+      continue
+    if x != y or type(x) is not type(y):
+      return False
+  return True
 
 
 @pytest.mark.parametrize("case", ["json", "analytic", "fell", "controller_error"])
@@ -193,15 +208,13 @@ def test_round_trip_edge_cases(robot, tmp_path, case):
   else:
     ctrl, sc = _Raises(at=7), _scenario("balance", 2.0)
   ep, _ = _run(robot, tmp_path / "r.mcap", controller=ctrl, scenario=sc, plant=plant, **kw)
-  back = read_log(tmp_path / "r.mcap").episode
+  back = read_log(tmp_path / "r.mcap").record
   expected = {"json": "completed", "analytic": "completed", "fell": "fell",
               "controller_error": "controller_error"}[case]
   assert ep.status.value == expected == back.status.value
-  for name in ("t", "x", "u", "r", "pos", "tc", "xc", "rc", "u_cmd", "u_applied", "ctrl_status",
-               "compute_time", "iterations", "saturated"):
-    np.testing.assert_array_equal(getattr(ep, name), getattr(back, name), err_msg=name)
-  assert (back.qpos is None) == (ep.qpos is None)
-  _assert_same_metrics(metrics.metrics_of(back), metrics.metrics_of(ep))
+  _assert_same_record(ep, back)
+  assert (back.qpos is None) == (case == "analytic")
+  assert _nan_equal(back.metrics(), ep.metrics())
 
 
 class _Zero:
@@ -237,45 +250,57 @@ def test_logging_rate(robot, tmp_path, rate, per_s):
   times = np.array(sorted(t for t, _, _ in msgs["/state"]))
   assert times.size == round(1.0 * per_s) + 1
   np.testing.assert_array_equal(times, np.rint(np.arange(times.size) / per_s * 1e9))
-  assert len(msgs["/tf"]) == times.size
+  assert len(msgs["/tf"]) == 101       # the 3D view's rate is its own (100 Hz)
   assert len(msgs["/control"]) == 10   # the control channel is always at control rate
-  back = read_log(tmp_path / "r.mcap").episode
-  np.testing.assert_array_equal(back.x, ep.x[::round(1 / (per_s * robot.timestep))])
+  # the viewer rows are the record's rows at that rate; the record itself stays whole
+  from mcap_protobuf.decoder import DecoderFactory
+  with open(tmp_path / "r.mcap", "rb") as f:
+    psi = [d.psi for _, _, _, d in make_reader(f, decoder_factories=[DecoderFactory()])
+           .iter_decoded_messages(topics=["/state"])]
+  np.testing.assert_array_equal(psi, ep.x[::round(1 / (per_s * robot.timestep)), 1])
+  _assert_same_record(ep, read_log(tmp_path / "r.mcap").record)
 
 
 def test_bad_options_are_refused(robot, tmp_path):
-  c, sc = LQRController(robot.params, Ts=TS), _scenario()
+  from twsbr_mj.errors import InputError
   for kw, match in (({"rate": 300.0}, "does not divide"), ({"rate": "fast"}, "rate must be"),
                     ({"scalar_encoding": "xml"}, "scalar_encoding"), ({"flush_every": 0}, "flush_every"),
-                    ({"compression": "gzip"}, "compression")):
-    with pytest.raises(ValueError, match=match):
-      McapLogger(tmp_path / "x.mcap", robot=robot, controller=c, scenario=sc, **kw)
+                    ({"compression": "gzip"}, "compression"), ({"tf_rate": -1}, "tf_rate")):
+    with pytest.raises(InputError, match=match):
+      McapLogger(tmp_path / "x.mcap", robot=robot, **kw)
+    assert not part_path(tmp_path / "x.mcap").exists()   # refused before any file
   part_path(tmp_path / "y.mcap").write_bytes(b"left over")
   with pytest.raises(LogWriteError, match="recover"):
-    McapLogger(tmp_path / "y.mcap", robot=robot, controller=c, scenario=sc)
+    McapLogger(tmp_path / "y.mcap", robot=robot)
+  (tmp_path / "z.mcap").write_bytes(b"precious")
+  with pytest.raises(LogWriteError, match="--force"):
+    McapLogger(tmp_path / "z.mcap", robot=robot)
+  assert (tmp_path / "z.mcap").read_bytes() == b"precious"
 
 
 def test_part_file_until_complete_then_renamed(robot, tmp_path):
   path = tmp_path / "r.mcap"
   seen = []
 
+  from twsbr_mj.log.lifecycle import is_locked
+
   class Probe:
-    def start(self, *a):
+    def start(self, rec):
       pass
 
-    def period(self, *a):
-      seen.append((path.exists(), part_path(path).exists()))
+    def period(self, rec, period):
+      seen.append((path.exists(), part_path(path).exists(), is_locked(part_path(path))))
 
-    def finish(self, ep):
+    def finish(self, rec):
       pass
 
   c, sc = LQRController(robot.params, Ts=TS), _scenario("tilt", 0.5)
-  logger = McapLogger(path, robot=robot, controller=c, scenario=sc)
+  logger = McapLogger(path, robot=robot)
   try:
     sim.run(robot, c, sc, observers=[logger, Probe()])
   finally:
     written = logger.close()
-  assert seen and all(s == (False, True) for s in seen)
+  assert seen and all(s == (False, True, True) for s in seen)   # locked while written
   assert written == path and path.exists() and not part_path(path).exists()
 
 
@@ -283,18 +308,18 @@ def test_a_run_that_raises_leaves_a_valid_part(robot, tmp_path):
   path = tmp_path / "r.mcap"
 
   class Boom:
-    def start(self, *a):
+    def start(self, rec):
       pass
 
-    def period(self, k, *a):
-      if k == 12:
+    def period(self, rec, period):
+      if period.k == 12:
         raise RuntimeError("observer failed")
 
-    def finish(self, ep):
+    def finish(self, rec):
       pass
 
   c, sc = LQRController(robot.params, Ts=TS), _scenario()
-  logger = McapLogger(path, robot=robot, controller=c, scenario=sc)
+  logger = McapLogger(path, robot=robot)
   with pytest.raises(RuntimeError, match="observer failed"):
     try:
       sim.run(robot, c, sc, observers=[logger, Boom()])
@@ -303,75 +328,20 @@ def test_a_run_that_raises_leaves_a_valid_part(robot, tmp_path):
   assert not path.exists() and part_path(path).exists()
   with open(part_path(path), "rb") as f:
     assert make_reader(f).get_summary() is not None   # finished as MCAP, just not renamed
-  back = read_log(part_path(path)).episode
+  from twsbr_mj.log.lifecycle import is_locked
+  assert not is_locked(part_path(path))
+  back = read_log(part_path(path)).record
   # every row up to the failing period's end but the last (its input never came)
   assert back.status.value == "interrupted"
   assert back.end_time == pytest.approx(1.3 - robot.timestep)
-
-
-def test_signal_handlers_set_a_flag_and_are_restored(robot, tmp_path):
-  def previous(signum, frame):
-    pass
-
-  old = signal.signal(signal.SIGTERM, previous)
-  try:
-    logger = McapLogger(tmp_path / "r.mcap", robot=robot,
-                        controller=LQRController(robot.params, Ts=TS), scenario=_scenario())
-    assert not logger.stop_requested()
-    signal.raise_signal(signal.SIGTERM)
-    assert logger.stop_requested()
-    logger.close()
-    assert signal.getsignal(signal.SIGTERM) is previous
-  finally:
-    signal.signal(signal.SIGTERM, old)
-
-
-def test_a_second_signal_aborts(robot, tmp_path):
-  old = signal.getsignal(signal.SIGTERM)
-  logger = McapLogger(tmp_path / "r.mcap", robot=robot,
-                      controller=LQRController(robot.params, Ts=TS), scenario=_scenario())
-  try:
-    signal.raise_signal(signal.SIGTERM)
-    with pytest.raises(SystemExit) as exc:
-      signal.raise_signal(signal.SIGTERM)
-    assert exc.value.code == 128 + signal.SIGTERM
-    assert signal.getsignal(signal.SIGTERM) is old   # restored before raising
-  finally:
-    logger.close()
-
-
-def test_a_signal_nobody_polls_still_ends_the_run(robot, tmp_path):
-  """Without stop=logger.stop_requested the logger raises two periods later,
-  as the unhandled signal would have; the .part is a valid MCAP."""
-  path = tmp_path / "r.mcap"
-
-  class Signal:
-    def start(self, *a):
-      pass
-
-    def period(self, k, *a):
-      if k == 3:
-        signal.raise_signal(signal.SIGINT)
-
-    def finish(self, ep):
-      pass
-
-  c, sc = LQRController(robot.params, Ts=TS), _scenario()
-  logger = McapLogger(path, robot=robot, controller=c, scenario=sc)
-  with pytest.raises(KeyboardInterrupt):
-    try:
-      sim.run(robot, c, sc, observers=[logger, Signal()])
-    finally:
-      logger.close()
-  back = read_log(part_path(path)).episode
-  assert back.tc.size == 6 and back.status.value == "interrupted"
+  assert back.n_ctrl == 13
 
 
 def test_two_runs_in_one_process_never_mix(robot, tmp_path):
   c = LQRController(robot.params, Ts=TS)
   a_sc, b_sc = _scenario("tilt", 0.5), _scenario("push", 0.8)
-  a = McapLogger(tmp_path / "a.mcap", robot=robot, controller=c, scenario=a_sc)
-  b = McapLogger(tmp_path / "b.mcap", robot=robot, controller=c, scenario=b_sc)
+  a = McapLogger(tmp_path / "a.mcap", robot=robot)
+  b = McapLogger(tmp_path / "b.mcap", robot=robot)
   try:
     sim.run(robot, c, a_sc, observers=[a])
     sim.run(robot, c, b_sc, observers=[b])
@@ -381,7 +351,7 @@ def test_two_runs_in_one_process_never_mix(robot, tmp_path):
   for name, sc in (("a", a_sc), ("b", b_sc)):
     msgs, _, meta, _ = _messages(tmp_path / f"{name}.mcap")
     assert len(msgs["/state"]) == round(sc.duration / robot.timestep) + 1
-    assert json.loads(meta["scenario"]["name"]) == sc.name
+    assert json.loads(meta["settings"]["scenario"])["name"] == sc.name
 
 
 def test_report_recomputes_the_metrics_and_writes_plots(logged, tmp_path, capsys):
@@ -396,10 +366,14 @@ def test_report_recomputes_the_metrics_and_writes_plots(logged, tmp_path, capsys
   assert saved["recomputed"] == saved["stored"]
 
 
-def test_report_flags_a_subsampled_log(robot, tmp_path, capsys, u_limit):
-  _run(robot, tmp_path / "r.mcap", rate="control", u_limit=u_limit)
-  assert main(["report", str(tmp_path / "r.mcap"), "--no-plots"]) == 1
-  assert "differ from the in-run metrics" in capsys.readouterr().err
+def test_report_of_a_subsampled_log_still_equals_the_run(robot, tmp_path, capsys, u_limit):
+  """The viewer channel at the control rate: the record stays whole, so the
+  report's metrics are still the run's (before the record, they differed)."""
+  ep, _ = _run(robot, tmp_path / "r.mcap", rate="control", u_limit=u_limit)
+  assert main(["report", str(tmp_path / "r.mcap"), "--no-plots", "--json"]) == 0
+  out = json.loads(capsys.readouterr().out)
+  assert out["matches_run"] and out["max_abs_diff"] == 0
+  assert out["max_abs_psi"] == ep.metrics()["max_abs_psi"]
 
 
 @pytest.mark.parametrize("content", [b"", b"not an mcap file at all\n",

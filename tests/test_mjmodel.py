@@ -17,7 +17,8 @@ from scipy.spatial.transform import Rotation
 
 from twsbr_mj import analytic, mjmodel
 from twsbr_mj.mjmodel import ModelFileError, RobotModel, SimOptions
-from twsbr_mj.params import RobotParams
+from twsbr_mj.errors import InputError
+from twsbr_mj.params import ParameterError, RobotParams
 
 REPO_MODEL = Path(__file__).resolve().parent.parent / "models" / "twsbr.xml"
 
@@ -214,7 +215,7 @@ def test_sim_options_applied():
     ({"integrator": "leapfrog"}, "integrator"), ({"motor_backend": "steam"}, "motor backend"),
 ])
 def test_sim_options_refused(kwargs, field):
-  with pytest.raises(ValueError, match=field):
+  with pytest.raises(InputError, match=field):
     SimOptions(**kwargs)
 
 
@@ -244,7 +245,7 @@ def test_model_file_without_the_robot(tmp_path):
 
 
 def test_wheel_floor_friction_refused():
-  with pytest.raises(ValueError) as e:
+  with pytest.raises(ParameterError) as e:
     RobotModel(RobotParams(f_w=0.01))
   assert "'f_w'" in str(e.value) and "0.01" in str(e.value)
 

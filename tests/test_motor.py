@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from twsbr_mj import motor, scenarios, sim
+from twsbr_mj.errors import InputError
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.mjmodel import RobotModel, SimOptions, load_spec, apply_params
 from twsbr_mj.motor import DCMotor, MotorBackend
@@ -233,5 +234,6 @@ def test_callback_backend_nests():
 
 def test_backend_names():
   assert MotorBackend.parse("dcmotor") is MotorBackend.DCMOTOR
-  with pytest.raises(ValueError, match="affine, callback, dcmotor"):
+  assert MotorBackend.parse("DCMotor") is MotorBackend.DCMOTOR  # any case, like the CLI
+  with pytest.raises(InputError, match="affine, callback, dcmotor"):
     MotorBackend.parse("hydraulic")

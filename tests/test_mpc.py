@@ -10,18 +10,25 @@
   KKT conditions of this independent problem (scipy.optimize.nnls multipliers).
 * Closed loop: integral action against a constant input disturbance (LQR has
   an offset), hard bounds never exceeded, solver failures survived and counted.
+* The public API: ``solve(state, x, ref)`` is the controller call with its
+  memory passed in, and the settings record rebuilds the settings.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import json
+import re
 
 import numpy as np
 import pytest
 from scipy import optimize
 
-from twsbr_mj import analytic, metrics, sim
+from twsbr_mj import analytic, sim
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.controllers.mpc import MPCController
+from twsbr_mj.controllers.mpc import MPCController, MPCSettings, MPCState, MPCStep
+from twsbr_mj.errors import InputError
 from twsbr_mj.mjmodel import RobotModel
 from twsbr_mj.params import RobotParams
 from twsbr_mj.scenarios import Disturbance, Reference, Scenario
@@ -54,14 +61,11 @@ def _random_case(rng, p, *, big=False, u_max=4.0):
   return x_prev, x, u_prev, ref
 
 
-def _call_at(c: MPCController, x_prev, x, u_prev, ref):
-  """Call the controller at x as if its previous call had been at x_prev and
-  had applied u_prev (the velocity form's memory, set directly)."""
+def _call_at(c: MPCController, x_prev, x, u_prev, ref) -> MPCStep:
+  """Solve at x as if the previous call had been at x_prev and had applied
+  u_prev (the velocity form's memory, passed in), from fresh solver stages."""
   c.reset()
-  c._first = False
-  c._xp[:] = x_prev
-  c._up[:] = u_prev
-  return c(0.0, x, ref)
+  return c.solve(MPCState(x_prev=x_prev, u_prev=u_prev), x, ref)
 
 
 # --- the independent problem -------------------------------------------------
@@ -170,9 +174,11 @@ class AbsoluteInputProblem:
 
 
 def _problem_for(c: MPCController, x_prev, x, u_prev, ref):
+  cfg = c.config
   return AbsoluteInputProblem(
-      c.Ad, c.Bd, c.C, p=c.p, m=c.m, Qy=c.Qy, Rdu=c.R_du, Ru=c.R_u, u_target=c.u_target,
-      u_limit=c.u_limit, psi_limit=c.psi_limit, weights=c.soft_weights,
+      c.Ad, c.Bd, c.C, p=cfg.p, m=cfg.m, Qy=np.array(cfg.Qy), Rdu=np.array(cfg.R_du),
+      Ru=np.array(cfg.R_u), u_target=np.array(cfg.u_target), u_limit=cfg.u_limit,
+      psi_limit=cfg.psi_limit, weights=cfg.soft_weights,
       x_prev=x_prev, x=x, u_prev=u_prev, ref=ref)
 
 
@@ -214,16 +220,16 @@ def test_unconstrained_equals_closed_form(p, m):
   for _ in range(5):
     x_prev, x, u_prev, ref = _random_case(rng, p)
     want = _wang_closed_form(Ad, Bd, C, p, m, np.eye(3), 0.1 * np.eye(2), x_prev, x, ref)
-    u_auto, info = _call_at(auto, x_prev, x, u_prev, ref)
-    u_osqp, info2 = _call_at(forced, x_prev, x, u_prev, ref)
-    assert info.status is ControlStatus.OK and info2.status is ControlStatus.OK
+    a = _call_at(auto, x_prev, x, u_prev, ref)
+    f = _call_at(forced, x_prev, x, u_prev, ref)
+    assert a.info.status is ControlStatus.OK and f.info.status is ControlStatus.OK
     # both sides solve with the same Hessian: its condition number (5e4 at
     # p = 10, m = 2; 2e11 at p = 20, m = 5) bounds the agreement
     rel = max(1e-9, 10 * np.linalg.cond(auto.qp.P) * np.finfo(float).eps)
     scale = max(1.0, np.abs(want).max())
-    np.testing.assert_allclose(auto.plan().ravel(), want, atol=rel * scale, rtol=0)
-    np.testing.assert_allclose(forced.plan().ravel(), want, atol=max(1e-6, rel) * scale, rtol=0)
-    np.testing.assert_allclose(u_auto, u_prev + want[:2], atol=rel * scale, rtol=0)
+    np.testing.assert_allclose(a.plan.ravel(), want, atol=rel * scale, rtol=0)
+    np.testing.assert_allclose(f.plan.ravel(), want, atol=max(1e-6, rel) * scale, rtol=0)
+    np.testing.assert_allclose(a.u, u_prev + want[:2], atol=rel * scale, rtol=0)
 
 
 def test_unconstrained_with_input_weight_equals_independent_problem():
@@ -231,10 +237,10 @@ def test_unconstrained_with_input_weight_equals_independent_problem():
   c = MPCController(P, Ts=TS, R_u=(0.3, 0.5), u_target=(0.2, -0.1))
   for _ in range(4):
     x_prev, x, u_prev, ref = _random_case(rng, c.p)
-    _call_at(c, x_prev, x, u_prev, ref)
+    step = _call_at(c, x_prev, x, u_prev, ref)
     prob = _problem_for(c, x_prev, x, u_prev, ref)
     want = np.linalg.solve(prob.H, -prob.g)  # absolute inputs
-    got = _absolute(c, c.solution(), u_prev)
+    got = _absolute(c, step.z, u_prev)
     np.testing.assert_allclose(got, want, atol=1e-7 * max(1.0, np.abs(want).max()), rtol=0)
 
 
@@ -255,10 +261,11 @@ def test_constrained_equals_independent_formulation(cfg):
   for trial in range(8):
     x_prev, x, u_prev, ref = _random_case(rng, c.p, big=trial % 2 == 1,
                                           u_max=0.9 * c.u_limit)
-    u, info = _call_at(c, x_prev, x, u_prev, ref)
-    assert info.status is ControlStatus.OK, info
+    step = _call_at(c, x_prev, x, u_prev, ref)
+    u = step.u
+    assert step.info.status is ControlStatus.OK, step.info
     prob = _problem_for(c, x_prev, x, u_prev, ref)
-    got = _absolute(c, c.solution(), u_prev)
+    got = _absolute(c, step.z, u_prev)
     z_ref, G, g0 = prob.solve_reference(got + 0.01)
     scale = max(1.0, np.abs(z_ref[:2 * c.m]).max())
     np.testing.assert_allclose(got[:2 * c.m], z_ref[:2 * c.m], atol=1e-5 * scale, rtol=0)
@@ -283,8 +290,7 @@ def test_soft_bound_is_exact_when_feasible():
   x = np.zeros(6)
   ref = np.zeros((c.p + 1, 3))
   ref[:, 0] = 5.0  # 0.2 m ahead: the unconstrained move would tilt far beyond 0.01 rad
-  _call_at(c, x, x, np.zeros(2), ref)
-  z = c.solution()
+  z = _call_at(c, x, x, np.zeros(2), ref).z
   assert z[-1] <= 1e-12
   hard = _problem_for(MPCController(P, Ts=TS, u_limit=5.0, psi_limit=0.01), x, x, np.zeros(2), ref)
   z_ref, G, g0 = hard.solve_reference(_absolute(c, z, np.zeros(2)) + 0.01)
@@ -297,10 +303,10 @@ def test_soft_bound_is_exact_when_feasible():
 def test_osqp_public_api_path_gives_the_same_inputs():
   rng = np.random.default_rng(3)
   fast = MPCController(P, u_limit=5.0, psi_limit=0.01)
-  slow = MPCController(P, u_limit=5.0, psi_limit=0.01)
-  for st in slow._stages:
-    st.ext = None
-  slow.reset = lambda: None  # keep ext = None (reset would rebuild the instances)
+  slow = MPCController(P, u_limit=5.0, psi_limit=0.01, osqp_extension=False)
+  osqp_stage = 0  # the hard-bounded QP's OSQP stage; stage 1 is the exact one
+  assert fast.qp_solver.stages[osqp_stage].ext is not None
+  assert slow.qp_solver.stages[osqp_stage].ext is None  # the wrapper's update()/solve()
   x = np.zeros(6)
   for k in range(30):
     ref = np.zeros((11, 3))
@@ -349,31 +355,40 @@ def test_solver_failure_keeps_run_alive_and_is_counted(robot):
   sc = Scenario(name="tilt", duration=2.0, initial=(0.0, 0.02, 0.0, 0.0, 0.0, 0.0))
   ep = sim.run(robot, c, sc)
   assert ep.status in (sim.EpisodeStatus.FELL, sim.EpisodeStatus.COMPLETED)
-  m = metrics.metrics_of(ep)
+  m = ep.metrics()
   assert m["solver_failures"] == ep.tc.size > 0
   # no plan was ever accepted: the fallback holds the last input (0 V)
   np.testing.assert_array_equal(ep.u_cmd, 0.0)
 
 
 def test_failure_applies_the_next_move_of_the_previous_plan():
-  c = MPCController(P, u_limit=5.0, m=3)
+  good = MPCController(P, u_limit=5.0, m=3)
+  # the same MPC whose every solve fails: one OSQP iteration, from cold
+  bad = MPCController(P, u_limit=5.0, m=3, osqp_settings={"max_iter": 1})
   x = np.zeros(6)
-  ref = np.zeros((c.p + 1, 3))
+  ref = np.zeros((good.p + 1, 3))
   ref[:, 0] = 1.0
-  u0, info = c(0.0, x, ref)
-  assert info.status is ControlStatus.OK
-  plan = c.plan()
-  for st in c._stages:  # force every later solve to fail
-    st.osqp.update_settings(max_iter=1)
-  # new problems each period (an unchanged one is solved by its warm start)
+  s0 = good.solve(MPCState(), x, ref)
+  assert s0.info.status is ControlStatus.OK and s0.plan.shape == (3, 2)
+  plan = s0.plan
+  assert np.abs(plan[1:]).max() > 1e-3  # later moves that show whether they are applied
   x1 = x + np.array([0.0, 0.05, 0.0, 0.3, 0.0, 0.0])
-  u1, info1 = c(0.1, x1, 3 * ref)
-  u2, info2 = c(0.2, 2 * x1, -ref)
-  u3, info3 = c(0.3, -x1, ref)
-  assert [info1.status, info2.status, info3.status] == [ControlStatus.FAILED] * 3
-  np.testing.assert_allclose(u1, np.clip(u0 + plan[1], -5, 5))
-  np.testing.assert_allclose(u2, np.clip(u1 + plan[2], -5, 5))
-  np.testing.assert_allclose(u3, u2)  # plan used up: hold
+  s1 = bad.solve(s0.state, x1, 3 * ref)
+  s2 = bad.solve(s1.state, 2 * x1, -ref)
+  s3 = bad.solve(s2.state, -x1, ref)
+  assert [s.info.status for s in (s1, s2, s3)] == [ControlStatus.FAILED] * 3
+  assert s1.z is None and s1.stage is None and s1.plan is plan
+  np.testing.assert_allclose(s1.u, np.clip(s0.u + plan[1], -5, 5))
+  np.testing.assert_allclose(s2.u, np.clip(s1.u + plan[2], -5, 5))
+  np.testing.assert_allclose(s3.u, s2.u)  # plan used up: hold
+
+
+def test_first_failure_holds_zero_input():
+  bad = MPCController(P, u_limit=5.0, osqp_settings={"max_iter": 1})
+  x = np.array([0.0, 0.05, 0.0, 0.3, 0.0, 0.0])
+  step = bad.solve(MPCState(), x, np.ones((bad.p + 1, 3)))
+  assert step.info.status is ControlStatus.FAILED and step.plan is None
+  np.testing.assert_array_equal(step.u, 0.0)
 
 
 def test_reset_makes_runs_repeatable(robot):
@@ -384,18 +399,109 @@ def test_reset_makes_runs_repeatable(robot):
   np.testing.assert_array_equal(a.u_cmd, b.u_cmd)
 
 
+# --- the public API: solve(), settings ---------------------------------------------------
+
+@pytest.mark.parametrize("kw", [{}, {"u_limit": 5.0}, {"u_limit": 5.0, "psi_limit": 0.01}],
+                         ids=["closed-form", "u", "u-psi"])
+def test_calls_equal_solve_chained_through_the_returned_state(kw):
+  """controller(t, x, ref) is solve() with the memory kept: the same inputs
+  bit for bit (both controllers' solver stages see the same sequence)."""
+  called, solved = MPCController(P, **kw), MPCController(P, **kw)
+  state = MPCState()
+  x = np.array([0.0, 0.03, 0.0, 0.1, 0.0, 0.0])
+  Ad, Bd, _ = analytic.discretize(P, TS)
+  u_max, n_sat, n_failed = 0.0, 0, 0
+  for k in range(25):
+    ref = np.zeros((called.p + 1, 3))
+    ref[:, 0] = 12.5 if k >= 3 else 0.0  # drives the 5 V and the pitch bound
+    u, info = called(0.1 * k, x, ref)
+    before = solved.state
+    step = solved.solve(state, x, ref)
+    assert solved.state is before  # solve() leaves the controller's memory alone
+    np.testing.assert_array_equal(u, step.u)
+    assert dataclasses.replace(step.info, solve_time=info.solve_time) == info  # all but timing
+    np.testing.assert_array_equal(called.plan(), step.plan)
+    np.testing.assert_array_equal(called.last_input, step.state.u_prev)
+    np.testing.assert_array_equal(step.state.x_prev, x)
+    state = step.state
+    u_max, n_sat = max(u_max, float(np.abs(u).max())), n_sat + info.saturated
+    n_failed += info.status is ControlStatus.FAILED
+    x = Ad @ x + Bd @ u
+  # what each case exercised (measured: 12 V unbounded; 6 clipped periods and
+  # 8 failures, the fallback; the exact stage once)
+  if not kw:
+    assert u_max > 5.0
+  elif "psi_limit" not in kw:
+    assert n_sat > 0 and n_failed > 0
+  else:
+    assert called.stage_counts[1] >= 1 and sum(called.stage_counts) == 25
+
+
+def test_solve_is_a_function_of_its_arguments():
+  c = MPCController(P)  # closed form: no solver state at all
+  x_prev, x, u_prev, ref = _random_case(np.random.default_rng(11), c.p)
+  state = MPCState(x_prev=x_prev, u_prev=u_prev)
+  a = c.solve(state, x, ref)
+  c(0.0, -x, 2 * ref)  # the controller's own memory changes ...
+  b = c.solve(state, x, ref)  # ... not what solve() gives
+  np.testing.assert_array_equal(a.u, b.u)
+  np.testing.assert_array_equal(a.z, b.z)
+  # x_prev = None is the first call after reset(): dx_m = 0
+  first = c.solve(MPCState(), x, ref)
+  same = c.solve(MPCState(x_prev=x, u_prev=np.zeros(2)), x, ref)
+  np.testing.assert_array_equal(first.u, same.u)
+  assert not np.array_equal(first.u, a.u)
+
+
+def test_settings_record_is_json_and_rebuilds_the_settings():
+  c = MPCController(P, u_limit=5.0, psi_limit=0.01, Qy=(1.0, 2.0, 3.0),
+                    osqp_settings={"eps_abs": 1e-6})
+  rec = c.settings()
+  assert json.loads(json.dumps(rec)) == rec
+  fields = {f.name for f in dataclasses.fields(MPCSettings)}
+  assert set(rec) == fields | {"type", "solved_by"}
+  assert rec["type"] == "mpc" and rec["solved_by"] == "osqp + active set"
+  assert rec["Qy"] == [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]]
+  assert rec["osqp_settings"]["eps_abs"] == 1e-6 and rec["osqp_settings"]["rho"] == 3.0
+  assert MPCSettings(**{k: rec[k] for k in fields}) == c.config
+  assert MPCController(P).settings()["solved_by"] == "closed form"
+  assert MPCController(P, solver="osqp").settings()["solved_by"] == "osqp"
+
+
+def test_settings_are_frozen_and_revalidated_on_replace():
+  cfg = MPCSettings(u_limit=5)
+  assert cfg.u_limit == 5.0 and cfg.R_du == ((0.1, 0.0), (0.0, 0.1))
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    cfg.p = 3
+  with pytest.raises(TypeError):
+    cfg.osqp_settings["rho"] = 1.0  # read-only view of the complete settings
+  with pytest.raises(InputError, match="^m must"):
+    dataclasses.replace(cfg, m=0)
+  # a config and keyword options: the options replace its fields
+  c = MPCController(P, config=cfg, p=15, m=3)
+  assert (c.p, c.m, c.u_limit, c.preview) == (15, 3, 5.0, 15)
+  assert c.qp.ndu == 6
+
+
 # --- input checks ---------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs,word", [
     (dict(p=0), "p"), (dict(m=3, p=2), "control horizon m"), (dict(p=2.5), "p"),
+    (dict(m=True), "m"),
     (dict(u_limit=-1.0), "u_limit"), (dict(psi_limit=0.0), "psi_limit"),
     (dict(du_limit=float("nan")), "du_limit"), (dict(R_du=0.0), "R_du"),
-    (dict(Qy=(1, 2)), "Qy"), (dict(u_target=(1.0,)), "u_target"),
+    (dict(Qy=(1, 2)), "Qy"), (dict(R_u="big"), "R_u"), (dict(u_target=(1.0,)), "u_target"),
+    (dict(u_target=(1.0, float("inf"))), "u_target[1]"),
     (dict(solver="cvx"), "solver"), (dict(osqp_settings={"eps": 1}), "osqp_settings"),
-    (dict(soft_weights=(1.0, 0.0)), "soft_weights"), (dict(Ts=0.0), "Ts"),
+    (dict(osqp_settings=3), "osqp_settings"),
+    (dict(soft_weights=(1.0, 0.0)), "soft_weights[1]"),
+    (dict(soft_weights=(-1.0, 1.0)), "soft_weights[0]"), (dict(soft_weights=1.0), "soft_weights"),
+    (dict(inaccurate_tol=0), "inaccurate_tol"), (dict(Ts=0.0), "Ts"),
+    (dict(model=(np.eye(6), np.zeros((6, 1)))), "model"),
 ])
 def test_bad_options_raise_naming_the_argument(kwargs, word):
-  with pytest.raises(ValueError, match=word):
+  # the message starts with the option's name (one line for the CLI)
+  with pytest.raises(InputError, match=rf"^{re.escape(word)}(?!\w)"):
     MPCController(P, **kwargs)
 
 

@@ -9,6 +9,7 @@ import math
 
 import pytest
 
+from twsbr_mj.errors import InputError
 from twsbr_mj.params import ParameterError, RobotParams
 
 # Yamamoto's table, typed in independently of params.py
@@ -175,9 +176,9 @@ def test_toml_errors(tmp_path):
   assert "[robot]" in _message(e)
 
 
-def test_parameter_error_is_a_value_error():
-  # the CLI maps ValueError to exit code 2
-  assert issubclass(ParameterError, ValueError)
+def test_parameter_error_is_an_input_error():
+  # the CLI maps InputError (a ValueError) to one line and exit code 2
+  assert issubclass(ParameterError, InputError) and issubclass(ParameterError, ValueError)
 
 
 def test_field_table_documents_every_field():

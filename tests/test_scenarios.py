@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from twsbr_mj import scenarios
+from twsbr_mj.errors import InputError
 from twsbr_mj.params import RobotParams
 from twsbr_mj.scenarios import Disturbance, Reference, Scenario, ScenarioError
 
@@ -189,5 +190,6 @@ def test_bad_toml_missing_file_unknown_name(tmp_path):
   assert "'no_such_scenario'" in str(e.value) and "tilt" in str(e.value)
 
 
-def test_scenario_error_is_a_value_error():
-  assert issubclass(ScenarioError, ValueError)
+def test_scenario_error_is_an_input_error():
+  # the CLI maps InputError (a ValueError) to one line and exit code 2
+  assert issubclass(ScenarioError, InputError) and issubclass(ScenarioError, ValueError)

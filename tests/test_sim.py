@@ -212,23 +212,71 @@ def test_record_shapes_and_timing(robot, lqr):
 
 
 def test_observers_see_every_period(robot, lqr):
+  """Observers get the record itself and, per period, the rows that became final:
+  together they cover every row but the last exactly once, and what an observer
+  copies at that moment is what the record holds at the end."""
   class Count:
     def __init__(self):
-      self.started, self.periods, self.finished = 0, [], None
+      self.started, self.periods, self.finished, self.seen = 0, [], None, {}
 
-    def start(self, meta, t0, x0, pos0, qpos0, r0):
+    def start(self, rec):
       self.started += 1
+      self.seen["x0"] = rec.x.copy()
 
-    def period(self, k, tk, xk, rk, u_cmd, u_applied, info, compute_time, t, block, u, r):
-      self.periods.append((k, t.shape[0], block.x.shape[0], u.shape[0]))
+    def period(self, rec, period):
+      self.periods.append((period.k, period.rows.start, period.rows.stop))
+      self.seen[period.k] = (rec.u[period.rows].copy(), rec.x[period.rows].copy())
 
-    def finish(self, episode):
-      self.finished = episode
+    def finish(self, rec):
+      self.finished = rec
 
   obs = Count()
   ep = sim.run(robot, lqr, Scenario(name="s", duration=0.5), observers=[obs])
   assert obs.started == 1 and obs.finished is ep
-  assert obs.periods == [(k, 100, 100, 100) for k in range(5)]
+  assert obs.periods == [(k, 100 * k, 100 * (k + 1)) for k in range(5)]
+  assert ep.n_phys == 501 and ep.n_ctrl == 5
+  for k in range(5):
+    u, x = obs.seen[k]
+    np.testing.assert_array_equal(u, ep.u[100 * k:100 * (k + 1)])
+    np.testing.assert_array_equal(x, ep.x[100 * k:100 * (k + 1)])
+  np.testing.assert_array_equal(obs.seen["x0"], ep.x[:1])
+
+
+def test_observer_rows_end_at_a_fall(robot):
+  """A fall inside a period: that period's rows stop at the fall row, which is
+  the record's last row (final only at finish)."""
+  from twsbr_mj.controllers.base import ControlInfo
+
+  class Push:
+    Ts, preview = 0.1, 0
+
+    def reset(self):
+      pass
+
+    def __call__(self, t, x, ref):
+      return np.array([8.0, 8.0]), ControlInfo()
+
+  class Rows:
+    def __init__(self):
+      self.rows = []
+
+    def start(self, rec):
+      pass
+
+    def period(self, rec, period):
+      self.rows.append((period.rows.start, period.rows.stop))
+
+    def finish(self, rec):
+      self.n = rec.n_phys
+
+  obs = Rows()
+  ep = sim.run(robot, Push(), Scenario(name="s", duration=5.0, initial=(0.0, 0.3, 0.0, 0.0, 0.0, 0.0)),
+               observers=[obs])
+  assert ep.status is EpisodeStatus.FELL
+  starts = [a for a, _ in obs.rows]
+  assert starts == [100 * k for k in range(len(obs.rows))]
+  assert obs.rows[-1][1] == ep.n_phys - 1 == obs.n - 1
+  assert obs.rows[-1][1] % 100 != 0   # cut inside the period
 
 
 # --- disturbances -----------------------------------------------------------------

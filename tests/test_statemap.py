@@ -13,11 +13,6 @@ from twsbr_mj.mjmodel import RobotModel
 from twsbr_mj.params import RobotParams
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-  return RobotModel()
-
-
 def _rz(a):
   c, s = np.cos(a), np.sin(a)
   return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])

@@ -1,68 +1,125 @@
-"""`twsbr validate` and the contact-free twin.
+"""`twsbr validate`, its registry of checks, the MuJoCo probes and the twin.
 
-The validation itself runs once through the CLI (what CI sees) and must pass
-at the default settings; perturbing one model only must make it fail and name
-the failing lines. The pieces it relies on are checked against independent
-references: the twin against the analytic model for every integrator, the
-continuous-time Jacobian recovered from mjd_transitionFD against finite
-differences of mj_forward's accelerations, and the turning case against a
-model without the non-holonomic terms, which it must reject.
+The validation itself runs once through the CLI (what CI sees) and every
+entry of :data:`twsbr_mj.checks.REGISTRY` must pass there within the
+tolerances it declares: the test is parametrised over the registry, so a new
+entry is tested without another list to update. Perturbing one model only
+must make the validation fail and name the failing lines. The pieces it
+relies on are checked against independent references: the twin against the
+analytic model for every integrator, the continuous-time Jacobian recovered
+from mjd_transitionFD against finite differences of mj_forward's
+accelerations, and the turning case against a model without the
+non-holonomic terms, which it must reject.
 """
 
-import copy
+import contextlib
+import io
 import json
+import math
+import types
 
 import mujoco
 import numpy as np
 import pytest
 
-from twsbr_mj import analytic, cli, plants, sim, twin, validate
+from twsbr_mj import (analytic, checks, cli, mjmodel, plants, probes, sim, trajectories, twin,
+                      validate)
+from twsbr_mj.controllers.base import ControlInfo
+from twsbr_mj.controllers.diffdrive import DifferentialDrive
 from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.errors import InputError
 from twsbr_mj.mjmodel import RobotModel, SimOptions
 from twsbr_mj.params import RobotParams
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+REGISTRY_IDS = [g.id for g in checks.REGISTRY]
+TRAJECTORY_TOL = checks.entry("4").tolerances
 
 
 def _run_cli(capsys, *argv):
-  code = cli.main(["validate", *argv])
+  try:
+    code = cli.main(["validate", *argv])
+  except SystemExit as e:  # an option rejected while parsing
+    code = e.code
   out, err = capsys.readouterr()
   return code, out, err
 
 
+def _rows(report: dict) -> list[checks.Check]:
+  return [checks.Check(**c) for c in report["checks"]]
+
+
 # --- the whole validation, as CI runs it -----------------------------------------
 
-def test_validate_passes_at_the_defaults(tmp_path, capsys):
-  # the whole validation as CI runs it: exit 0, every line present, every check passed
-  code = cli.main(["validate", "--json", "--out", str(tmp_path)])
-  report = json.loads(capsys.readouterr().out)
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+  """(exit code, JSON report) of `twsbr validate --json` at the defaults, run once."""
+  out = tmp_path_factory.mktemp("validate")
+  stdout = io.StringIO()
+  with contextlib.redirect_stdout(stdout):
+    code = cli.main(["validate", "--json", "--out", str(out)])
+  return code, json.loads(stdout.getvalue())
+
+
+def test_validate_passes_at_the_defaults(default_run):
+  code, report = default_run
   assert code == 0 and report["passed"] and report["failures"] == []
-  ids = {c["id"] for c in report["checks"]}
-  for expected in ("1a", "1b", "1c", "2a", "2b", "3a", "3b", "3c", "3d", "4a.theta", "4a.psi",
-                   "4a.phi", "4b.lqr.psi", "4c.theta", "4c.psi", "4c.phi", "5a", "5b", "6a",
-                   "6b", "6c", "6d", "7"):
-    assert expected in ids, expected
-  statuses = {c["status"] for c in report["checks"]}
-  assert statuses <= {"pass", "info", "n/a"}
-  for c in report["checks"]:
-    if c["status"] == "pass":
-      assert c["value"] is not None and c["value"] <= c["tolerance"], c
+  # every registry entry ran, its rows together and in registry order
+  lines = [c.line for c in _rows(report)]
+  assert [x for i, x in enumerate(lines) if i == 0 or lines[i - 1] != x] == REGISTRY_IDS
+  assert len({c["id"] for c in report["checks"]}) == len(report["checks"])
   # the settings validated are the defaults
   d = SimOptions()
   s = report["settings"]
   assert (s["integrator"], s["timestep"], s["contact_timeconst"]) == \
       (d.integrator, d.timestep, d.contact_timeconst)
   # one overlay plot per trajectory case that ran, as real PNG files
-  assert len(report["plots"]) >= 3
+  ran = [c for c in trajectories.trajectory_cases() if c.make_controller is not None]
+  assert len(report["plots"]) == len(ran) >= 3
   for path in report["plots"]:
     with open(path, "rb") as f:
       assert f.read(8) == PNG_MAGIC
 
 
+@pytest.mark.parametrize("line", REGISTRY_IDS)
+def test_every_registered_line_passes_within_its_declared_tolerances(default_run, line):
+  _, report = default_run
+  group = checks.entry(line)
+  rows = [c for c in _rows(report) if c.line == line]
+  assert rows, f"line {line} gave no row"
+  for c in rows:
+    assert c.status in {"pass", "info", "n/a"}, c
+    if c.status == "pass":
+      assert c.value is not None and math.isfinite(c.value) and c.value <= c.tolerance, c
+    else:
+      assert c.tolerance is None, c  # information rows are bounded by nothing
+  # the bounds the rows apply are exactly the ones the entry declares
+  assert {c.tolerance for c in rows if c.status == "pass"} == set(group.tolerances.values())
+
+
+def test_a_new_registry_entry_is_run_reported_and_can_fail(monkeypatch):
+  def extra(ctx, tol):
+    return [checks.within("8a", "always too large", 2.0, tol["bound"], "rel", "on purpose")]
+
+  entry = checks.CheckGroup("8", "extra line", extra, {"bound": 1.0}, "a test entry")
+  monkeypatch.setattr(checks, "REGISTRY", checks.REGISTRY + (entry,))
+  report = validate.validate(out=None, lines=["1", "8"])
+  assert [c.id for c in report.failures] == ["8a"] and report.exit_code == 1
+  table = validate.format_report(report)
+  assert "extra line: always too large" in table
+  assert table.splitlines()[-1] == "FAIL: 1 of 4 checks failed: 8a (always too large)"
+
+
 def test_table_output_names_every_line(tmp_path, capsys):
   code, out, _ = _run_cli(capsys, "--lines", "1,2", "--out", str(tmp_path))
   assert code == 0
-  assert "1a" in out and "2a" in out and "PASS" in out and "tolerance" in out
+  body = out.splitlines()
+  assert body[1].split() == ["line", "check", "measured", "tolerance", "unit", "result", "detail"]
+  rows = {line.split()[0]: line for line in body[3:-1]}
+  assert list(rows) == ["1a", "1b", "1c", "2a", "2b"]
+  # each row is prefixed by its registry entry's title
+  assert "mass properties: bodies" in rows["1a"] and "contact-free twin: twin mass" in rows["2b"]
+  assert body[-1].startswith("PASS: all 5 checks")
 
 
 # --- one model perturbed: exit 1, the failing lines named --------------------------
@@ -99,9 +156,10 @@ def test_perturbed_mujoco_side_fails():
 def test_turning_case_rejects_a_model_without_nonholonomic_terms(monkeypatch):
   # Yamamoto's equations drop -M L R sin(psi) phi'^2 (theta row) and
   # M L R sin(psi) theta' phi' (phi row); case (c) must see the difference
-  case = next(c for c in validate.trajectory_cases() if c.key == "4c")
+  case = trajectories.case_by_key("4c")
   robot = RobotModel()
-  good = validate.trajectory_checks(validate.run_case(case, robot, robot.params))
+  good = checks.trajectory_checks(trajectories.run_case(case, robot, robot.params),
+                                  TRAJECTORY_TOL)
   assert all(c.status == "pass" for c in good), [(c.id, c.value) for c in good]
   full_bias = analytic.bias
 
@@ -113,24 +171,29 @@ def test_turning_case_rejects_a_model_without_nonholonomic_terms(monkeypatch):
     return h
 
   monkeypatch.setattr(analytic, "bias", yamamoto_bias)
-  bad = validate.trajectory_checks(validate.run_case(case, robot, robot.params))
+  bad = checks.trajectory_checks(trajectories.run_case(case, robot, robot.params), TRAJECTORY_TOL)
   failed = {c.id for c in bad if c.status == "fail"}
   assert "4c.psi" in failed
 
 
-def test_unavailable_mpc_is_reported_not_failed(monkeypatch):
-  monkeypatch.setattr(validate, "_mpc_factory", lambda: (None, "not built yet"))
+def test_unavailable_mpc_is_reported_not_failed_and_cases_run_once(monkeypatch):
+  monkeypatch.setattr(trajectories, "_mpc_factory", lambda: (None, "not built yet"))
+  runs = []
+  real_run_case = checks.run_case
+  monkeypatch.setattr(checks, "run_case", lambda case, *a, **k: runs.append(case.key)
+                      or real_run_case(case, *a, **k))
   report = validate.validate(out=None, lines=["4", "6"], cases=["4a", "4b.mpc"])
   mpc = [c for c in report.checks if c.id == "4b.mpc"]
   assert len(mpc) == 1 and mpc[0].status == "n/a" and "not built yet" in mpc[0].detail
   assert report.exit_code == 0
   assert any(c.id == "6a" and "4b.mpc n/a" in c.detail for c in report.checks)
+  assert runs == ["4a"]  # lines 4 and 6 share one run of the case
 
 
-def test_a_run_that_falls_fails(monkeypatch):
+def test_a_run_that_falls_fails():
   # a controller that does nothing: both models fall; a fall is never a pass
   class Idle:
-    Ts = validate.CONTROL_PERIOD
+    Ts = trajectories.CONTROL_PERIOD
     preview = 0
     name = "idle"
 
@@ -138,14 +201,15 @@ def test_a_run_that_falls_fails(monkeypatch):
       pass
 
     def __call__(self, t, x, ref):
-      from twsbr_mj.controllers.base import ControlInfo
       return np.zeros(2), ControlInfo()
 
-  case = validate.Case("4x", "falls", validate.trajectory_cases()[0].scenario, lambda p: Idle())
+  case = trajectories.Case("4x", "falls", trajectories.case_by_key("4a").scenario,
+                           lambda p: Idle())
   robot = RobotModel()
-  checks = validate.trajectory_checks(validate.run_case(case, robot, robot.params))
-  assert all(c.status == "fail" for c in checks)
-  assert "fell" in checks[0].detail
+  rows = checks.trajectory_checks(trajectories.run_case(case, robot, robot.params),
+                                  TRAJECTORY_TOL)
+  assert all(c.status == "fail" for c in rows)
+  assert "fell" in rows[0].detail
 
 
 # --- bad input -------------------------------------------------------------------
@@ -154,16 +218,74 @@ def test_a_run_that_falls_fails(monkeypatch):
     (["--analytic-set", "M"], "NAME=VALUE"),
     (["--analytic-set", "M=heavy"], "not a number"),
     (["--analytic-set", "Q=1"], "unknown parameter"),
-    (["--lines", "1,9"], "lines"),
+    (["--lines", "1,9"], "--lines"),
 ])
 def test_bad_arguments_exit_2(capsys, argv, needle, tmp_path):
   code, _, err = _run_cli(capsys, *argv, "--out", str(tmp_path))
   assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("below", ["", "plots"])
+def test_out_that_cannot_be_a_folder_fails_before_any_work(tmp_path, capsys, monkeypatch, below):
+  # once it ran every check and then died on mkdir: "[Errno 17] File exists"
+  existing = tmp_path / "notes.txt"
+  existing.write_text("keep me\n")
+  target = existing / below if below else existing
+
+  def no_work(*args, **kwargs):
+    raise AssertionError("the validation started")
+
+  monkeypatch.setattr(mjmodel, "RobotModel", no_work)  # what building the robot needs first
+  monkeypatch.setattr(validate, "validate", no_work)
+  code, out, err = _run_cli(capsys, "--lines", "1", "--out", str(target))
+  assert code == 2 and out == ""
+  assert len(err.strip().splitlines()) == 1
+  assert "--out" in err and repr(str(target)) in err and "not a folder" in err
+  assert existing.read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"lines": ["8"]}, "lines must be one of 1, "),
+    ({"cases": ["4z"]}, "cases must be one of 4a, "),
+    ({"out": "notes.txt"}, "out 'notes.txt' exists and is not a folder"),
+])
+def test_library_input_errors_name_the_argument(kwargs, needle, monkeypatch, tmp_path):
+  (tmp_path / "notes.txt").write_text("keep me\n")
+  monkeypatch.chdir(tmp_path)
+  monkeypatch.setattr(checks.Context, "runs", lambda self: pytest.fail("work started"))
+  with pytest.raises(InputError, match=needle):
+    validate.validate(**{"lines": ["4"], **kwargs})
+
+
+# --- the differential-drive decorator ---------------------------------------------
+
+def test_differential_drive_adds_a_held_opposite_sine():
+  class Constant:
+    Ts = 0.1
+    preview = 3
+    resets = 0
+
+    def reset(self):
+      self.resets += 1
+
+    def __call__(self, t, x, ref):
+      return np.array([1.0, 2.0]), ControlInfo(iterations=7)
+
+  inner = Constant()
+  dd = DifferentialDrive(inner, amplitude=5.0, frequency=2.0)
+  u, info = dd(0.3, np.zeros(6), np.zeros((4, 3)))
+  a = 5.0 * math.sin(0.6)
+  np.testing.assert_allclose(u, [1.0 - a, 2.0 + a], rtol=1e-15)
+  assert info.iterations == 7 and (dd.Ts, dd.preview) == (0.1, 3)
+  dd.reset()
+  assert inner.resets == 1
+
+
 def test_differential_drive_checks_its_arguments():
   with pytest.raises(ValueError, match="amplitude"):
-    validate.DifferentialDrive(LQRController(), amplitude=float("nan"))
+    DifferentialDrive(LQRController(), amplitude=float("nan"), frequency=1.0)
+  with pytest.raises(ValueError, match="frequency"):
+    DifferentialDrive(LQRController(), amplitude=1.0, frequency="fast")
 
 
 # --- the twin against the analytic model ---------------------------------------------
@@ -225,12 +347,12 @@ def test_twin_state_map_round_trip():
   assert d.qpos[0] == pytest.approx(p.R * x[0])
 
 
-# --- the contact model's linearisation ---------------------------------------------
+# --- the probes of the contact model ---------------------------------------------
 
 def test_recovered_jacobian_equals_forward_differences_of_qacc():
   # independent reference: centered differences of mj_forward's qacc
   robot = RobotModel()
-  J = validate._contact_jacobian(robot)
+  J = probes.contact_jacobian(robot)
   m = robot.model
   nv = m.nv
   rest = robot.make_data()
@@ -255,44 +377,68 @@ def test_recovered_jacobian_equals_forward_differences_of_qacc():
     m.opt.tolerance = saved
   assert np.max(np.abs(J[nv:] - ref)) <= 1e-9 * np.max(np.abs(ref))
   np.testing.assert_array_equal(J[:nv, nv:], np.eye(nv))
+  assert m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER  # the robot's model untouched
 
 
 def test_state_maps_invert_each_other():
   robot = RobotModel()
-  E, P = validate._state_maps(robot)
+  E, P = probes.state_maps(robot)
   np.testing.assert_allclose(P @ E, np.eye(6), atol=1e-8)
 
 
-def test_n_step_map_by_transition_and_by_differences_agree():
+def test_period_map_equals_centered_differences_of_n_steps():
   robot = RobotModel()
-  checks = {c.id: c for c in validate.check_linearization(robot, robot.params)}
-  A_fd, B_fd = validate._n_step_fd(robot, 20)
-  A1, B1 = validate._transition(robot, copy.copy(robot.model))
-  AN = np.linalg.matrix_power(A1, 20)
+  AN, BN, how = probes.period_map(robot, 20)
+  A_fd, B_fd = probes.n_step_fd(robot, 20)
+  assert "mjd_transitionFD" in how
   assert np.max(np.abs(AN - A_fd)) <= 1e-6 * np.max(np.abs(AN))
-  assert checks["3c"].status == "pass" and checks["3a"].status == "pass"
+  assert np.max(np.abs(BN - B_fd)) <= 1e-6 * np.max(np.abs(BN))
+  # and the reduced one-period map is what line 3 passes on
+  rows = {c.id: c for c in checks.entry("3")(checks.Context.build())}
+  assert rows["3c"].status == "pass" and rows["3a"].status == "pass"
+
+
+def test_constrained_mass_matrix_at_rest_is_D():
+  # at upright the projection needs no pose: D(0) from the analytic model
+  robot = RobotModel()
+  Mq, T = probes.constrained_mass_matrix(robot, robot.make_data(), 0.0, 0.0)
+  D = analytic.mass_matrix(robot.params, 0.0)
+  np.testing.assert_allclose(T.T @ Mq @ T, D, rtol=1e-12, atol=1e-15 * np.abs(D).max())
 
 
 def test_match_eigenvalues():
   ref = np.array([0.0, -10.0, 5.0])
   cand = np.array([5.05, -30.0, 0.001, -9.9])
-  matched, errs = validate._match_eigenvalues(ref, cand, floor=5.0)
+  matched, errs = checks.match_eigenvalues(ref, cand, floor=5.0)
   np.testing.assert_allclose(matched.real, [0.001, -9.9, 5.05])
   np.testing.assert_allclose(errs, [0.001 / 5.0, 0.01, 0.01])
 
 
-# --- helpers ---------------------------------------------------------------------------
+# --- comparing runs --------------------------------------------------------------
 
 def test_compare_episodes_aligns_different_steps():
   robot = RobotModel()
-  case = validate.trajectory_cases()[0]
+  case = trajectories.case_by_key("4a")
   ctrl = case.make_controller(robot.params)
   sc = case.scenario.with_changes(duration=0.5)
   em = sim.run(robot, ctrl, sc)
   fine = sim.run(robot, ctrl, sc, plant=plants.AnalyticPlant(robot.params, robot.timestep / 2))
-  res = validate.compare_episodes(case, em, fine)
+  res = trajectories.compare_episodes(case, em, fine)
   assert res.x_mujoco.shape == res.x_analytic.shape == (em.x.shape[0], 6)
   np.testing.assert_allclose(res.t, em.t)
   with pytest.raises(ValueError, match="multiple"):
     coarse = sim.run(robot, ctrl, sc, plant=plants.AnalyticPlant(robot.params, 0.1 / 3 / 10))
-    validate.compare_episodes(case, em, coarse)
+    trajectories.compare_episodes(case, em, coarse)
+
+
+def test_max_difference_reads_theta_psi_phi_only():
+  # stand-ins with the one field it reads: the states x (n, 6)
+  rng = np.random.default_rng(3)
+  a = types.SimpleNamespace(x=rng.normal(size=(40, 6)))
+  assert trajectories.max_difference(a, a) == 0.0
+  x = a.x.copy()
+  x[5, 4] += 0.25   # phi: an output
+  x[7, 2] += 9.0    # theta': not one
+  x[9, 1] -= 0.125  # psi: an output, smaller
+  assert trajectories.max_difference(types.SimpleNamespace(x=x), a) == pytest.approx(0.25)
+  assert trajectories.max_difference(types.SimpleNamespace(x=a.x[:-1]), a) == math.inf

@@ -26,10 +26,15 @@ sympy KanesMethod derivation, finite differences and Yamamoto's closed form.
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import numpy as np
 import control
 
-from twsbr_mj.params import RobotParams, check_seconds
+from twsbr_mj import validators
+from twsbr_mj.errors import InputError
+from twsbr_mj.params import ParameterError, RobotParams, describe_changes, sagittal_det
 
 STATE_NAMES = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")
 INPUT_NAMES = ("v_l", "v_r")
@@ -100,7 +105,7 @@ def dynamics(p: RobotParams, x: np.ndarray, u: np.ndarray,
   rhs = input_matrix(p) @ u - bias(p, q, dq)
   if q_ext is not None:
     rhs += q_ext
-  ddq = _solve_block(mass_matrix(p, q[1]), rhs)
+  ddq = _solve_block(mass_matrix(p, q[1]), rhs, sagittal_det(p, float(q[1])))
   return np.array([dq[0], dq[1], ddq[0], ddq[1], dq[2], ddq[2]])
 
 
@@ -125,10 +130,13 @@ def dynamics_with_position(p: RobotParams, z: np.ndarray, u: np.ndarray,
   return np.concatenate([dx, [v * np.cos(z[4]), v * np.sin(z[4])]])
 
 
-def _solve_block(D: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-  # D is block diagonal (2x2 sagittal, 1x1 yaw): solve in closed form.
+def _solve_block(D: np.ndarray, rhs: np.ndarray, det: float | None = None) -> np.ndarray:
+  # D is block diagonal (2x2 sagittal, 1x1 yaw): solve in closed form. ``det``
+  # (params.sagittal_det) is the sagittal determinant computed without the
+  # cancellation of a*c - b*b when the rotors dominate.
   a, b, c = D[0, 0], D[0, 1], D[1, 1]
-  det = a * c - b * b
+  if det is None:
+    det = a * c - b * b
   return np.array([(c * rhs[0] - b * rhs[1]) / det,
                    (a * rhs[1] - b * rhs[0]) / det,
                    rhs[2] / D[2, 2]])
@@ -138,23 +146,30 @@ def linearize(p: RobotParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   """Continuous-time (A, B, C) at upright rest, in closed form.
 
   Returns A (6, 6), B (6, 2), C (3, 6) with x' = A x + B u, y = C x.
+  A :class:`ParameterError` naming the fields that differ from the defaults
+  if an entry overflows (the fields' derived quantities are finite, see
+  :data:`twsbr_mj.params.DERIVED`, but their ratios need not be).
   """
   D = mass_matrix(p, 0.0)
-  Ds = D[:2, :2]
   b, fw = p.beta, p.f_w
   # sagittal: Ds [theta''; psi''] = G [theta; psi] + Fd [theta'; psi'] + Wu u
   G = np.array([[0.0, 0.0], [0.0, p.M * p.g * p.L]])
   Fd = np.array([[-2 * (b + fw), 2 * b], [2 * b, -2 * b]])
   Wu = input_matrix(p)
-  Dinv = np.linalg.inv(Ds)
-  A = np.zeros((NX, NX))
-  B = np.zeros((NX, NU))
-  A[0, 2] = A[1, 3] = A[4, 5] = 1.0
-  A[2:4, 0:2] = Dinv @ G
-  A[2:4, 2:4] = Dinv @ Fd
-  B[2:4, :] = Dinv @ Wu[:2]
-  A[5, 5] = -p.W**2 / (2 * p.R**2) * (b + fw) / D[2, 2]
-  B[5, :] = Wu[2] / D[2, 2]
+  with np.errstate(all="ignore"):
+    # the inverse in closed form with the cancellation-free determinant
+    Dinv = np.array([[D[1, 1], -D[0, 1]], [-D[0, 1], D[0, 0]]]) / sagittal_det(p)
+    A = np.zeros((NX, NX))
+    B = np.zeros((NX, NU))
+    A[0, 2] = A[1, 3] = A[4, 5] = 1.0
+    A[2:4, 0:2] = Dinv @ G
+    A[2:4, 2:4] = Dinv @ Fd
+    B[2:4, :] = Dinv @ Wu[:2]
+    A[5, 5] = -p.W**2 / (2 * p.R**2) * (b + fw) / D[2, 2]
+    B[5, :] = Wu[2] / D[2, 2]
+  if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+    raise ParameterError(f"{describe_changes(p)}: the linearised model overflows (an entry of "
+                         f"A or B is not a finite number)")
   return A, B, output_matrix()
 
 
@@ -168,9 +183,40 @@ def output_matrix() -> np.ndarray:
 def discretize(p: RobotParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   """Zero-order-hold discretisation at ``Ts`` seconds (python-control).
 
-  Returns Ad (6, 6), Bd (6, 2), C (3, 6).
+  Returns Ad (6, 6), Bd (6, 2), C (3, 6). An :class:`InputError` naming
+  ``Ts`` and the fields that differ from the defaults where the result would
+  not be finite: an unstable pole that grows beyond the largest float over
+  one period (e^(lambda Ts) > 1.8e308), or a matrix exponential that
+  overflows (a pole so fast that |lambda| Ts is beyond what it resolves).
   """
-  check_seconds("Ts", Ts)
+  Ts = validators.seconds("Ts", Ts)
   A, B, C = linearize(p)
-  sysd = control.c2d(control.ss(A, B, C, np.zeros((NY, NU))), Ts, method="zoh")
-  return np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C)
+  with np.errstate(all="ignore"):
+    poles = np.linalg.eigvals(A)
+  growth, fastest = float(np.max(poles.real)), float(np.max(np.abs(poles)))
+
+  def refuse(why: str) -> InputError:
+    return InputError(f"{describe_changes(p, {'Ts': f'{Ts:.6g} s'})}: the zero-order-hold "
+                      f"model overflows: {why}")
+  stiff = (f"the fastest pole {fastest:.3g} 1/s times Ts is {fastest * Ts:.3g}, beyond what the "
+           f"matrix exponential resolves")
+  if growth * Ts > _LOG_MAX:
+    # an unstable pole below the eigenvalues' rounding error (|A| eps) is noise of a stiff model
+    if growth < 1e-8 * fastest:
+      raise refuse(stiff)
+    raise refuse(f"the unstable pole {growth:.3g} 1/s grows by e^{growth * Ts:.3g} over one "
+                 f"period")
+  with np.errstate(all="ignore"), warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    try:
+      sysd = control.c2d(control.ss(A, B, C, np.zeros((NY, NU))), Ts, method="zoh")
+      Ad, Bd, Cd = np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C)
+      ok = bool(np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd)))
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+      ok = False
+  if not ok:
+    raise refuse(stiff)
+  return Ad, Bd, Cd
+
+
+_LOG_MAX = math.log(np.finfo(float).max)  # 709.8: e^x overflows beyond

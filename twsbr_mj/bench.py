@@ -29,7 +29,6 @@ the unconstrained MPC peaks below 8 V, so it runs truly unconstrained.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 from pathlib import Path
@@ -37,19 +36,20 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from twsbr_mj import metrics, sim
+from twsbr_mj import sim
+from twsbr_mj.bench_cli import DEFAULT_OUT, DEFAULT_SWEEP_OUT, PLANTS
+from twsbr_mj.cli_args import UsageError, output_dir, robot_from_args
 from twsbr_mj.jsonio import write_json
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.params import RobotParams
+from twsbr_mj.record import MetricOptions, RunRecord
 from twsbr_mj.scenarios import Reference, Scenario
+from twsbr_mj.tables import format_table
 
 U_LIMIT = 5.0        # V, the paper's input constraint
 PSI_BOUND = 0.01     # rad, the paper's pitch interval
 PSI_BACKOFF = 0.02   # relative margin of the backed-off variant (chosen by measurement)
-DEFAULT_OUT = Path("out/paper")
-DEFAULT_SWEEP_OUT = Path("out/sweep")
-PLANTS = ("mujoco", "analytic")
 
 
 def paper_scenario(name: str, *, position: float, yaw: float, description: str = "") -> Scenario:
@@ -109,30 +109,23 @@ def case_controllers(case: str) -> list[ControllerSpec]:
   raise ValueError(f"case must be one of {', '.join(CASES)}, got {case!r}")
 
 
-def preview_lead(controller) -> float:
-  """How long before a reference change a previewing controller reacts to it,
-  preview * Ts [s] (0 for one that does not preview)."""
-  return getattr(controller, "preview", 0) * controller.Ts
+def metric_options(controller) -> MetricOptions:
+  """The bench's metric options: the fraction of time at the paper's 5 V for
+  every controller, and the preview lead (p * Ts) of a previewing one."""
+  return MetricOptions(u_limit=U_LIMIT, lead=getattr(controller, "preview", 0) * controller.Ts)
 
 
 def run_one(robot, controller, scenario: Scenario, *, plant: str = "mujoco",
-            observers: Sequence = ()) -> tuple[sim.Episode, dict]:
-  """One run and its metrics (fraction of time at 5 V for every controller).
+            observers: Sequence = ()) -> tuple[RunRecord, dict]:
+  """One run and its metrics (:meth:`RunRecord.metrics`, with :func:`metric_options`).
 
   Overshoot and settling of a previewing controller are judged up to its
   preview (p * Ts) before the next reference change, where it starts to
   anticipate that change (:func:`twsbr_mj.metrics.step_response`).
   """
-  ep = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, plant),
-               observers=observers)
-  lead = preview_lead(controller)
-  m = metrics.metrics_of(ep, u_limit=U_LIMIT, lead=lead)
-  m["preview_s"] = lead
-  m["message"] = ep.message
-  m["fell_at"] = ep.end_time if ep.status is sim.EpisodeStatus.FELL else None
-  m["supply_saturated"] = bool(m["max_abs_u_cmd"] > robot.params.v_supply)
-  m["periods"] = int(ep.tc.size)
-  return ep, m
+  rec = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, plant),
+                observers=observers, metrics=metric_options(controller))
+  return rec, rec.metrics()
 
 
 def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
@@ -187,7 +180,7 @@ def _status_cell(m: dict) -> str:
 TABLE_COLUMNS = [
     ("label", "controller", "s"), ("plant", "plant", "s"), ("status_cell", "status", "s"),
     ("max_abs_psi", "max|psi|", ".4f"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
-    ("max_abs_u_cmd", "max|u|[V]", ".2f"), ("frac_at_limit_pct", "t@5V[%]", ".1f"),
+    ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"), ("frac_at_limit_pct", "t@5V[%]", ".1f"),
     ("rms_theta", "rms e_th[rad]", ".3f"), ("overshoot_theta_pct", "os_th[%]", ".1f"),
     ("settling_theta_s", "ts_th[s]", ".2f"), ("rms_phi", "rms e_phi[rad]", ".3f"),
     ("overshoot_phi_pct", "os_phi[%]", ".1f"), ("settling_phi_s", "ts_phi[s]", ".2f"),
@@ -198,7 +191,6 @@ TABLE_COLUMNS = [
 
 def format_case_table(rows: list[dict]) -> str:
   """The table of one case (rows from :func:`run_case`)."""
-  from twsbr_mj.cli import format_table
   view = []
   for m in rows:
     v = dict(m)
@@ -263,10 +255,7 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
 
 
 def _logger_factory(robot, log_dir: Path):
-  try:
-    from twsbr_mj.log.writer import McapLogger, part_path
-  except ImportError:
-    raise RuntimeError("MCAP logging is not available in this build (twsbr_mj.log.writer)") from None
+  from twsbr_mj.log.writer import McapLogger, part_path
   log_dir = Path(log_dir)
   log_dir.mkdir(parents=True, exist_ok=True)
 
@@ -275,9 +264,7 @@ def _logger_factory(robot, log_dir: Path):
     for old in (path, part_path(path)):  # a re-run replaces its own earlier log
       if old.exists():
         old.unlink()
-    return [McapLogger(path, robot=robot, controller=controller, scenario=CASES[case],
-                       u_limit=U_LIMIT, handle_signals=False,
-                       lead=preview_lead(controller),
+    return [McapLogger(path, robot=robot,
                        extra={"bench": "paper", "case": case, "controller_key": spec.key})]
   return factory
 
@@ -342,7 +329,7 @@ def sweep_variants() -> list[tuple[str, dict]]:
 SWEEP_COLUMNS = [
     ("label", "controller", "s"), ("p", "p", "d"), ("m", "m", "d"),
     ("case2_status", "case2", "s"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
-    ("max_abs_u_cmd", "max|u|[V]", ".2f"), ("compute_median_us", "med[us]", ".1f"),
+    ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"), ("compute_median_us", "med[us]", ".1f"),
     ("compute_p99_us", "p99[us]", ".1f"), ("cond_P", "cond(P)", ".1e"),
     ("largest_m", "survives[m]", ".2f"), ("first_fall_m", "falls at[m]", ".2f"),
     ("largest_tracked_m", "tracks[m]", ".2f"),
@@ -352,7 +339,6 @@ SWEEP_COLUMNS = [
 def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
               echo=print) -> dict:
   """``twsbr bench sweep``: horizons x MPC variants, amplitude scan, LQR beside."""
-  from twsbr_mj.cli import format_table
   from twsbr_mj.mjmodel import RobotModel
   t0 = time.perf_counter()
   robot = robot if robot is not None else RobotModel()
@@ -402,31 +388,8 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
 
 # --- command line -----------------------------------------------------------------
 
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-  from twsbr_mj.cli import add_robot_arguments
-  sub = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))
-  sub.required = True
-  paper = sub.add_parser("paper", help="the paper's two cases: tables, JSON, PNG figures, logs",
-                         description="the paper's two cases: tables, JSON, PNG figures, logs")
-  paper.add_argument("--out", default=str(DEFAULT_OUT),
-                     help=f"output folder (default {DEFAULT_OUT})")
-  paper.add_argument("--plants", default=",".join(PLANTS),
-                     help="comma-separated: mujoco, analytic (default both)")
-  paper.add_argument("--log-dir", default=None,
-                     help="folder for one MCAP log per run (default: the output folder)")
-  paper.add_argument("--no-log", action="store_true", help="write no MCAP logs")
-  paper.add_argument("--no-figures", action="store_true", help="write no PNG figures")
-  add_robot_arguments(paper)
-  sweep = sub.add_parser("sweep", help="horizons and pulse amplitude: largest pulse survived",
-                         description="horizons and pulse amplitude: largest pulse survived")
-  sweep.add_argument("--out", default=str(DEFAULT_SWEEP_OUT),
-                     help=f"output folder (default {DEFAULT_SWEEP_OUT})")
-  sweep.add_argument("--smoke", action="store_true", help="a few runs only (CI)")
-  add_robot_arguments(sweep)
-
-
 def _cmd(args) -> int:
-  from twsbr_mj.cli import UsageError, robot_from_args
+  """``twsbr bench paper|sweep`` (options: :func:`twsbr_mj.bench_cli.add_arguments`)."""
   robot = robot_from_args(args)
   if args.bench == "paper":
     plants = tuple(s.strip() for s in args.plants.split(",") if s.strip())
@@ -434,12 +397,11 @@ def _cmd(args) -> int:
     if bad or not plants:
       raise UsageError(f"--plants must be a comma-separated list of {', '.join(PLANTS)}; "
                        f"got {args.plants!r}")
-    out = Path(args.out)
-    log_dir = None if args.no_log else Path(args.log_dir) if args.log_dir else out
+    out = output_dir("--out", args.out)  # checked before any work
+    log_dir = (None if args.no_log else output_dir("--log-dir", args.log_dir) if args.log_dir
+               else out)
     run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir)
     return 0
-  run_sweep(out=Path(args.out), robot=robot, smoke=args.smoke)
+  run_sweep(out=output_dir("--out", args.out), robot=robot, smoke=args.smoke)
   return 0
 
-
-CLI_COMMANDS = {"bench": (_add_arguments, _cmd, "benchmarks: the paper's study, sweeps")}

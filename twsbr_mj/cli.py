@@ -1,134 +1,99 @@
 """The ``twsbr`` command line.
 
-Subcommands register themselves in :data:`COMMANDS` (name -> (add_arguments,
-handler)); each handler returns an exit code. Bad input anywhere ends with a
-one-line message on stderr and exit code 2, never a traceback.
+Subcommands are listed in :data:`COMMANDS` (name -> (add_arguments, handler,
+help)); each handler returns an exit code. A command's arguments are defined
+only when that command is parsed, and its handler is imported only when it
+runs: ``twsbr --help``, ``twsbr params`` and ``twsbr scenarios`` import none of
+NumPy, MuJoCo, SciPy, python-control or the Foxglove SDK.
+
+Bad input anywhere (a :class:`~twsbr_mj.errors.InputError`) ends with a
+one-line message ``twsbr CMD: error: ...`` on stderr and exit code 2; any
+other exception is a bug and keeps its traceback. When the reader of the
+output goes away (``twsbr run --json | head -c 20``) the command stops
+quietly with exit code 141 (128 + SIGPIPE, what a shell reports for a program
+killed by a broken pipe; argparse's ``--help`` ignores write errors and exits 0).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
+import importlib
+import os
 import sys
-from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
-from twsbr_mj.controllers.base import DEFAULT_TS
+from twsbr_mj.cli_args import (EXIT_OK, EXIT_FAIL, EXIT_USAGE, UsageError, add_control_arguments,
+                               add_param_arguments, add_robot_arguments, make_controller,
+                               params_from_args, parse_assignments, robot_from_args)
+from twsbr_mj.errors import InputError
 from twsbr_mj.jsonio import dumps
-from twsbr_mj.params import ParameterError, RobotParams
-from twsbr_mj.scenarios import ScenarioError
+from twsbr_mj.tables import RUN_COLUMNS, format_table
 
-if TYPE_CHECKING:
-  from twsbr_mj.mjmodel import RobotModel
+__all__ = ["COMMANDS", "EXIT_FAIL", "EXIT_OK", "EXIT_PIPE", "EXIT_USAGE", "RUN_COLUMNS",
+           "UsageError", "add_robot_arguments", "build_parser", "format_table", "main",
+           "make_controller", "parse_assignments", "robot_from_args"]
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
-
-
-class UsageError(Exception):
-  """Bad command-line input: printed as one line, exit code 2."""
-
-
-# errors that mean "the user's input is wrong": one line, exit 2
-# (OSError: a path that cannot be read or written; its message names the path)
-INPUT_ERRORS: tuple[type[BaseException], ...] = (UsageError, ParameterError, ScenarioError,
-                                                  ValueError, OSError)
+EXIT_PIPE = 141  # 128 + SIGPIPE: stdout was closed by its reader
 
 
 class _Parser(argparse.ArgumentParser):
+  """An ArgumentParser whose arguments may be added on first use.
+
+  ``populate(parser)``, if given, is called once, just before the parser
+  parses or formats its usage or help; so building the top-level parser does
+  not import the modules that define each command's options.
+  """
+
+  def __init__(self, *args, populate: Callable[[argparse.ArgumentParser], None] | None = None,
+               **kwargs):
+    super().__init__(*args, **kwargs)
+    self._populate = populate
+
+  def populate(self) -> "_Parser":
+    """Add the arguments now (idempotent)."""
+    if self._populate is not None:
+      populate, self._populate = self._populate, None
+      populate(self)
+    return self
+
+  def parse_known_args(self, args=None, namespace=None):
+    self.populate()
+    return super().parse_known_args(args, namespace)
+
+  def format_usage(self):
+    self.populate()
+    return super().format_usage()
+
+  def format_help(self):
+    self.populate()
+    return super().format_help()
+
   def error(self, message):  # argparse exits 2 already; keep its one-line message
     self.print_usage(sys.stderr)
     print(f"twsbr: error: {message}", file=sys.stderr)
     raise SystemExit(EXIT_USAGE)
 
 
-def add_robot_arguments(p: argparse.ArgumentParser) -> None:
-  """Options every simulating command shares: parameters and physics."""
-  p.add_argument("--params", metavar="FILE.toml", help="robot parameters (TOML), overriding defaults")
-  p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
-                 help="override one robot parameter, e.g. --set M=0.7 (repeatable)")
-  p.add_argument("--timestep", type=float, help="physics step [s] (default 0.0005)")
-  p.add_argument("--integrator", help="euler, implicitfast, implicit or rk4")
-  p.add_argument("--motor", help="motor backend: affine (default), callback or dcmotor")
+class _Version(argparse.Action):
+  """``--version``: the installed distribution's version, looked up only when asked."""
 
+  def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+               help="print the version of twsbr-mj and exit"):
+    super().__init__(option_strings, dest, nargs=0, default=default, help=help)
 
-def parse_assignments(items: list[str], option: str) -> dict[str, float]:
-  """``["M=0.7", ...]`` -> ``{"M": 0.7}``; errors name ``option`` and the item."""
-  values = {}
-  for item in items:
-    name, sep, value = item.partition("=")
-    if not sep:
-      raise UsageError(f"{option} expects NAME=VALUE, got {item!r}")
+  def __call__(self, parser, namespace, values, option_string=None):
+    import importlib.metadata
     try:
-      values[name.strip()] = float(value)
-    except ValueError:
-      raise UsageError(f"{option} {name.strip()}: {value!r} is not a number") from None
-  return values
-
-
-def robot_from_args(args) -> "RobotModel":
-  from twsbr_mj.mjmodel import RobotModel, SimOptions
-  params = RobotParams.from_toml(args.params) if args.params else RobotParams()
-  params = params.replace(**parse_assignments(args.set, "--set"))
-  opts = {}
-  if args.timestep is not None:
-    opts["timestep"] = args.timestep
-  if args.integrator is not None:
-    opts["integrator"] = args.integrator
-  if args.motor is not None:
-    opts["motor_backend"] = args.motor
-  return RobotModel(params, SimOptions(**opts))
-
-
-def make_controller(name: str, params: RobotParams, *, Ts: float, u_limit: float | None):
-  """A controller by CLI name."""
-  if name == "lqr":
-    from twsbr_mj.controllers.lqr import LQRController
-    return LQRController(params, Ts=Ts, u_limit=u_limit)
-  if name == "mpc":
-    try:
-      from twsbr_mj.controllers.mpc import MPCController
-    except ImportError:
-      raise UsageError("controller 'mpc' is not available in this build") from None
-    return MPCController(params, Ts=Ts, u_limit=u_limit)
-  raise UsageError(f"--controller must be 'lqr' or 'mpc', got {name!r}")
-
-
-def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
-  """A plain-text table. columns: (key, header, format spec)."""
-  def cell(row, key, fmt):
-    v = row.get(key)
-    if v is None:
-      return "-"
-    if isinstance(v, float) and math.isnan(v):
-      return "-"
-    try:
-      return format(v, fmt)
-    except (TypeError, ValueError):
-      return str(v)
-  body = [[cell(r, k, f) for k, _, f in columns] for r in rows]
-  heads = [h for _, h, _ in columns]
-  widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(heads)]
-  lines = ["  ".join(h.ljust(w) for h, w in zip(heads, widths)),
-           "  ".join("-" * w for w in widths)]
-  lines += ["  ".join(c.rjust(w) for c, w in zip(b, widths)) for b in body]
-  return "\n".join(lines)
-
-
-RUN_COLUMNS = [("status", "status", "s"), ("end_time", "t_end[s]", ".2f"),
-               ("max_abs_psi", "max|psi|[rad]", ".4f"), ("max_abs_u", "max|u|[V]", ".3f"),
-               ("rms_theta", "rms e_theta[rad]", ".4f"), ("rms_phi", "rms e_phi[rad]", ".4f"),
-               ("solver_failures", "solver fails", "d"),
-               ("compute_median_us", "ctrl median[us]", ".1f")]
+      version = importlib.metadata.version("twsbr-mj")
+    except importlib.metadata.PackageNotFoundError:
+      version = "unknown (twsbr-mj is not installed)"
+    print(f"twsbr {version}")  # on stdout, like --help
+    parser.exit(EXIT_OK)
 
 
 def _add_run(p: argparse.ArgumentParser) -> None:
-  p.add_argument("--controller", default="lqr", help="lqr (default) or mpc")
+  add_control_arguments(p)
   p.add_argument("--scenario", default="tilt", help="built-in name or FILE.toml (default tilt)")
-  p.add_argument("--Ts", type=float, default=DEFAULT_TS,
-                 help=f"control period [s] (default {DEFAULT_TS:g})")
-  p.add_argument("--u-limit", type=float, default=None,
-                 help="controller's input limit [V] (default: none)")
-  p.add_argument("--plant", default="mujoco", help="mujoco (default) or analytic")
   p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
   p.add_argument("--log", metavar="FILE.mcap", help="write the run to an MCAP log")
   p.add_argument("--force", action="store_true", help="let --log replace an existing file")
@@ -136,60 +101,72 @@ def _add_run(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_run(args) -> int:
-  from twsbr_mj import metrics, scenarios, sim
+  from twsbr_mj import scenarios, sim
+  from twsbr_mj.interrupt import StopOnSignal
   robot = robot_from_args(args)
   scenario = scenarios.load(args.scenario)
   controller = make_controller(args.controller, robot.params, Ts=args.Ts, u_limit=args.u_limit)
   plant = sim.make_plant(robot, args.plant)
-  sim.compute_n_steps(args.Ts, robot.timestep)  # fail before any output
+  # everything the run will refuse is refused before a log file exists
+  sim.check_size(sim.run_settings(robot, controller, scenario, plant=plant))
   observers = []
   logger = None
   if args.log:
-    if Path(args.log).exists() and not args.force:
-      # a typo such as --log README.md must not destroy a file
-      raise UsageError(f"--log {args.log!r} exists; pass --force to replace it")
-    try:
-      from twsbr_mj.log.writer import McapLogger
-    except ImportError:
-      raise UsageError("--log is not available in this build") from None
-    logger = McapLogger(args.log, robot=robot, controller=controller, scenario=scenario)
+    from twsbr_mj.log.writer import McapLogger
+    # refuses an existing file without --force: a typo such as --log README.md destroys nothing
+    logger = McapLogger(args.log, robot=robot, force=args.force)
     observers.append(logger)
   try:
-    ep = sim.run(robot, controller, scenario, plant=plant, observers=observers,
-                 stop=getattr(logger, "stop_requested", None))
+    with StopOnSignal() as stop:
+      rec = sim.run(robot, controller, scenario, plant=plant, observers=observers, stop=stop)
   finally:
     if logger is not None:
       logger.close()
-  m = metrics.metrics_of(ep, u_limit=args.u_limit)
-  m.update({"scenario": scenario.name, "controller": getattr(controller, "name", args.controller),
-            "plant": args.plant, "message": ep.message})
-  if args.log:
-    m["log"] = str(Path(args.log))
+  m = rec.metrics()
+  m.update({"scenario": scenario.name, "controller": rec.settings.controller_name,
+            "plant": rec.settings.plant})
+  if logger is not None:
+    m["log"] = str(logger.written)
   if args.json:
     print(dumps(m))
   else:
-    print(f"{m['controller']} on scenario {scenario.name!r} ({args.plant}): {ep.status.value}"
-          + (f" - {ep.message}" if ep.message else ""))
+    print(f"{m['controller']} on scenario {scenario.name!r} ({m['plant']}): {rec.status.value}"
+          + (f" - {rec.message}" if rec.message else ""))
     print(format_table([m], RUN_COLUMNS))
-    if m.get("max_abs_u_cmd", 0.0) > robot.params.v_supply:
+    if m["supply_saturated"]:
       print(f"note: the controller commanded up to {m['max_abs_u_cmd']:.3g} V; the motor driver "
-            f"saturated at the {robot.params.v_supply:g} V supply (max|u| is what it applied)")
-    if args.log:
-      print(f"log: {args.log}")
+            f"saturated at the {rec.settings.v_supply:g} V supply (max|u| is what it applied)")
+    if logger is not None:
+      print(f"log: {logger.written}")
+  if stop.signal is not None:
+    print(f"twsbr run: interrupted by {stop.name}", file=sys.stderr)
+    return stop.exit_code
   return EXIT_OK
 
 
 def _add_params(p: argparse.ArgumentParser) -> None:
-  p.add_argument("--json", action="store_true")
+  p.add_argument("--json", action="store_true",
+                 help="print the values as one JSON object {name: value}")
+  add_param_arguments(p)
 
 
 def _cmd_params(args) -> int:
-  rows = RobotParams.field_table()
+  params = params_from_args(args)
+  values = params.as_dict()
   if args.json:
-    print(dumps({n: v for n, v, _, _ in rows}))
-  else:
-    for n, v, unit, doc in rows:
-      print(f"{n:9s} {v:<10g} {unit:10s} {doc}")
+    print(dumps(values))
+    return EXIT_OK
+  # a changed value is marked by a "*" in the first column and followed by its default
+  changed = 0
+  for name, default, unit, doc in params.field_table():
+    v = values[name]
+    mark = " "
+    if v != default:
+      mark, changed = "*", changed + 1
+      doc = f"{doc} (default {default:g})"
+    print(f"{mark} {name:9s} {v:<10g} {unit:10s} {doc}")
+  if changed:
+    print(f"* differs from the default ({changed} of {len(values)})")
   return EXIT_OK
 
 
@@ -204,45 +181,74 @@ def _cmd_scenarios(args) -> int:
   return EXIT_OK
 
 
-COMMANDS: dict[str, tuple[Callable, Callable, str]] = {
+# name -> (add_arguments, handler, help). add_arguments and handler are
+# functions or "module:function", imported only when the command is parsed or
+# run; modules that hold add_arguments must import nothing heavy (the handler's
+# module may).
+COMMANDS: dict[str, tuple[Callable | str, Callable | str, str]] = {
     "run": (_add_run, _cmd_run, "run one controller on one scenario and print its metrics"),
-    "params": (_add_params, _cmd_params, "print the default robot parameters"),
+    "params": (_add_params, _cmd_params,
+               "print the robot parameters (defaults, or with --params/--set applied)"),
     "scenarios": (_add_scenarios, _cmd_scenarios, "list the built-in scenarios"),
+    "bench": ("twsbr_mj.bench_cli:add_arguments", "twsbr_mj.bench:_cmd",
+              "benchmarks: the paper's study, sweeps"),
+    "validate": ("twsbr_mj.validate:_add_arguments", "twsbr_mj.validate:_handler",
+                 "check the MuJoCo robot against the analytic model (tolerances, plots)"),
+    "report": ("twsbr_mj.log.cli:_add_report", "twsbr_mj.log.cli:_cmd_report",
+               "recompute the metrics of an MCAP log and write the standard plots"),
+    "recover": ("twsbr_mj.log.cli:_add_recover", "twsbr_mj.log.cli:_cmd_recover",
+                "turn the .part left by a killed run into a valid MCAP with every complete chunk"),
 }
 
 
-def _register_optional() -> None:
-  """Subcommands that live in their own modules (added as they land)."""
-  import importlib
-  for module in ("twsbr_mj.bench", "twsbr_mj.validate", "twsbr_mj.log.cli"):
-    try:
-      mod = importlib.import_module(module)
-    except ModuleNotFoundError as e:
-      if e.name == module:
-        continue
-      raise
-    COMMANDS.update(getattr(mod, "CLI_COMMANDS", {}))
+def resolve(ref: Callable | str) -> Callable:
+  """A function, or the one named by ``"module:function"`` (imported now)."""
+  if callable(ref):
+    return ref
+  module, _, name = ref.partition(":")
+  return getattr(importlib.import_module(module), name)
 
 
 def build_parser() -> argparse.ArgumentParser:
-  _register_optional()
+  """The ``twsbr`` parser; each command's arguments are added when it is used."""
   parser = _Parser(prog="twsbr", description="Two-wheeled self-balancing robot benchmark (MuJoCo)")
+  parser.add_argument("--version", action=_Version)
   sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
   sub.required = True
   for name, (add, _, help_) in COMMANDS.items():
-    add(sub.add_parser(name, help=help_, description=help_))
+    sub.add_parser(name, help=help_, description=help_,
+                   populate=lambda p, add=add: resolve(add)(p))
   return parser
+
+
+def _stdout_gone() -> int:
+  """The reader of stdout closed it: stop quietly (see the module's docstring)."""
+  # Python flushes stdout again at exit; point it at devnull so that this
+  # flush cannot fail and print "Exception ignored ... BrokenPipeError"
+  try:
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+  except (OSError, ValueError):  # stdout is no file descriptor (captured, closed)
+    pass
+  return EXIT_PIPE
 
 
 def main(argv: list[str] | None = None) -> int:
   parser = build_parser()
-  args = parser.parse_args(argv)
-  _, handler, _ = COMMANDS[args.command]
   try:
-    return handler(args)
-  except INPUT_ERRORS as e:
-    print(f"twsbr {args.command}: error: {e}", file=sys.stderr)
+    args = parser.parse_args(argv)
+  except BrokenPipeError:  # --version into a closed pipe
+    return _stdout_gone()
+  try:
+    code = resolve(COMMANDS[args.command][1])(args)
+    sys.stdout.flush()  # a closed pipe shows here, not at exit
+    return code
+  except InputError as e:
+    message = " ".join(str(e).splitlines())
+    print(f"twsbr {args.command}: error: {message}", file=sys.stderr)
     return EXIT_USAGE
+  except BrokenPipeError:
+    return _stdout_gone()
   except KeyboardInterrupt:
     print(f"twsbr {args.command}: interrupted", file=sys.stderr)
     return 130

@@ -1,7 +1,13 @@
-"""JSON output shared by the CLI, the benchmarks and the validation report.
+"""The one JSON helper of the package (CLI, benchmarks, reports, log metadata).
 
-JSON has no NaN or infinity: non-finite floats become null. NumPy scalars and
-arrays become plain numbers and lists.
+Two flavours of the same conversion (NumPy scalars and arrays become plain
+numbers and lists, tuples and sets lists, anything else its ``str``):
+
+* :func:`dumps` - standard JSON for people and other tools: JSON has no NaN or
+  infinity, so non-finite floats become null;
+* :func:`dumps_exact` - for the log's metadata, read back by this package:
+  floats in repr precision with NaN/Infinity kept (:func:`json.loads` reads
+  them), so every value round-trips exactly.
 """
 
 from __future__ import annotations
@@ -20,13 +26,31 @@ def json_safe(o: Any) -> Any:
     return {str(k): json_safe(v) for k, v in o.items()}
   if isinstance(o, (list, tuple)):
     return [json_safe(v) for v in o]
+  if isinstance(o, set):
+    return [json_safe(v) for v in sorted(o, key=str)]
   if hasattr(o, "tolist"):  # NumPy scalars and arrays
     return json_safe(o.tolist())
   return o
 
 
+def _plain(o: Any) -> Any:
+  """json.dumps ``default``: NumPy to Python, sets to lists, else ``str``."""
+  if hasattr(o, "tolist"):
+    return o.tolist()
+  if isinstance(o, (set, frozenset)):
+    return sorted(o, key=str)
+  return str(o)
+
+
 def dumps(o: Any, **kwargs) -> str:
-  return json.dumps(json_safe(o), **kwargs)
+  """Standard JSON (non-finite floats as null)."""
+  return json.dumps(json_safe(o), default=_plain, **kwargs)
+
+
+def dumps_exact(o: Any, **kwargs) -> str:
+  """JSON with floats in repr precision and NaN/Infinity kept (round-trips
+  through :func:`json.loads`)."""
+  return json.dumps(o, default=_plain, **kwargs)
 
 
 def write_json(path: str | Path, data: Any) -> Path:

@@ -1,7 +1,9 @@
-"""Every figure a results table shows, computed in one place from episode arrays.
+"""Every figure a results table shows, computed in one place from a run record.
 
-Takes plain arrays (not an Episode) so that a log read back from disk gives
-the same numbers as the run that wrote it.
+:func:`record_metrics` is the one entry point: it reads the record's columns
+and its metric options (:class:`twsbr_mj.record.MetricOptions`), so ``twsbr
+run``, ``bench``, ``report`` and ``validate`` give the same figures for the
+same run. :func:`episode_metrics` is the array-level computation under it.
 """
 
 from __future__ import annotations
@@ -91,8 +93,19 @@ def episode_metrics(*, status: str, end_time: float, t: np.ndarray, x: np.ndarra
   return out
 
 
-def metrics_of(ep, *, u_limit: float | None = None, lead: float = 0.0) -> dict:
-  """:func:`episode_metrics` of a :class:`twsbr_mj.sim.Episode`."""
-  return episode_metrics(status=ep.status.value, end_time=ep.end_time, t=ep.t, x=ep.x, u=ep.u,
-                         r=ep.r, ctrl_status=ep.ctrl_status, compute_time=ep.compute_time,
-                         u_limit=u_limit, xc=ep.xc, u_cmd=ep.u_cmd, lead=lead)
+def record_metrics(rec) -> dict:
+  """The metrics of a :class:`twsbr_mj.record.RunRecord`, with its settings'
+  metric options; adds what describes the run as a whole: the message, the
+  preview lead used [s], when it fell (None if it did not), whether the
+  controller asked for more than the supply, and the number of periods."""
+  s = rec.settings
+  m = episode_metrics(status=rec.status.value, end_time=rec.end_time, t=rec.t, x=rec.x, u=rec.u,
+                      r=rec.r, ctrl_status=rec.ctrl_status, compute_time=rec.compute_time,
+                      u_limit=s.metrics.u_limit, xc=rec.xc, u_cmd=rec.u_cmd, lead=s.metrics.lead)
+  m["message"] = rec.message
+  m["preview_s"] = s.metrics.lead
+  m["fell_at"] = rec.end_time if rec.fell else None
+  cmd = m.get("max_abs_u_cmd", float("nan"))
+  m["supply_saturated"] = bool(np.isfinite(cmd) and cmd > s.v_supply)
+  m["periods"] = int(rec.n_ctrl)
+  return m

@@ -19,14 +19,20 @@ from __future__ import annotations
 import dataclasses
 import enum
 import importlib.resources
+import math
+import sys
+import threading
+import warnings
 from pathlib import Path
 
 import mujoco
 import numpy as np
 from scipy import optimize
 
+from twsbr_mj import validators
+from twsbr_mj.errors import InputError
 from twsbr_mj.motor import DCMotor, MotorBackend
-from twsbr_mj.params import RobotParams, check_seconds
+from twsbr_mj.params import ParameterError, RobotParams, describe_changes, name_fields
 
 WHEEL_JOINTS = ("wheel_l", "wheel_r")
 MOTORS = ("motor_l", "motor_r")
@@ -44,12 +50,8 @@ class Integrator(str, enum.Enum):
 
   @classmethod
   def parse(cls, value: "str | Integrator", name: str = "integrator") -> "Integrator":
-    """The member for ``value``; a ValueError naming ``name`` and the choices."""
-    try:
-      return cls(value)
-    except ValueError:
-      raise ValueError(f"{name} must be one of {', '.join(i.value for i in cls)}; "
-                       f"got {value!r}") from None
+    """The member for ``value`` (any case); an InputError naming ``name`` and the choices."""
+    return cls(validators.choice(name, value, [i.value for i in cls]))
 
   @property
   def mj(self) -> int:
@@ -80,9 +82,19 @@ class SimOptions:
 
   def __post_init__(self):
     for name in ("timestep", "contact_timeconst"):
-      check_seconds(f"SimOptions.{name}", getattr(self, name))
-    Integrator.parse(self.integrator, "SimOptions.integrator")
-    MotorBackend.parse(self.motor_backend)
+      object.__setattr__(self, name, validators.seconds(f"SimOptions.{name}", getattr(self, name)))
+    object.__setattr__(self, "integrator",
+                       Integrator.parse(self.integrator, "SimOptions.integrator").value)
+    object.__setattr__(self, "motor_backend", MotorBackend.parse(self.motor_backend).value)
+
+  def changes(self) -> dict[str, str]:
+    """The settings that differ from the defaults, as ``{name: "value unit"}`` for messages."""
+    out = {}
+    for f in dataclasses.fields(self):
+      value, default = getattr(self, f.name), f.default
+      if value != default:
+        out[f.name] = f"{value:.6g} s" if isinstance(value, float) else repr(value)
+    return out
 
 
 def default_model_path() -> Path:
@@ -129,12 +141,66 @@ def _check_elements(spec: mujoco.MjSpec) -> None:
     raise ModelFileError(f"model file lacks the robot's {', '.join(missing)}")
 
 
-def apply_params(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions) -> None:
-  """Write every parameter-defined number of the robot into ``spec``."""
+# --- what MuJoCo can build ----------------------------------------------------
+
+# Beyond this sink depth at rest (a fraction of R) the soft contact, not the
+# wheel radius, sets the rolling radius: the MuJoCo robot is no longer the
+# analytic one. The defaults sink 4.5e-5 R; a 25 ms timestep (MuJoCo then
+# softens the contact to a 50 ms time constant) 0.05 R.
+MAX_SINK = 0.1
+
+
+def _describe(p: RobotParams, options: SimOptions) -> str:
+  return describe_changes(p, options.changes())
+
+
+def check_buildable(p: RobotParams, options: SimOptions) -> None:
+  """Refuse, before any compile, what MuJoCo cannot build; a :class:`ParameterError`
+  naming the fields, their values and the reason.
+
+  * f_w != 0: MuJoCo has no viscous wheel-floor friction (refusing beats
+    silently simulating another robot than the analytic model);
+  * a body's mass or principal inertia below ``mujoco.mjMINVAL`` (MuJoCo
+    refuses such moving bodies);
+  * body inertias that break the triangle inequality J_roll + J_psi >= J_phi
+    (no rigid body has such inertias; MuJoCo refuses them). Yamamoto's
+    J_psi = M L^2/3 ignores the depth D, so this needs H >= D/sqrt(2);
+  * the dcmotor backend's resistance R_m K_b/K_t overflowing.
+  """
   if p.f_w != 0.0:
-    # MuJoCo has no viscous wheel-floor friction; refusing beats silently
-    # simulating a different robot than the analytic model.
-    raise ValueError(f"parameter 'f_w' = {p.f_w!r}: the MuJoCo model supports only f_w = 0")
+    raise ParameterError(f"parameter 'f_w' = {p.f_w!r}: the MuJoCo model supports only f_w = 0")
+  minval = mujoco.mjMINVAL
+  for what, formula, unit, fields, value in (
+      ("body's mass M", "", "kg", ("M",), p.M),
+      ("body's roll inertia J_roll", "M (W^2 + H^2)/12", "kg*m^2", ("M", "W", "H"), p.J_roll),
+      ("body's pitch inertia J_psi", "M L^2/3", "kg*m^2", ("M", "H"), p.J_psi),
+      ("body's yaw inertia J_phi", "M (W^2 + D^2)/12", "kg*m^2", ("M", "W", "D"), p.J_phi),
+      ("wheel's mass m", "", "kg", ("m",), p.m),
+      ("wheel's axial inertia J_w", "m R^2/2", "kg*m^2", ("m", "R"), p.J_w),
+      ("wheel's diametral inertia J_wd", "m R^2/4", "kg*m^2", ("m", "R"), p.J_wd)):
+    if value < minval:
+      shown = f"{formula} = {value:.3g} {unit}" if formula else f"{value:.3g} {unit}"
+      raise ParameterError(
+          f"{name_fields(fields, p)}: the {what} = {shown} is below MuJoCo's smallest mass or "
+          f"inertia of a moving body (mjMINVAL = {minval:g})")
+  if p.J_roll + p.J_psi < p.J_phi:
+    raise ParameterError(
+        f"{name_fields(('D', 'H'), p)}: the body's inertias break the triangle inequality "
+        f"J_roll + J_psi >= J_phi of every rigid body (MuJoCo refuses them): with Yamamoto's "
+        f"J_psi = M L^2/3, which ignores the depth D, the height H must be at least "
+        f"D/sqrt(2) = {p.D / math.sqrt(2):.6g} m")
+  if MotorBackend(options.motor_backend) is MotorBackend.DCMOTOR:
+    r = DCMotor.from_params(p).dcmotor_resistance
+    if not (math.isfinite(r) and r > 0):
+      raise ParameterError(
+          f"{name_fields(('R_m', 'K_b', 'K_t'), p)}: the dcmotor backend's resistance "
+          f"R_m K_b/K_t = {r:.3g} ohm is not a finite positive number")
+
+
+def apply_params(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions) -> None:
+  """Write every parameter-defined number of the robot into ``spec`` (after
+  :func:`check_buildable`)."""
+  check_buildable(p, options)
   _check_elements(spec)
   spec.option.timestep = options.timestep
   spec.option.integrator = Integrator(options.integrator).mj
@@ -187,11 +253,7 @@ class RobotModel:
     self.options = options if options is not None else SimOptions()
     spec = load_spec(model_path)
     apply_params(spec, self.params, self.options)
-    try:
-      self.model = spec.compile()
-    except Exception as e:
-      raise ModelFileError(f"model does not compile with these parameters: {e}") from None
-    self.xml = spec.to_xml()
+    self.model, self.xml = _compile(spec, self.params, self.options)
     m = self.model
     jl, jr = (mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in WHEEL_JOINTS)
     sensor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "chassis_floor")
@@ -200,7 +262,7 @@ class RobotModel:
         wheel_qpos=(int(m.jnt_qposadr[jl]), int(m.jnt_qposadr[jr])),
         wheel_dof=(int(m.jnt_dofadr[jl]), int(m.jnt_dofadr[jr])),
         contact_sensor=int(m.sensor_adr[sensor]))
-    self.rest_height = _resting_height(m, self.params.R)
+    self.rest_height = _resting_height(m, self.params, self.options)
 
   @property
   def timestep(self) -> float:
@@ -220,7 +282,7 @@ class RobotModel:
     """
     x = np.asarray(x, dtype=float)
     if x.shape != (6,):
-      raise ValueError(f"x must have shape (6,), got {x.shape}")
+      raise InputError(f"x must have shape (6,), got {x.shape}")
     p = self.params
     th, ps, dth, dps, ph, dph = x
     mujoco.mj_resetData(self.model, d)
@@ -238,7 +300,8 @@ class RobotModel:
     vl, vr = self.idx.wheel_dof
     qvel[vl] = dth - k * dph - dps
     qvel[vr] = dth + k * dph - dps
-    mujoco.mj_forward(self.model, d)
+    with MujocoWarnings():  # counted in d.warning; a plant reports them with its next block
+      mujoco.mj_forward(self.model, d)
 
   # --- MuJoCo -> x ---------------------------------------------------------
   def state(self, d: mujoco.MjData, *, phi_ref: float = 0.0) -> np.ndarray:
@@ -330,13 +393,47 @@ def quat_yaw_pitch(phi, psi) -> np.ndarray:
   return np.stack([cf * cp, -sf * sp, cf * sp, sf * cp], axis=-1)
 
 
-def _resting_height(m: mujoco.MjModel, wheel_radius: float) -> float:
+def _one_line(text: str) -> str:
+  return "; ".join(s.strip() for s in str(text).splitlines() if s.strip())
+
+
+def _compile(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions):
+  """(MjModel, XML) of ``spec``. A compile error, or a warning (MuJoCo's
+  bindings turn the compiler's into Python warnings: e.g. an inertia matrix
+  too close to singular), is a :class:`ParameterError` naming the fields that
+  differ from the defaults, or a :class:`ModelFileError` if none does (then
+  the file is at fault)."""
+  with warnings.catch_warnings(record=True) as caught, MujocoWarnings() as mj:
+    warnings.simplefilter("always")
+    try:
+      model = spec.compile()
+      xml = spec.to_xml()
+      error = None
+    except ValueError as e:  # mujoco raises ValueError with the compiler's message
+      error = _one_line(e).removeprefix("Error: ")
+  if error is None:
+    said = [_one_line(w.message) for w in caught] + [_one_line(s) for s in mj.messages]
+    if not said:
+      return model, xml
+    error = f"MuJoCo warns: {said[0]}"
+  if not p.changes() and not options.changes():
+    raise ModelFileError(f"model does not compile with the default parameters: {error}")
+  raise ParameterError(f"{_describe(p, options)}: the MuJoCo model cannot be built: {error}")
+
+
+def _resting_height(m: mujoco.MjModel, p: RobotParams, options: SimOptions) -> float:
   """Axle height at which the soft contact carries the weight (qacc_z = 0).
 
   MuJoCo contacts are soft: at rest the wheels sink by a small depth that
-  depends on solref/solimp and the mass. Starting at that depth avoids the
-  settling jolt (measured 0.37 m/s slip spikes otherwise).
+  depends on gravity, solref/solimp and the timestep (MuJoCo raises the
+  contact's time constant to at least 2 timesteps), not on the mass. Starting
+  at that depth avoids the settling jolt (measured 0.37 m/s slip spikes
+  otherwise). The depth is bracketed on a geometric grid from R 2^-52 to R
+  and refined by Brent's method; no root, a depth beyond :data:`MAX_SINK` R
+  or non-finite accelerations raise a :class:`ParameterError` naming the
+  fields that differ from the defaults.
   """
+  R = p.R
   d = mujoco.MjData(m)
 
   def vertical_acc(z: float) -> float:
@@ -345,7 +442,109 @@ def _resting_height(m: mujoco.MjModel, wheel_radius: float) -> float:
     mujoco.mj_forward(m, d)
     return float(d.qacc[2])
 
-  lo, hi = wheel_radius - 5e-3, wheel_radius
-  if not (vertical_acc(lo) > 0 > vertical_acc(hi)):
-    raise ModelFileError("cannot find the wheels' resting height: check the contact settings")
-  return float(optimize.brentq(vertical_acc, lo, hi, xtol=1e-13, rtol=1e-14))
+  sink = None
+  with MujocoWarnings() as mj, np.errstate(all="ignore"):
+    f = top = vertical_acc(R)
+    if math.isfinite(f) and f >= 0:
+      return R  # gravity too weak to press the wheels in
+    finite = math.isfinite(f)
+    # axle heights: the weight wins at `above`, the contact at `below` (< above)
+    above, below = R, None
+    for k in range(52, -1, -1) if finite else ():
+      z = R - R * 2.0**-k
+      f = vertical_acc(z)
+      if not math.isfinite(f):
+        finite = False
+        break
+      if f > 0:  # a contact that carries the weight pushes up once deep enough
+        below = z
+        break
+      above, top = z, max(top, f)
+    if below is not None:
+      sink = R - float(optimize.brentq(vertical_acc, below, above, xtol=1e-13 * max(1.0, R),
+                                       rtol=1e-14))
+  if sink is not None and sink <= MAX_SINK * R:
+    return R - sink
+  if not finite:
+    why = "MuJoCo's accelerations are not finite numbers (a numerical overflow)"
+  elif sink is not None:
+    why = (f"the wheels would sink {sink:.3g} m = {sink / R:.0%} of their radius into the "
+           f"floor, more than {MAX_SINK:.0%}")
+  elif top < 0:
+    why = ("the soft wheel-floor contact cannot carry the robot's weight (MuJoCo's vertical "
+           "acceleration stays negative until the wheels have sunk to the axle)")
+  else:
+    why = ("MuJoCo's vertical acceleration is 0 whatever the wheels' depth: the contact has no "
+           "effect on the model's numbers (numerically degenerate)")
+  timeconst = max(options.contact_timeconst, 2 * options.timestep)
+  if 2 * options.timestep > options.contact_timeconst:
+    why += (f"; MuJoCo softens the contact to a time constant of 2 timesteps = {timeconst:.3g} s "
+            f"(a smaller --timestep stiffens it)")
+  if mj.messages:
+    why += f"; MuJoCo warns: {_one_line(mj.messages[0])}"
+  raise ParameterError(f"{_describe(p, options)}: the wheels' resting height cannot be found: "
+                       f"{why}")
+
+
+# --- MuJoCo's warnings -------------------------------------------------------
+
+class MujocoWarnings:
+  """``with MujocoWarnings() as w:`` collects MuJoCo's warnings (``mju_warning``:
+  "Nan, Inf or huge value in QACC ...", a full contact buffer, ...) in
+  ``w.messages`` instead of letting MuJoCo print them and append them to
+  ``MUJOCO_LOG.TXT`` in the working directory.
+
+  MuJoCo's warning handler is process-global: the first active block in any
+  thread installs a dispatcher, the last one to end restores the handler that
+  was there before. The dispatcher gives a warning to every block active in the
+  thread that raised it (blocks nest); a warning from a thread with no active
+  block goes to the previous handler, or is printed and logged as MuJoCo would.
+  MuJoCo only calls the handler for the first warning of each kind on an
+  MjData (``mj_warning``); ``MjData.warning`` counts them all.
+  """
+
+  __slots__ = ("messages",)
+  _lock = threading.Lock()
+  _active = 0
+  _previous = None
+  _local = threading.local()
+
+  def __init__(self):
+    self.messages: list[str] = []
+
+  def __enter__(self) -> "MujocoWarnings":
+    local = MujocoWarnings._local
+    try:
+      local.stack.append(self.messages)
+    except AttributeError:
+      local.stack = [self.messages]
+    cls = MujocoWarnings
+    with cls._lock:
+      if cls._active == 0:
+        cls._previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(_dispatch_warning)
+      cls._active += 1
+    return self
+
+  def __exit__(self, *exc) -> None:
+    cls = MujocoWarnings
+    with cls._lock:
+      cls._active -= 1
+      if cls._active == 0:
+        mujoco.set_mju_user_warning(cls._previous)
+        cls._previous = None
+    cls._local.stack.pop()
+
+
+def _dispatch_warning(message: str) -> None:
+  stack = getattr(MujocoWarnings._local, "stack", None)
+  if stack:
+    for messages in stack:
+      messages.append(str(message))
+    return
+  previous = MujocoWarnings._previous
+  if callable(previous):
+    previous(message)
+  else:  # MuJoCo's default handler, for another thread's MuJoCo calls
+    print(f"WARNING: {message}", file=sys.stderr)
+    mujoco.mju_writeLog("WARNING", str(message))

@@ -34,6 +34,7 @@ from typing import Iterator
 import mujoco
 import numpy as np
 
+from twsbr_mj import validators
 from twsbr_mj.params import RobotParams
 
 
@@ -44,11 +45,8 @@ class MotorBackend(str, enum.Enum):
 
   @classmethod
   def parse(cls, value: "str | MotorBackend") -> "MotorBackend":
-    try:
-      return cls(value)
-    except ValueError:
-      choices = ", ".join(b.value for b in cls)
-      raise ValueError(f"motor backend must be one of {choices}; got {value!r}") from None
+    """The member for ``value`` (any case); an InputError naming the choices."""
+    return cls(validators.choice("motor backend", value, [b.value for b in cls]))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +77,12 @@ class DCMotor:
     return self.n**2 * self.K_t * self.K_b / self.R_m
 
   @property
+  def dcmotor_resistance(self) -> float:
+    """The resistance that makes MuJoCo's one-constant ``<dcmotor>`` (motorconst
+    = K_b) exact: R_m K_b / K_t [ohm]."""
+    return self.R_m * self.K_b / self.K_t
+
+  @property
   def armature(self) -> float:
     """Rotor inertia reflected to the wheel hinge [kg m^2]."""
     return self.n**2 * self.J_m
@@ -107,8 +111,7 @@ class DCMotor:
       act.ctrlrange = [-self.v_supply, self.v_supply]
       if backend is MotorBackend.DCMOTOR:
         # exact equivalent of Yamamoto's two constants (module docstring)
-        act.set_to_dcmotor(motorconst=[self.K_b, 0.0],
-                           resistance=self.R_m * self.K_b / self.K_t)
+        act.set_to_dcmotor(motorconst=[self.K_b, 0.0], resistance=self.dcmotor_resistance)
         act.gear = [self.n, 0, 0, 0, 0, 0]
         # set_to_dcmotor resets the control range
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE

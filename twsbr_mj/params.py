@@ -8,6 +8,15 @@ constants alpha and beta) are properties, never stored twice.
 
 Every field is in SI units; the unit is given in the field's metadata and in
 the README's parameter table.
+
+Validation happens once, on construction: every field must be a finite
+number, positive (the frictions may be 0), and every derived quantity the
+models compute from the fields (:data:`DERIVED`) must come out a finite
+positive number: ``RobotParams(D=1e300)`` is refused because J_phi = M (W^2 +
+D^2)/12 overflows, naming the quantity and the fields it comes from. What only
+a model can tell (MuJoCo's compile, the wheels' resting height, a controller
+design) is checked where that model is built, and its errors name the fields
+that differ from the defaults (:func:`describe_changes`).
 """
 
 from __future__ import annotations
@@ -16,10 +25,13 @@ import dataclasses
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
+
+from twsbr_mj import validators
+from twsbr_mj.errors import InputError
 
 
-class ParameterError(ValueError):
+class ParameterError(InputError):
   """A parameter set is invalid; the message names the field and the value."""
 
 
@@ -39,6 +51,10 @@ class RobotParams:
   motors between body and wheels, Yamamoto's model
   ``tau = n*K_t/R_m*(v - n*K_b*omega) - f_m*omega`` with ``omega`` the wheel's
   rate relative to the body.
+
+  Raises :class:`ParameterError` for a field that is not a finite positive
+  number (non-negative for the frictions) and for a set whose derived
+  quantities (:data:`DERIVED`) overflow or underflow to 0.
   """
 
   g: float = _field(9.81, "m/s^2", "gravitational acceleration")
@@ -59,17 +75,12 @@ class RobotParams:
 
   def __post_init__(self):
     for f in dataclasses.fields(self):
-      value = getattr(self, f.name)
-      # bool is an int subclass; a True mass is a typo, not a number.
-      if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(
-            f"parameter {f.name!r} must be a number, got {value!r} ({type(value).__name__})")
-      if not math.isfinite(value):
-        raise ParameterError(f"parameter {f.name!r} must be finite, got {value!r}")
-      if value < 0 or (value == 0 and not f.metadata["allow_zero"]):
-        bound = "non-negative" if f.metadata["allow_zero"] else "positive"
-        raise ParameterError(f"parameter {f.name!r} must be {bound}, got {value!r}")
-      object.__setattr__(self, f.name, float(value))
+      check = validators.non_negative if f.metadata["allow_zero"] else validators.positive
+      unit = f.metadata["unit"]
+      value = check(f"parameter {f.name!r}", getattr(self, f.name),
+                    unit="" if unit == "-" else unit, error=ParameterError)
+      object.__setattr__(self, f.name, value)
+    _check_derived(self)
 
   # --- derived quantities (Yamamoto's definitions) -------------------------
   @property
@@ -133,17 +144,42 @@ class RobotParams:
 
   @classmethod
   def from_toml(cls, path: str | Path, *, base: "RobotParams | None" = None) -> "RobotParams":
-    """Parameters from a TOML file: top-level keys or a ``[robot]`` table."""
+    """Parameters from a TOML file: top-level keys, or one ``[robot]`` table.
+
+    With a ``[robot]`` table nothing else may be in the file: a key beside it
+    (``M = -5`` above ``[robot]``, a typo such as ``foo = 1``, another table)
+    is refused, naming the key, rather than silently ignored.
+    """
     path = Path(path)
-    data = read_toml(path, f"parameter file {str(path)!r}", ParameterError)
+    label = f"parameter file {str(path)!r}"
+    data = read_toml(path, label, ParameterError)
+    table = ""
     if "robot" in data:
-      data = data["robot"]
-    if not isinstance(data, dict):
-      raise ParameterError(f"parameter file {str(path)!r}: [robot] must be a table")
-    return cls.from_mapping(data, base=base)
+      others = [k for k in data if k != "robot"]
+      if others:
+        raise ParameterError(
+            f"{label}: key {others[0]!r} is outside the [robot] table; with a [robot] table "
+            f"every parameter goes inside it and nothing else may be in the file")
+      data, table = data["robot"], "robot."
+      if not isinstance(data, dict):
+        raise ParameterError(f"{label}: [robot] must be a table, got {data!r}")
+    for key, value in data.items():
+      if isinstance(value, dict):
+        raise ParameterError(f"{label}: unknown table [{table}{key}]; the parameters are "
+                             f"top-level keys or the keys of one [robot] table")
+    try:
+      return cls.from_mapping(data, base=base)
+    except ParameterError as e:
+      raise ParameterError(f"{label}: {e}") from None
 
   def as_dict(self) -> dict[str, float]:
     return dataclasses.asdict(self)
+
+  def changes(self, base: "RobotParams | None" = None) -> dict[str, float]:
+    """The fields whose value differs from ``base`` (default: the defaults), in field order."""
+    base = base if base is not None else RobotParams()
+    return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(base, f.name)}
 
   @classmethod
   def field_table(cls) -> list[tuple[str, float, str, str]]:
@@ -152,13 +188,152 @@ class RobotParams:
             for f in dataclasses.fields(cls)]
 
 
+_UNITS = {f.name: f.metadata["unit"] for f in dataclasses.fields(RobotParams)}
+
+
+def format_value(value: float, unit: str = "") -> str:
+  """``1e+300 kg``: a value as the one-line messages show it (6 significant digits)."""
+  text = f"{value:.6g}"
+  return f"{text} {unit}" if unit and unit != "-" else text
+
+
+def format_fields(names, p: RobotParams) -> str:
+  """``'M' = 1e+300 kg, 'g' = 9.81 m/s^2`` for the fields ``names`` of ``p``."""
+  return ", ".join(f"{n!r} = {format_value(getattr(p, n), _UNITS[n])}" for n in names)
+
+
+def name_fields(names, p: RobotParams) -> str:
+  """``parameter 'M' = 1e+300 kg`` or ``parameters 'D' = 1 m, 'H' = 0.144 m``."""
+  names = list(names)
+  return f"parameter{'s' if len(names) > 1 else ''} {format_fields(names, p)}"
+
+
+def describe_changes(p: RobotParams, extra: Mapping[str, str] | None = None) -> str:
+  """What makes ``p`` (and ``extra``, e.g. ``{"timestep": "0.05 s"}``) differ
+  from the defaults, for an error message: ``parameter 'M' = 1e+300 kg``,
+  ``parameters 'M' = 1e+04 kg, 'H' = 1 m; timestep = 0.05 s`` or
+  ``the default parameters``."""
+  changed = list(p.changes())
+  parts = []
+  if changed:
+    parts.append(name_fields(changed, p))
+  parts += [f"{k} = {v}" for k, v in (extra or {}).items()]
+  if not parts:
+    return "the default parameters"
+  if not changed:
+    parts.insert(0, "the default parameters")
+    return parts[0] + " with " + "; ".join(parts[1:])
+  return "; ".join(parts)
+
+
+# --- derived quantities ------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Derived:
+  """A quantity the models compute from the fields: it must be finite and > 0."""
+
+  name: str
+  formula: str
+  unit: str
+  fields: tuple[str, ...]
+  value: Callable[[RobotParams], float]
+
+
+def _rotor(p: RobotParams) -> float:
+  return p.n**2 * p.J_m
+
+
+# Every product of fields that the analytic model, the MuJoCo model or the
+# motor computes (mass matrix at upright and lying flat, gravity torque,
+# motor gain and damping, the rolling relation's W/2R): if these are finite,
+# the models' arithmetic cannot overflow before the dynamics themselves do.
+DERIVED: tuple[Derived, ...] = (
+    Derived("L", "H/2", "m", ("H",), lambda p: p.L),
+    Derived("J_w", "m R^2/2", "kg*m^2", ("m", "R"), lambda p: p.J_w),
+    Derived("J_wd", "m R^2/4", "kg*m^2", ("m", "R"), lambda p: p.J_wd),
+    Derived("J_psi", "M L^2/3", "kg*m^2", ("M", "H"), lambda p: p.J_psi),
+    Derived("J_phi", "M (W^2 + D^2)/12", "kg*m^2", ("M", "W", "D"), lambda p: p.J_phi),
+    Derived("J_roll", "M (W^2 + H^2)/12", "kg*m^2", ("M", "W", "H"), lambda p: p.J_roll),
+    Derived("alpha", "n K_t/R_m", "N*m/V", ("n", "K_t", "R_m"), lambda p: p.alpha),
+    Derived("beta", "n^2 K_t K_b/R_m + f_m", "N*m*s/rad", ("n", "K_t", "K_b", "R_m", "f_m"),
+            lambda p: p.beta),
+    Derived("rotor inertia", "n^2 J_m", "kg*m^2", ("n", "J_m"), _rotor),
+    Derived("weight", "(M + 2 m) g", "N", ("M", "m", "g"), lambda p: (p.M + 2 * p.m) * p.g),
+    Derived("gravity torque", "M g L", "N*m", ("M", "g", "H"), lambda p: p.M * p.g * p.L),
+    Derived("forward inertia", "(2 m + M) R^2 + 2 J_w + 2 n^2 J_m", "kg*m^2",
+            ("m", "M", "R", "n", "J_m"),
+            lambda p: (2 * p.m + p.M) * p.R**2 + 2 * p.J_w + 2 * _rotor(p)),
+    Derived("pitch inertia", "M L^2 + J_psi + 2 n^2 J_m", "kg*m^2", ("M", "H", "n", "J_m"),
+            lambda p: p.M * p.L**2 + p.J_psi + 2 * _rotor(p)),
+    Derived("pitch-forward coupling", "M L R", "kg*m^2", ("M", "H", "R"),
+            lambda p: p.M * p.L * p.R),
+    Derived("yaw inertia", "m W^2/2 + 2 J_wd + W^2/(2 R^2) (J_w + n^2 J_m) + M L^2 + J_roll "
+            "+ J_phi", "kg*m^2", ("m", "W", "R", "n", "J_m", "M", "H", "D"),
+            lambda p: (0.5 * p.m * p.W**2 + 2 * p.J_wd
+                       + p.W**2 / (2 * p.R**2) * (p.J_w + _rotor(p))
+                       + p.M * p.L**2 + p.J_roll + p.J_phi)),
+    Derived("sagittal mass-matrix determinant",
+            "forward inertia x pitch inertia - (M L R - 2 n^2 J_m)^2", "kg^2*m^4",
+            ("m", "R", "M", "H", "n", "J_m"), lambda p: sagittal_det(p)),
+    Derived("yaw damping", "W^2/(2 R^2) (beta + f_w)", "N*m*s/rad",
+            ("W", "R", "n", "K_t", "K_b", "R_m", "f_m", "f_w"),
+            lambda p: p.W**2 / (2 * p.R**2) * (p.beta + p.f_w)),
+    Derived("track to wheel ratio", "W/(2 R)", "-", ("W", "R"), lambda p: p.W / (2 * p.R)),
+)
+
+# The quantities that must also be > 0: the analytic model divides by them.
+# The others need only be finite (an inertia or a gain that underflows to 0
+# is a robot that cannot move or cannot be driven: a result, or MuJoCo's
+# refusal of bodies lighter than mjMINVAL, see twsbr_mj.mjmodel).
+_POSITIVE = {"forward inertia", "pitch inertia", "yaw inertia", "sagittal mass-matrix determinant"}
+
+
+def sagittal_det(p: RobotParams, psi: float = 0.0) -> float:
+  """det of the sagittal (theta, psi) block of D(q), free of cancellation.
+
+  With a = (2m + M)R^2 + 2J_w, c = ML^2 + J_psi, b = MLR cos(psi) and the
+  rotors' r = 2 n^2 J_m, det = (a + r)(c + r) - (b - r)^2; expanded, every
+  term is positive, so a rotor much heavier than the body (r^2 >> ac) keeps
+  its precision where the difference of products would cancel to noise.
+  """
+  if not math.isfinite(psi):  # a state that blew up: NaN, as np.cos would give
+    return math.nan
+  wheels = 2 * p.m * p.R**2 + 2 * p.J_w
+  c = p.M * p.L**2 + p.J_psi
+  s, co = math.sin(psi), math.cos(psi)
+  rotor = 2 * _rotor(p)
+  return (wheels * c + p.M * p.R**2 * p.J_psi + (p.M * p.L * p.R * s)**2
+          + rotor * (wheels + p.J_psi + p.M * ((p.R + p.L * co)**2 + (p.L * s)**2)))
+
+
+def _evaluate(q: Derived, p: RobotParams) -> float:
+  try:
+    return float(q.value(p))
+  except OverflowError:  # float ** raises instead of returning inf
+    return math.inf
+  except ZeroDivisionError:
+    return math.nan
+
+
+def _check_derived(p: RobotParams) -> None:
+  for q in DERIVED:
+    v = _evaluate(q, p)
+    if math.isfinite(v) and (v > 0 or (v == 0 and q.name not in _POSITIVE)):
+      continue
+    what = "overflows" if not math.isfinite(v) else "underflows to 0"
+    unit = "" if q.unit == "-" else f" [{q.unit}]"
+    raise ParameterError(
+        f"{describe_changes(p)}: the derived quantity {q.name} = {q.formula}{unit} {what} "
+        f"(from {format_fields(q.fields, p)})")
+
+
 def check_seconds(name: str, value: Any) -> float:
-  """``value`` as a float if it is a positive finite number (not a bool), else
-  a ValueError naming ``name``: the one check of every duration/step option."""
-  if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-      or value <= 0:
-    raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-  return float(value)
+  """``value`` as a float if it is a positive finite number of seconds, else an
+  :class:`~twsbr_mj.errors.InputError` naming ``name``.
+
+  A thin alias of :func:`twsbr_mj.validators.seconds`, kept for the modules
+  that import it from here."""
+  return validators.seconds(name, value)
 
 
 def read_toml(path: str | Path, label: str, error: type[ValueError]) -> dict[str, Any]:

@@ -3,11 +3,19 @@
 Both take a block of per-physics-step inputs (the voltage held over one
 control period, plus any push force) and return the states reached after each
 step, so the runner is the same for both.
+
+A plant never prints: MuJoCo's warnings (an instability, a full contact
+buffer) are collected while it works (:class:`twsbr_mj.mjmodel.MujocoWarnings`)
+and become the block's ``error`` (so the episode's status message), never
+raw text on stdout/stderr nor a ``MUJOCO_LOG.TXT`` in the working directory;
+the analytic plant's floating-point overflows are likewise an ``error``, not
+RuntimeWarnings.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import mujoco
 import numpy as np
@@ -15,7 +23,7 @@ from mujoco import rollout
 from scipy import integrate
 
 from twsbr_mj import analytic, motor
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.mjmodel import MujocoWarnings, RobotModel
 from twsbr_mj.params import RobotParams
 
 
@@ -28,8 +36,8 @@ class Block:
     pos: (N, 2) axle midpoint on the floor [m].
     qpos: (N, nq) MuJoCo positions, or None for the analytic plant.
     body_contact: (N,) True where the body touches the floor.
-    error: None, or a message if the integration broke down (NaN, MuJoCo
-      instability warning); the block is then cut at the last good step.
+    error: None, or a one-line message if the integration broke down (NaN,
+      a MuJoCo warning, quoted); the block is then cut at the last good step.
   """
 
   x: np.ndarray
@@ -68,12 +76,20 @@ class MuJoCoPlant:
     self._phi = 0.0
     self._xfrc_col = 2 + 6 * robot.idx.chassis_body  # after ctrl (2)
     self._uses_callbacks = motor.uses_callbacks(m)
+    self._said: list[str] = []  # MuJoCo's warning messages not yet reported
+    self._counts = np.zeros_like(self.data.warning.number)  # counters at the last report
+    self._warnings = 0
 
   def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None:
-    self.robot.set_state(self.data, x0, position=position)
+    with MujocoWarnings() as mj:
+      self.robot.set_state(self.data, x0, position=position)
     mujoco.mj_getState(self.model, self.data, self._state0, self._spec)
     self._phi = float(x0[4])
-    self._warnings = self._warning_count()
+    # a warning while placing the robot (counted in data.warning) is reported
+    # by the first block
+    self._said = mj.messages
+    self._counts = np.zeros_like(self.data.warning.number)
+    self._warnings = 0
 
   def state(self) -> np.ndarray:
     return self.robot.state(self.data, phi_ref=self._phi)
@@ -82,6 +98,28 @@ class MuJoCoPlant:
     # data.warning.number is one NumPy view over every warning type's counter
     # (iterating the MjWarningStat objects costs ~90 us, this ~1 us)
     return int(self.data.warning.number.sum())
+
+  # the warnings that mean the numbers broke down (the others: a full buffer)
+  _UNSTABLE = frozenset({mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                         mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL,
+                         mujoco.mjtWarning.mjWARN_INERTIA})
+
+  def _warning_text(self) -> str:
+    """One line for the warnings counted since the last report: MuJoCo's own
+    words where its handler was called (the first of each kind on this data),
+    else the counters' text (mju_warningText)."""
+    stat = self.data.warning
+    counts = np.array(stat.number)
+    new = np.flatnonzero(counts != self._counts)
+    self._counts = counts
+    kinds = [mujoco.mjtWarning(int(i)) for i in new]
+    said = [" ".join(s.split()) for s in self._said]
+    self._said = []
+    if not said:
+      said = [mujoco.mju_warningText(k, int(stat.lastinfo[int(k)])) for k in kinds]
+    label = ("MuJoCo instability warning" if not kinds or any(k in self._UNSTABLE for k in kinds)
+             else "MuJoCo warning")
+    return f"{label}: {'; '.join(said)}" if said else label
 
   def _buffer(self, n: int):
     if n not in self._buffers:
@@ -105,13 +143,18 @@ class MuJoCoPlant:
       control[0, :, cols] = 0.0
       self._forced.discard(n)
     m, d = self.model, self.data
-    if self._uses_callbacks:
-      with motor.callback_backend():
-        self._rollout.rollout([m], [d], self._state0[None], control, control_spec=self._ctrl_spec,
-                              nstep=n, state=state, sensordata=sensors, skip_checks=True)
-    else:
-      self._rollout.rollout([m], [d], self._state0[None], control, control_spec=self._ctrl_spec,
-                            nstep=n, state=state, sensordata=sensors, skip_checks=True)
+    with MujocoWarnings() as mj:
+      if self._uses_callbacks:
+        with motor.callback_backend():
+          self._rollout.rollout([m], [d], self._state0[None], control,
+                                control_spec=self._ctrl_spec, nstep=n, state=state,
+                                sensordata=sensors, skip_checks=True)
+      else:
+        self._rollout.rollout([m], [d], self._state0[None], control,
+                              control_spec=self._ctrl_spec, nstep=n, state=state,
+                              sensordata=sensors, skip_checks=True)
+    if mj.messages:
+      self._said = self._said + mj.messages
     rows = state[0]
     qpos = rows[:, self._qpos_slice]
     qvel = rows[:, self._qvel_slice]
@@ -128,7 +171,7 @@ class MuJoCoPlant:
         reset = np.diff(rows[:, 0], prepend=self._state0[0]) <= 0
         bad |= reset
         cut = int(np.argmax(bad)) if bad.any() else n
-        error = "MuJoCo instability warning" if warnings != self._warnings else "non-finite state"
+        error = self._warning_text() if warnings != self._warnings else "non-finite state"
         x, qpos, contact = x[:cut], qpos[:cut], contact[:cut]
         self._warnings = warnings
     if error is None:
@@ -137,6 +180,19 @@ class MuJoCoPlant:
     mujoco.mj_setState(m, d, self._state0, self._spec)
     return Block(x=x, pos=self.robot.positions(qpos), qpos=qpos.copy(), body_contact=contact,
                  error=error)
+
+
+# The analytic plant refuses to integrate from a state beyond MuJoCo's
+# mjMAXVAL (where the MuJoCo plant reports "huge value" and resets), and gives
+# up on a block that needs more than this many evaluations of the dynamics per
+# physics step (a diverging state makes DOP853 shrink its step without end;
+# a healthy period needs about 2 per step).
+MAX_STATE = 1e10
+MAX_EVALUATIONS_PER_STEP = 100
+
+
+class _OutOfBudget(Exception):
+  pass
 
 
 class AnalyticPlant:
@@ -162,14 +218,27 @@ class AnalyticPlant:
   def state(self) -> np.ndarray:
     return self.z[:6].copy()
 
-  def _rhs(self, u: np.ndarray, force: np.ndarray):
+  def _rhs(self, u: np.ndarray, force: np.ndarray, budget: list[int]):
+    """f(t, z) for one run of constant input; each call spends one of ``budget``
+    and raises :class:`_OutOfBudget` when none is left."""
     p = self.params
-    if not np.any(force):
-      return lambda _t, z: analytic.dynamics_with_position(p, z, u)
-    return lambda _t, z: analytic.dynamics_with_position(p, z, u,
-                                                         analytic.push_forces(p, z, force))
+    push = bool(np.any(force))
+
+    def f(_t, z):
+      budget[0] -= 1
+      if budget[0] < 0:
+        raise _OutOfBudget
+      q_ext = analytic.push_forces(p, z, force) if push else None
+      return analytic.dynamics_with_position(p, z, u, q_ext)
+    return f
 
   def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
+    # a state that overflows is the block's error, not a RuntimeWarning
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+      warnings.simplefilter("ignore", RuntimeWarning)
+      return self._advance(ctrl, force)
+
+  def _advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block:
     n = ctrl.shape[0]
     u = np.clip(ctrl, -self.v_supply, self.v_supply)
     force = np.zeros((n, 3)) if force is None else force
@@ -179,10 +248,22 @@ class AnalyticPlant:
     edges = np.concatenate([[0], change, [n]])
     z = self.z
     error = None
+    budget = [MAX_EVALUATIONS_PER_STEP * n]
     for a, b in zip(edges[:-1], edges[1:]):
+      if not np.max(np.abs(z[:6])) <= MAX_STATE:
+        shown = ", ".join(f"{v:.3g}" for v in z[:6])
+        error = f"the state [{shown}] is beyond +-{MAX_STATE:g} (MuJoCo's mjMAXVAL)"
+        out = out[:a]
+        break
       t_eval = self.dt * np.arange(1, b - a + 1)
-      sol = integrate.solve_ivp(self._rhs(u[a], force[a]), (0.0, t_eval[-1]), z, method="DOP853",
-                                t_eval=t_eval, rtol=self.rtol, atol=self.atol)
+      try:
+        sol = integrate.solve_ivp(self._rhs(u[a], force[a], budget), (0.0, t_eval[-1]), z,
+                                  method="DOP853", t_eval=t_eval, rtol=self.rtol, atol=self.atol)
+      except _OutOfBudget:
+        error = (f"integration failed: more than {MAX_EVALUATIONS_PER_STEP} evaluations of the "
+                 f"dynamics per physics step (the state diverges or is too stiff)")
+        out = out[:a]
+        break
       if not sol.success or not np.all(np.isfinite(sol.y)):
         error = f"integration failed: {sol.message}"
         out = out[:a]

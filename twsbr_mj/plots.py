@@ -18,7 +18,7 @@ def paper_figure(episodes: Mapping[str, object], path: str | Path, *, wheel_radi
   """The paper's figure: pitch, position, yaw, v_l and v_r over time.
 
   Args:
-    episodes: label -> :class:`twsbr_mj.sim.Episode`, all overlaid.
+    episodes: label -> :class:`twsbr_mj.record.RunRecord`, all overlaid.
     path: PNG file to write.
     wheel_radius: R [m] of the robot that ran, for the position R * theta.
     u_limit: input limit [V] drawn on the voltage panels (None: none).
@@ -99,4 +99,47 @@ def paper_figure(episodes: Mapping[str, object], path: str | Path, *, wheel_radi
     fig.suptitle(title, fontsize=10)
   fig.savefig(path, dpi=110)
   plt.close(fig)
+  return path
+
+
+def overlay_figure(t: np.ndarray, x_analytic: np.ndarray, x_mujoco: np.ndarray,
+                   path: str | Path, *, title: str = "") -> Path:
+  """theta, psi, phi of an analytic and a MuJoCo run overlaid, and their
+  differences (PNG; ``twsbr validate`` line 7).
+
+  Args:
+    t: (n,) time [s], common to both runs.
+    x_analytic: (n, 6) states [theta, psi, theta', psi', phi, phi'] of the
+      analytic run (drawn wide, below).
+    x_mujoco: (n, 6) states of the MuJoCo run (drawn thin, dashed, above).
+    path: PNG file to write (its folder is created).
+  Returns the path written.
+  """
+  # a Figure of its own, not pyplot's global one: nothing to close, no state
+  # shared with paper_figure
+  from matplotlib.backends.backend_agg import FigureCanvasAgg
+  from matplotlib.figure import Figure
+
+  path = Path(path)
+  fig = Figure(figsize=(9, 7), layout="constrained")
+  FigureCanvasAgg(fig)
+  axes = fig.subplots(4, 1, sharex=True)
+  idx = (0, 1, 4)  # theta, psi, phi in x
+  labels = (r"$\theta$ [rad]", r"$\psi$ [rad]", r"$\phi$ [rad]")
+  for ax, j, label in zip(axes[:3], idx, labels):
+    ax.plot(t, x_analytic[:, j], color="0.2", lw=2.2, label="analytic (DOP853)")
+    ax.plot(t, x_mujoco[:, j], color="tab:orange", lw=1.0, ls="--", label="MuJoCo")
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+  axes[0].legend(loc="best", fontsize=8)
+  for j, name in zip(idx, ("theta", "psi", "phi")):
+    axes[3].plot(t, x_mujoco[:, j] - x_analytic[:, j], lw=1.0, label=f"d{name}")
+  axes[3].set_ylabel("MuJoCo - analytic [rad]")
+  axes[3].set_xlabel("t [s]")
+  axes[3].grid(alpha=0.3)
+  axes[3].legend(loc="best", fontsize=8, ncol=3)
+  if title:
+    fig.suptitle(title)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fig.savefig(path, dpi=110)
   return path

@@ -32,22 +32,41 @@ the field). Schema (all SI; angles in rad)::
 
 References add up per signal; position references are converted to wheel
 angle (theta = position / R). The pitch reference is always 0.
+
+Disturbances act on whole physics steps, and each step gets the step-average
+of the disturbance (:meth:`Scenario.push_force` and
+:meth:`Scenario.voltage_offset` with ``dt``): a push's force over a step is
+its force times the fraction of the step it covers, so the impulse it gives
+is force x duration exactly, for any start and duration, even one shorter
+than a physics step (a 1 N push of 0.1 ms is 1 N x 0.2 of one 0.5 ms step,
+not 1 N over the whole step). A voltage offset is averaged the same way (the
+motor torque is affine in the voltage, so its impulse is exact too, until the
+supply limit clips it).
+
+The initial pitch must be inside the fall limit, ``|psi| <`` :data:`DEFAULT_PSI_LIMIT`
+(1 rad): beyond it the runner counts the robot as fallen
+(:func:`twsbr_mj.sim.run`'s default ``psi_limit``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from twsbr_mj import validators
 from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.errors import InputError
 from twsbr_mj.params import read_toml
 
+# |psi| [rad] beyond which the robot counts as fallen: the runner's default
+# limit (twsbr_mj.sim.run) and the bound of a scenario's initial pitch.
+DEFAULT_PSI_LIMIT = 1.0
 
-class ScenarioError(ValueError):
+
+class ScenarioError(InputError):
   """A scenario is invalid; the message names the field and the value."""
 
 
@@ -56,14 +75,13 @@ SHAPES = ("step", "pulse", "constant")
 DISTURBANCES = ("push", "voltage")
 
 
-def _number(where: str, value: Any, *, positive: bool = False, non_negative: bool = False) -> float:
-  if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-    raise ScenarioError(f"{where} must be a finite number, got {value!r}")
-  if positive and value <= 0:
-    raise ScenarioError(f"{where} must be positive, got {value!r}")
-  if non_negative and value < 0:
-    raise ScenarioError(f"{where} must be non-negative, got {value!r}")
-  return float(value)
+def _number(where: str, value: Any, *, positive: bool = False, non_negative: bool = False,
+            unit: str = "") -> float:
+  if positive:
+    return validators.positive(where, value, unit=unit, error=ScenarioError)
+  if non_negative:
+    return validators.non_negative(where, value, unit=unit, error=ScenarioError)
+  return validators.finite(where, value, error=ScenarioError)
 
 
 def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
@@ -96,8 +114,8 @@ class Reference:
     if self.shape not in SHAPES:
       raise ScenarioError(f"reference.shape must be one of {', '.join(SHAPES)}; got {self.shape!r}")
     _number("reference.amplitude", self.amplitude)
-    _number("reference.start", self.start, non_negative=True)
-    _number("reference.width", self.width, non_negative=True)
+    _number("reference.start", self.start, non_negative=True, unit="seconds")
+    _number("reference.width", self.width, non_negative=True, unit="seconds")
     if self.shape == "pulse" and self.width <= 0:
       raise ScenarioError(f"reference.width must be positive for a pulse, got {self.width!r}")
 
@@ -123,11 +141,27 @@ class Disturbance:
     if self.kind not in DISTURBANCES:
       raise ScenarioError(f"disturbance.kind must be one of {', '.join(DISTURBANCES)}; got {self.kind!r}")
     _vector(f"disturbance.{'force' if self.kind == 'push' else 'offset'}", list(self.value), 2)
-    _number("disturbance.start", self.start, non_negative=True)
-    _number("disturbance.duration", self.duration, positive=True)
+    _number("disturbance.start", self.start, non_negative=True, unit="seconds")
+    _number("disturbance.duration", self.duration, positive=True, unit="seconds")
 
   def active(self, t: np.ndarray) -> np.ndarray:
+    """True at the instants ``t`` where the disturbance acts."""
     return (t >= self.start - 1e-12) & (t < self.start + self.duration - 1e-12)
+
+  def coverage(self, t: np.ndarray, dt: float) -> np.ndarray:
+    """The fraction of each step [t, t + dt) that the disturbance covers, in [0, 1].
+
+    Fractions within 1e-9 of 0 or 1 are snapped there: a start or end at a
+    step boundary computed in floating point (k*dt) covers the step wholly or
+    not at all, as :meth:`active` says.
+    """
+    t = np.asarray(t, dtype=float)
+    end = self.start + self.duration
+    f = (np.minimum(t + dt, end) - np.maximum(t, self.start)) / dt
+    f = np.clip(f, 0.0, 1.0)
+    f[f < 1e-9] = 0.0
+    f[f > 1.0 - 1e-9] = 1.0
+    return f
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,13 +176,15 @@ class Scenario:
   def __post_init__(self):
     if not isinstance(self.name, str) or not self.name:
       raise ScenarioError(f"scenario name must be a non-empty string, got {self.name!r}")
-    _number("duration", self.duration, positive=True)
+    _number("duration", self.duration, positive=True, unit="seconds")
     if len(self.initial) != 6:
       raise ScenarioError(f"initial must have 6 entries {STATE_NAMES}, got {self.initial!r}")
     for name, v in zip(STATE_NAMES, self.initial):
       _number(f"initial.{name}", v)
-    if abs(self.initial[1]) >= math.pi / 2:
-      raise ScenarioError(f"initial.psi must be within (-pi/2, pi/2), got {self.initial[1]!r}")
+    if abs(self.initial[1]) >= DEFAULT_PSI_LIMIT:
+      raise ScenarioError(
+          f"initial.psi must be inside the fall limit, |psi| < {DEFAULT_PSI_LIMIT:g} rad (beyond "
+          f"it the robot counts as fallen), got {self.initial[1]!r}")
 
   @property
   def x0(self) -> np.ndarray:
@@ -167,22 +203,33 @@ class Scenario:
         y[:, 2] += r(t)
     return y
 
-  def push_force(self, t: np.ndarray) -> np.ndarray:
-    """World-frame force on the body COM at times ``t`` (N,) -> (N, 3) [N]."""
-    total = self._disturbance_sum("push", t)
+  def push_force(self, t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """World-frame force on the body COM (N,) -> (N, 3) [N].
+
+    With ``dt``, entry i is the average force over the physics step
+    [t_i, t_i + dt), what a simulator holding it over that step must apply
+    to give each push its exact impulse (module docstring); without, the
+    force at the instants ``t``.
+    """
+    total = self._disturbance_sum("push", t, dt)
     return np.hstack([total, np.zeros((total.shape[0], 1))])
 
-  def voltage_offset(self, t: np.ndarray) -> np.ndarray:
-    """Offset added to the applied motor voltages at ``t`` (N,) -> (N, 2) [V]."""
-    return self._disturbance_sum("voltage", t)
+  def voltage_offset(self, t: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """Offset added to the applied motor voltages (N,) -> (N, 2) [V]: with
+    ``dt`` its average over each step [t_i, t_i + dt), else at the instants ``t``."""
+    return self._disturbance_sum("voltage", t, dt)
 
-  def _disturbance_sum(self, kind: str, t) -> np.ndarray:
-    """Sum of the active disturbances of one kind, (N,) -> (N, 2)."""
+  def _disturbance_sum(self, kind: str, t, dt: float | None = None) -> np.ndarray:
+    """Sum of the disturbances of one kind, (N,) -> (N, 2): sampled at ``t``,
+    or averaged over the steps [t, t + dt)."""
     t = np.atleast_1d(np.asarray(t, dtype=float))
+    if dt is not None:
+      dt = validators.seconds("physics step dt", dt, error=ScenarioError)
     total = np.zeros((t.size, 2))
     for d in self.disturbances:
       if d.kind == kind:
-        total += np.outer(d.active(t), d.value)
+        weight = d.active(t) if dt is None else d.coverage(t, dt)
+        total += np.outer(weight, d.value)
     return total
 
   def with_changes(self, **changes) -> "Scenario":
@@ -242,7 +289,8 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
     try:
       dists.append(Disturbance(kind=kind, value=_vector(f"disturbance[{i}].{key}", d[key], 2),
                                start=_number(f"disturbance[{i}].start", d.get("start", 0.0)),
-                               duration=_number(f"disturbance[{i}].duration", d.get("duration", 0.0))))
+                               duration=_number(f"disturbance[{i}].duration",
+                                                d.get("duration", 0.0))))
     except ScenarioError as e:
       msg = str(e)
       raise ScenarioError(msg if msg.startswith(f"disturbance[{i}]") else f"disturbance[{i}]: {msg}") from None

@@ -2,120 +2,174 @@
 
 At t_k = k*Ts the runner reads the state, calls ``controller(t_k, x, ref)``,
 holds the returned voltage (zero-order hold) and advances the plant by
-Ts/dt physics steps in one C call. It records at physics rate and at control
-rate into NumPy arrays and ends with an :class:`EpisodeStatus`; a fall, a
+Ts/dt physics steps in one C call. It fills a :class:`~twsbr_mj.record.RunRecord`
+in place and ends with an :class:`~twsbr_mj.record.EpisodeStatus`; a fall, a
 diverging simulation or a misbehaving controller is a result, never an
 exception.
+
+The run stops at the scenario's duration: the last physics row is the last
+whole physics step at or before it, and a last control period that the
+duration cuts short holds its input for the steps that remain.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import time
-from typing import Any, Protocol, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
+from twsbr_mj import validators
 from twsbr_mj.controllers.base import ControlInfo, ControlStatus
+from twsbr_mj.errors import InputError
 from twsbr_mj.mjmodel import RobotModel
-from twsbr_mj.params import check_seconds
-from twsbr_mj.plants import AnalyticPlant, Block, MuJoCoPlant
+from twsbr_mj.plants import AnalyticPlant, MuJoCoPlant
+from twsbr_mj.record import (CONTROL, PHYSICS, EpisodeStatus, MetricOptions, Period, RunRecord,
+                             RunSettings, bytes_per_row, control_rows, physics_rows)
 from twsbr_mj.scenarios import Scenario
 
-DEFAULT_PSI_LIMIT = 1.0  # rad; beyond it the robot counts as fallen
+try:  # the fall limit lives with the scenarios (an initial state must be inside it)
+  from twsbr_mj.scenarios import DEFAULT_PSI_LIMIT
+except ImportError:  # pragma: no cover
+  DEFAULT_PSI_LIMIT = 1.0  # rad; beyond it the robot counts as fallen
+
+# the record of one run lives in memory; a run that would need more is refused
+DEFAULT_MAX_MEMORY = 4 * 2**30  # bytes
+PLANTS = ("mujoco", "analytic")
+
+__all__ = ["EpisodeStatus", "RunRecord", "Observer", "run", "make_plant", "compute_n_steps",
+           "DEFAULT_PSI_LIMIT", "run_settings"]
 
 
-class EpisodeStatus(str, enum.Enum):
-  COMPLETED = "completed"
-  FELL = "fell"                    # |psi| beyond the limit or the body touched the floor
-  DIVERGED = "diverged"            # NaN or a MuJoCo instability warning
-  CONTROLLER_ERROR = "controller_error"  # the controller raised or returned a bad input
-  INTERRUPTED = "interrupted"      # stopped from outside (Ctrl-C, SIGTERM)
+class RunSizeError(InputError):
+  """A run would not fit in memory; the message gives the size and the remedy."""
 
 
 def compute_n_steps(control_period: float, physics_timestep: float) -> int:
   """Physics steps per control period; refuses a period that is no multiple of the step."""
-  check_seconds("control period Ts", control_period)
-  check_seconds("physics timestep", physics_timestep)
+  validators.seconds("control period Ts", control_period)
+  validators.seconds("physics timestep", physics_timestep)
   n = round(control_period / physics_timestep)
   if n < 1 or abs(n * physics_timestep - control_period) > 1e-9 * control_period:
-    raise ValueError(f"control period Ts = {control_period!r} s is not an integer multiple of the "
+    raise InputError(f"control period Ts = {control_period!r} s is not an integer multiple of the "
                      f"physics timestep {physics_timestep!r} s")
   return int(n)
-
-
-@dataclasses.dataclass
-class Episode:
-  """Everything one run produced. Physics-rate arrays have n_phys rows
-  (the initial state plus one per step), control-rate arrays n_ctrl rows.
-
-  Physics rate: t (n,), x (n, 6), u (n, 2) volts applied from t[i] on,
-  r (n, 3) output reference, pos (n, 2) m, qpos (n, nq) or None.
-  Control rate: tc (k,), xc (k, 6), rc (k, 3), u_cmd (k, 2) the controller's
-  output, u_applied (k, 2) what the motors got (offsets and supply limit
-  included), status (k,) ControlStatus codes, compute_time (k,) s of the whole
-  controller call, solve_time (k,) s, iterations (k,), saturated (k,) bool.
-  """
-
-  status: EpisodeStatus
-  message: str
-  end_time: float
-  dt: float
-  Ts: float
-  t: np.ndarray
-  x: np.ndarray
-  u: np.ndarray
-  r: np.ndarray
-  pos: np.ndarray
-  qpos: np.ndarray | None
-  tc: np.ndarray
-  xc: np.ndarray
-  rc: np.ndarray
-  u_cmd: np.ndarray
-  u_applied: np.ndarray
-  ctrl_status: np.ndarray
-  compute_time: np.ndarray
-  solve_time: np.ndarray
-  iterations: np.ndarray
-  saturated: np.ndarray
-  meta: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-  @property
-  def fell(self) -> bool:
-    return self.status is EpisodeStatus.FELL
 
 
 class Observer(Protocol):
   """Sees the run as it happens (e.g. the MCAP logger); never changes it.
 
-  ``period`` gets the physics-rate rows produced by one control period and
-  that period's control record.
+  ``start`` gets the record once its settings and initial row are set;
+  ``period`` after each control period, with the rows that became final
+  (:class:`~twsbr_mj.record.Period`); ``finish`` once the status is set and
+  the last row is final.
   """
 
-  def start(self, meta: dict[str, Any], t0: float, x0: np.ndarray, pos0: np.ndarray,
-            qpos0: np.ndarray | None, r0: np.ndarray) -> None: ...
+  def start(self, rec: RunRecord) -> None: ...
 
-  def period(self, k: int, tk: float, xk: np.ndarray, rk: np.ndarray, u_cmd: np.ndarray,
-             u_applied: np.ndarray, info: ControlInfo, compute_time: float,
-             t: np.ndarray, block: Block, u: np.ndarray, r: np.ndarray) -> None: ...
+  def period(self, rec: RunRecord, period: Period) -> None: ...
 
-  def finish(self, episode: Episode) -> None: ...
+  def finish(self, rec: RunRecord) -> None: ...
 
 
 def make_plant(robot: RobotModel, kind: str = "mujoco"):
-  """A plant of the given kind for ``robot``: "mujoco" or "analytic"."""
+  """A plant of the given kind for ``robot``: "mujoco" or "analytic" (any case)."""
+  kind = validators.choice("plant", kind, PLANTS)
   if kind == "mujoco":
     return MuJoCoPlant(robot)
-  if kind == "analytic":
-    return AnalyticPlant(robot.params, robot.timestep)
-  raise ValueError(f"plant must be 'mujoco' or 'analytic', got {kind!r}")
+  return AnalyticPlant(robot.params, robot.timestep)
+
+
+def _controller_record(controller) -> dict:
+  settings = controller.settings() if callable(getattr(controller, "settings", None)) else {}
+  return {"name": str(getattr(controller, "name", type(controller).__name__)),
+          "class": f"{type(controller).__module__}.{type(controller).__qualname__}",
+          "settings": dict(settings)}
+
+
+def run_settings(robot: RobotModel, controller, scenario: Scenario, *, plant,
+                 psi_limit: float = DEFAULT_PSI_LIMIT,
+                 metrics: MetricOptions | None = None) -> RunSettings:
+  """The :class:`RunSettings` a run of ``controller`` on ``scenario`` will have.
+
+  Validates what the run is given (Ts a multiple of dt, psi_limit, a
+  duration of at least one physics step, an initial pitch inside the fall
+  limit). ``metrics`` default: the controller's own ``u_limit`` and a lead
+  of preview * Ts.
+  """
+  psi_limit = validators.in_range("psi_limit", psi_limit, 0.0, np.pi, lo_open=True, unit="rad")
+  dt = float(plant.dt)
+  Ts = float(controller.Ts)
+  n_steps = compute_n_steps(Ts, dt)
+  duration = float(scenario.duration)
+  if physics_rows(duration, dt) < 2:
+    raise InputError(f"scenario {scenario.name!r}: duration = {duration!r} s is shorter than one "
+                     f"physics step ({dt!r} s)")
+  psi0 = float(scenario.x0[1])
+  if abs(psi0) >= psi_limit:
+    raise InputError(f"scenario {scenario.name!r}: initial psi = {psi0!r} rad is beyond the fall "
+                     f"limit {psi_limit:g} rad")
+  preview = int(getattr(controller, "preview", 0))
+  u_limit = getattr(controller, "u_limit", None)
+  u_limit = None if u_limit is None else float(u_limit)
+  if metrics is None:
+    metrics = MetricOptions(u_limit=u_limit, lead=preview * Ts)
+  nq = int(robot.model.nq) if isinstance(plant, MuJoCoPlant) else 0
+  return RunSettings(dt=dt, Ts=Ts, n_steps=n_steps, duration=duration, preview=preview,
+                     psi_limit=psi_limit, v_supply=float(plant.v_supply),
+                     wheel_radius=float(robot.params.R), nq=nq, plant=plant.kind,
+                     scenario=scenario.as_dict(), controller=_controller_record(controller),
+                     u_limit=u_limit, metrics=metrics)
+
+
+def check_size(settings: RunSettings, *, max_memory: float = DEFAULT_MAX_MEMORY) -> int:
+  """Bytes the run will hold in memory; refuses (RunSizeError) a run above
+  ``max_memory``, naming the duration, the timestep and the size."""
+  n_phys = physics_rows(settings.duration, settings.dt)
+  n_ctrl = control_rows(n_phys, settings.n_steps)
+  # the record, plus the reference, force and offset arrays computed up front
+  need = (n_phys * (bytes_per_row(settings, PHYSICS) + 8 * (1 + 3 + 3 + 2))
+          + n_ctrl * bytes_per_row(settings, CONTROL))
+  if need > max_memory:
+    raise RunSizeError(
+        f"scenario {settings.scenario_name!r}: duration = {settings.duration:g} s at physics "
+        f"timestep {settings.dt:g} s is {n_phys:.3g} physics steps, {need / 2**30:.3g} GiB of "
+        f"memory (limit {max_memory / 2**30:.3g} GiB): shorten the duration or lengthen the "
+        f"timestep (--timestep)")
+  return int(need)
+
+
+def _call(controller, tk: float, xk: np.ndarray, rk: np.ndarray):
+  """One controller call -> (u (2,), info, None) or (None, None, why it is unusable)."""
+  try:
+    out = controller(tk, xk, rk)
+  except Exception as e:  # a benchmark reports a broken controller, it does not crash
+    return None, None, f"controller raised {e!r}"
+  if not isinstance(out, tuple) or len(out) != 2:
+    return None, None, (f"controller returned {type(out).__name__} {out!r}; expected a tuple "
+                        f"(u, ControlInfo)")
+  uk, info = out
+  if not isinstance(info, ControlInfo):
+    return None, None, (f"controller returned info {info!r} ({type(info).__name__}); expected a "
+                        f"twsbr_mj.controllers.base.ControlInfo")
+  try:
+    ControlStatus(int(info.status))
+  except (TypeError, ValueError):
+    return None, None, f"controller returned info.status = {info.status!r}; expected a ControlStatus"
+  try:
+    uk = np.asarray(uk, dtype=float)
+  except (TypeError, ValueError):
+    return None, None, f"controller returned u = {uk!r}; expected 2 finite volts"
+  if uk.shape != (2,) or not bool(np.isfinite(uk).all()):
+    return None, None, f"controller returned u = {uk!r}; expected 2 finite volts"
+  return uk, info, None
 
 
 def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
         psi_limit: float = DEFAULT_PSI_LIMIT, observers: Sequence[Observer] = (),
-        stop=None) -> Episode:
-  """Run ``controller`` on ``scenario`` and return the :class:`Episode`.
+        stop=None, metrics: MetricOptions | None = None,
+        max_memory: float = DEFAULT_MAX_MEMORY) -> RunRecord:
+  """Run ``controller`` on ``scenario`` and return its :class:`RunRecord`.
 
   Args:
     robot: the compiled robot (parameters, physics step).
@@ -126,74 +180,61 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     observers: objects told about every control period (logging).
     stop: optional callable returning True to end the run early
       (status INTERRUPTED), checked once per period.
+    metrics: the record's metric options (default: see :func:`run_settings`).
+    max_memory: [bytes] a run whose record would need more is refused
+      before any work (:class:`RunSizeError`).
   """
-  if isinstance(psi_limit, bool) or not isinstance(psi_limit, (int, float)) or not 0 < psi_limit <= np.pi:
-    raise ValueError(f"psi_limit must be in (0, pi] rad, got {psi_limit!r}")
   plant = plant if plant is not None else MuJoCoPlant(robot)
-  dt = plant.dt
-  Ts = controller.Ts
-  nstep = compute_n_steps(Ts, dt)
-  n_ctrl = int(np.ceil(scenario.duration / Ts - 1e-9))
-  n_phys = n_ctrl * nstep + 1
-  R = robot.params.R
-  preview = int(getattr(controller, "preview", 0))
+  settings = run_settings(robot, controller, scenario, plant=plant, psi_limit=psi_limit,
+                          metrics=metrics)
+  check_size(settings, max_memory=max_memory)
+  dt, Ts, nstep, R = settings.dt, settings.Ts, settings.n_steps, settings.wheel_radius
+  preview, psi_limit = settings.preview, settings.psi_limit
+  n_phys = physics_rows(settings.duration, dt)
+  n_ctrl = control_rows(n_phys, nstep)
+  rec = RunRecord.allocate(settings, n_phys, n_ctrl)
+  b = rec.buffers
+  t, x, u, r, pos, qpos = b["t"], b["x"], b["u"], b["r"], b["pos"], b.get("qpos")
 
   # everything that does not depend on the run is computed up front
-  t = dt * np.arange(n_phys)
-  r = scenario.reference(t, R)
-  tc = Ts * np.arange(n_ctrl)
+  t[:] = dt * np.arange(n_phys)
+  r[:] = scenario.reference(t, R)
+  b["tc"][:] = Ts * np.arange(n_ctrl)
   ref_ctrl = scenario.reference(Ts * np.arange(n_ctrl + preview + 1), R)
+  b["rc"][:] = ref_ctrl[:n_ctrl]
   force = scenario.push_force(t[:-1])
   has_force = bool(np.any(force))
   offset = scenario.voltage_offset(t[:-1])
   has_offset = bool(np.any(offset))
 
-  x = np.full((n_phys, 6), np.nan)
-  pos = np.full((n_phys, 2), np.nan)
-  u = np.zeros((n_phys, 2))
-  qpos = None
-  xc = np.full((n_ctrl, 6), np.nan)
-  u_cmd = np.full((n_ctrl, 2), np.nan)
-  u_applied = np.full((n_ctrl, 2), np.nan)
-  status_c = np.zeros(n_ctrl, dtype=np.int8)
-  compute = np.zeros(n_ctrl)
-  solve = np.zeros(n_ctrl)
-  iters = np.zeros(n_ctrl, dtype=np.int32)
-  sat = np.zeros(n_ctrl, dtype=bool)
-
   controller.reset()
-  x0 = scenario.x0
-  plant.reset(x0)
+  plant.reset(scenario.x0)
   x[0] = plant.state()
   pos[0] = 0.0
-  if isinstance(plant, MuJoCoPlant):
-    qpos = np.full((n_phys, robot.model.nq), np.nan)
+  if qpos is not None:
     qpos[0] = plant.data.qpos
-  meta = {"scenario": scenario.name, "plant": plant.kind, "dt": dt, "Ts": Ts,
-          "controller": getattr(controller, "name", type(controller).__name__)}
+  rec.n_phys, rec.n_ctrl = 1, 0
   for obs in observers:
-    obs.start(meta, 0.0, x[0], pos[0], None if qpos is None else qpos[0], r[0])
+    obs.start(rec)
 
   status, message, end = EpisodeStatus.COMPLETED, "", n_phys - 1
-  k_done = 0
-  u_ctrl = np.empty((nstep, 2))
+  xc, u_cmd, u_applied = b["xc"], b["u_cmd"], b["u_applied"]
+  status_c, compute, solve = b["ctrl_status"], b["compute_time"], b["solve_time"]
+  iters, sat = b["iterations"], b["saturated"]
+  u_full = np.empty((nstep, 2))
   perf = time.perf_counter
-  v_supply = plant.v_supply
+  v_supply = settings.v_supply
+  tc = b["tc"]
   for k in range(n_ctrl):
     i0 = k * nstep
+    m = min(nstep, n_phys - 1 - i0)   # the duration may cut the last period short
     xk = x[i0]
     xc[k] = xk
     rk = ref_ctrl[k:k + preview + 1]
     t_start = perf()
-    try:
-      uk, info = controller(tc[k], xk, rk)
-      uk = np.asarray(uk, dtype=float)
-      ok = uk.shape == (2,) and bool(np.isfinite(uk).all())
-      err = None if ok else f"controller returned {uk!r}, expected 2 finite volts"
-    except Exception as e:  # a benchmark reports a broken controller, it does not crash
-      info, ok, err = ControlInfo(status=ControlStatus.FAILED), False, f"controller raised {e!r}"
+    uk, info, err = _call(controller, tc[k], xk, rk)
     compute[k] = perf() - t_start
-    if not ok:
+    if err is not None:
       status, message, end = EpisodeStatus.CONTROLLER_ERROR, err, i0
       break
     u_cmd[k] = uk
@@ -201,48 +242,48 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     solve[k] = info.solve_time
     iters[k] = info.iterations
     sat[k] = info.saturated
+    u_ctrl = u_full[:m]
     u_ctrl[:] = uk
     if has_offset:
-      u_ctrl += offset[i0:i0 + nstep]
+      u_ctrl += offset[i0:i0 + m]
     u_ctrl.clip(-v_supply, v_supply, out=u_ctrl)  # the method: half np.clip's overhead
     u_applied[k] = u_ctrl[0]
-    u[i0:i0 + nstep] = u_ctrl
-    block = plant.advance(u_ctrl, force[i0:i0 + nstep] if has_force else None)
+    u[i0:i0 + m] = u_ctrl
+    block = plant.advance(u_ctrl, force[i0:i0 + m] if has_force else None)
     nb = block.x.shape[0]
     x[i0 + 1:i0 + 1 + nb] = block.x
     pos[i0 + 1:i0 + 1 + nb] = block.pos
     if qpos is not None and block.qpos is not None:
       qpos[i0 + 1:i0 + 1 + nb] = block.qpos
-    k_done = k + 1
-    for obs in observers:
-      obs.period(k, tc[k], xk, rk[0], uk, u_applied[k], info, compute[k],
-                 t[i0 + 1:i0 + 1 + nb], block, u[i0:i0 + nb], r[i0 + 1:i0 + 1 + nb])
+    rec.n_ctrl = k + 1
+    last = i0 + nb                  # the period's rows are final up to here
     fallen = (np.abs(block.x[:, 1]) > psi_limit) | block.body_contact
     if fallen.any():
       j = int(np.argmax(fallen))
       status, end = EpisodeStatus.FELL, i0 + 1 + j
       why = "body touched the floor" if block.body_contact[j] else f"|psi| > {psi_limit:g} rad"
       message = f"fell at t = {t[end]:.3f} s ({why})"
-      break
-    if block.error is not None:
+      last = end
+    elif block.error is not None:
       status, end = EpisodeStatus.DIVERGED, i0 + nb
       message = f"diverged at t = {t[end]:.3f} s: {block.error}"
+    # the last row's input is set at the end; the rows before it are final now
+    rec.n_phys = last + 1
+    if observers:
+      period = Period(k=k, rows=slice(i0, last), info=info)
+      for obs in observers:
+        obs.period(rec, period)
+    if status is not EpisodeStatus.COMPLETED:
       break
-    if stop is not None and stop():
-      status, end = EpisodeStatus.INTERRUPTED, i0 + nstep
+    if stop is not None and stop():  # after the observers: a signal during them counts now
+      status, end = EpisodeStatus.INTERRUPTED, i0 + nb
       message = f"interrupted at t = {t[end]:.3f} s"
       break
 
-  kc = k_done  # periods whose input was applied (a failed call is not recorded)
-  sl = slice(0, end + 1)
-  ep = Episode(
-      status=status, message=message, end_time=float(t[end]), dt=dt, Ts=Ts,
-      t=t[sl], x=x[sl], u=u[sl], r=r[sl], pos=pos[sl], qpos=None if qpos is None else qpos[sl],
-      tc=tc[:kc], xc=xc[:kc], rc=ref_ctrl[:kc], u_cmd=u_cmd[:kc], u_applied=u_applied[:kc],
-      ctrl_status=status_c[:kc], compute_time=compute[:kc], solve_time=solve[:kc],
-      iterations=iters[:kc], saturated=sat[:kc], meta=meta)
-  if ep.u.shape[0] > 1:
-    ep.u[-1] = ep.u[-2]  # the last sample has no step after it: repeat the held input
+  rec.n_phys = end + 1
+  if end > 0:
+    u[end] = u[end - 1]  # the last row has no step after it: repeat the held input
+  rec.status, rec.message = status, message
   for obs in observers:
-    obs.finish(ep)
-  return ep
+    obs.finish(rec)
+  return rec

@@ -23,8 +23,17 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from twsbr_mj import validators
+from twsbr_mj.errors import InputError
+
 # The paper's control period [s]: every controller's and command's default Ts.
 DEFAULT_TS = 0.1
+
+
+class DesignError(InputError):
+  """A controller's options (period, weights, limits) are invalid, or no
+  controller can be designed with them for the robot; the message names the
+  option or the fields and the values."""
 
 
 class ControlStatus(enum.IntEnum):
@@ -81,32 +90,37 @@ def reference_state(ref_y: np.ndarray) -> np.ndarray:
 
 
 def check_positive(name: str, value, *, allow_none: bool = False):
-  """Validate a positive finite scalar option; the error names it."""
+  """A positive finite scalar option as a float (None passes if ``allow_none``);
+  otherwise a :class:`DesignError` naming it (:func:`twsbr_mj.validators.positive`)."""
   if value is None and allow_none:
     return None
-  if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-      or not np.isfinite(value) or value <= 0:
-    raise ValueError(f"{name} must be a positive number, got {value!r}")
-  return float(value)
+  return validators.positive(name, value, error=DesignError)
 
 
 def check_weight(name: str, value, size: int) -> np.ndarray:
   """A weight given as a scalar, a diagonal (size,) or a matrix (size, size).
 
-  Returns the (size, size) symmetric positive semi-definite matrix.
+  Returns the (size, size) symmetric positive semi-definite matrix; anything
+  else is a :class:`DesignError` naming ``name``.
   """
-  w = np.asarray(value, dtype=float)
+  try:
+    w = np.asarray(value, dtype=float)
+  except (TypeError, ValueError):
+    raise DesignError(f"{name} must be a number or an array of numbers, got {value!r}") from None
   if w.ndim == 0:
     w = w * np.eye(size)
   elif w.shape == (size,):
     w = np.diag(w)
   elif w.shape != (size, size):
-    raise ValueError(f"{name} must be a scalar, a ({size},) diagonal or a ({size}, {size}) "
-                     f"matrix; got shape {w.shape}")
+    raise DesignError(f"{name} must be a scalar, a ({size},) diagonal or a ({size}, {size}) "
+                      f"matrix; got shape {w.shape}")
   if not np.all(np.isfinite(w)):
-    raise ValueError(f"{name} must be finite, got {value!r}")
+    raise DesignError(f"{name} must be finite, got {value!r}")
   if not np.allclose(w, w.T):
-    raise ValueError(f"{name} must be symmetric")
-  if np.min(np.linalg.eigvalsh(w)) < -1e-12 * max(1.0, np.abs(w).max()):
-    raise ValueError(f"{name} must be positive semi-definite")
+    raise DesignError(f"{name} must be symmetric")
+  scale = float(np.abs(w).max())
+  # eigenvalues of w / scale: a weight of 1e300 must not overflow on the way
+  lowest = float(np.min(np.linalg.eigvalsh(w / scale))) if scale > 0 else 0.0
+  if lowest < -1e-12 * max(1.0, scale) / max(scale, 1e-300):
+    raise DesignError(f"{name} must be positive semi-definite")
   return w

@@ -11,15 +11,17 @@ u = -K (x - x_r), x_r = [theta_r, 0, 0, 0, phi_r, 0], optionally clipped.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
+import warnings
 
 import control
 import numpy as np
 
-from twsbr_mj import analytic
-from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, check_positive, check_weight,
+from twsbr_mj import analytic, validators
+from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, DesignError, check_weight,
                                        clip_input, reference_state)
-from twsbr_mj.params import RobotParams
+from twsbr_mj.params import RobotParams, describe_changes
 
 # Paper's structure Q = diag(q_theta, q_psi, 1, 1, q_phi, 1), R = r I, with the
 # exponents inferred from the printed gains (SEED_NOTES.md). q_psi is not
@@ -49,20 +51,47 @@ def design_lqr(params: RobotParams, *, Ts: float = DEFAULT_TS, Q=None, R=None,
     Q: state weight: scalar, (6,) diagonal or (6, 6). Default DEFAULT_Q_DIAG.
     R: input weight: scalar, (2,) diagonal or (2, 2). Default DEFAULT_R * I.
     continuous: design on the continuous model (the paper's way).
+
+  Raises :class:`~twsbr_mj.controllers.base.DesignError` (an InputError) for
+  bad options, and when no gain can be computed: the Riccati solver fails,
+  or returns a gain that is not finite or a closed loop that is not stable
+  (numerical failure, e.g. at Ts = 10 s where the unstable pole grows
+  2e32-fold per period); the message names Ts, the fields that differ from
+  the defaults and the solver's reason. The models' own refusals
+  (:func:`twsbr_mj.analytic.discretize`) pass through.
   """
-  Ts = check_positive("Ts", Ts)
+  Ts = validators.seconds("Ts", Ts, error=DesignError)
   Q = check_weight("Q", DEFAULT_Q_DIAG if Q is None else Q, 6)
   R = check_weight("R", DEFAULT_R if R is None else R, 2)
   if np.min(np.linalg.eigvalsh(R)) <= 0:
-    raise ValueError("R must be positive definite")
+    raise DesignError("R must be positive definite")
   if continuous:
     A, B, _ = analytic.linearize(params)
-    K, S, E = control.lqr(A, B, Q, R)
+    solve = lambda: control.lqr(A, B, Q, R)  # noqa: E731
   else:
     Ad, Bd, _ = analytic.discretize(params, Ts)
-    K, S, E = control.dlqr(Ad, Bd, Q, R)
-  return LQRDesign(K=np.asarray(K), S=np.asarray(S), E=np.asarray(E), Q=Q, R=R,
-                   continuous=continuous)
+    solve = lambda: control.dlqr(Ad, Bd, Q, R)  # noqa: E731
+  why = None
+  with np.errstate(all="ignore"), warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # an ill-conditioned solve warns; the checks below judge
+    try:
+      K, S, E = (np.asarray(v) for v in solve())
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:  # SciPy's failures
+      why = f"the Riccati solver failed: {' '.join(str(e).split())}"
+  if why is None:
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(S))):
+      why = "the Riccati solver returned a gain that is not finite"
+    elif (np.max(E.real) > 1e-9 * max(1.0, np.max(np.abs(E)))) if continuous \
+        else (np.max(np.abs(E)) > 1 + 1e-9):
+      why = "the Riccati solver returned a gain whose closed loop is unstable"
+  if why is not None:
+    where = describe_changes(params, {} if continuous else {"Ts": f"{Ts:.6g} s"})
+    grow = float(np.max(np.linalg.eigvals(analytic.linearize(params)[0]).real))
+    if not continuous and grow * Ts > 3:
+      why += (f" (the unstable pole {grow:.3g} 1/s grows {math.exp(grow * Ts):.3g}-fold per "
+              f"control period)")
+    raise DesignError(f"LQR design failed for {where}: {why}")
+  return LQRDesign(K=K, S=S, E=E, Q=Q, R=R, continuous=continuous)
 
 
 class LQRController:
@@ -81,8 +110,8 @@ class LQRController:
   def __init__(self, params: RobotParams | None = None, *, Ts: float = DEFAULT_TS, Q=None, R=None,
                continuous: bool = False, u_limit: float | None = None):
     self.params = params if params is not None else RobotParams()
-    self.Ts = check_positive("Ts", Ts)
-    self.u_limit = check_positive("u_limit", u_limit, allow_none=True)
+    self.Ts = validators.seconds("Ts", Ts, error=DesignError)
+    self.u_limit = validators.optional_positive("u_limit", u_limit, unit="V", error=DesignError)
     self.design = design_lqr(self.params, Ts=self.Ts, Q=Q, R=R, continuous=continuous)
     self.K = self.design.K
 

@@ -1,7 +1,9 @@
 """Message schemas of the log and fast, lossless encoders for them.
 
-The scalar channels (``/state``, ``/control``, ``/limits``) are defined once here as :class:`MessageSpec` and encoded either
-as protobuf (default) or as JSON with a JSON schema. ``/tf`` uses Foxglove's
+The viewer channels ``/state`` and ``/control`` are derived from the run
+record's declaration (:data:`twsbr_mj.record.COLUMNS`); ``/limits`` is
+declared here. They are encoded either as protobuf (default) or as JSON with
+a JSON schema. ``/tf`` uses Foxglove's
 well-known ``foxglove.FrameTransforms`` protobuf schema.
 
 Protobuf rows are encoded for a whole block at once with NumPy (doubles are
@@ -16,14 +18,15 @@ Nothing here imports the MCAP or Foxglove libraries.
 from __future__ import annotations
 
 import dataclasses
-import json
+import functools
 import math
+import struct
 from typing import Mapping, Sequence
 
 import numpy as np
 from google.protobuf import descriptor_pb2
 
-from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj import record
 from twsbr_mj.controllers.base import ControlStatus
 
 PROTO_PACKAGE = "twsbr"
@@ -71,44 +74,67 @@ class MessageSpec:
     return {f.name: f.unit for f in self.fields}
 
 
-_STATE_DOC = {"theta": ("rad", "mean wheel angle in the world frame (forward travel = R*theta)"),
-              "psi": ("rad", "body pitch, + leans forward"),
-              "dtheta": ("rad/s", "rate of theta"),
-              "dpsi": ("rad/s", "pitch rate"),
-              "phi": ("rad", "yaw, + counter-clockwise seen from above"),
-              "dphi": ("rad/s", "yaw rate")}
+def _viewer_fields(rate: str) -> tuple[Field, ...]:
+  """The viewer message fields of one rate, in declaration order: a "split"
+  column gives one double per part (or one scalar field), a "packed" column
+  one repeated double, then the derived fields."""
+  kinds = {"f8": "double", "?": "bool", "i4": "int32", "i1": "int32"}
+  fields: list[Field] = []
+
+  def add(name, kind, unit, doc, count=0):
+    fields.append(Field(name, len(fields) + 1, kind, unit, doc, count))
+
+  for c in record.columns_at(rate):
+    if c.viewer == "time":
+      continue
+    if c.viewer == "split" and c.parts:
+      for p in c.parts:
+        add(p.name, kinds[c.dtype], p.unit, p.doc or c.doc)
+    elif c.viewer == "packed":
+      add(c.field_name, "doubles", c.unit, c.doc, len(c.parts))
+    elif c.viewer == "enum":
+      add(c.field_name, "enum", c.unit, c.doc)
+    else:
+      add(c.field_name, kinds[c.dtype], c.unit, c.doc)
+  for d in record.DERIVED:
+    if d.rate == rate:
+      add(d.name, "double", d.unit, d.doc)
+  return tuple(fields)
+
 
 STATE = MessageSpec(
     "twsbr.State",
-    "one physics-rate sample of the loop: state x = [theta, psi, dtheta, dpsi, phi, dphi], axle "
-    "position, the voltages applied from this instant on and the output reference",
-    tuple(Field(n, i + 1, "double", *_STATE_DOC[n]) for i, n in enumerate(STATE_NAMES)) + (
-        Field("x", 7, "double", "m", "axle midpoint, world x"),
-        Field("y", 8, "double", "m", "axle midpoint, world y"),
-        Field("v_l", 9, "double", "V", "left motor voltage applied from this instant on "
-              "(offsets and supply limit included)"),
-        Field("v_r", 10, "double", "V", "right motor voltage applied from this instant on"),
-        Field("theta_ref", 11, "double", "rad", "wheel-angle reference"),
-        Field("psi_ref", 12, "double", "rad", "pitch reference (always 0)"),
-        Field("phi_ref", 13, "double", "rad", "yaw reference"),
-        Field("position_ref", 14, "double", "m", "forward-travel reference R*theta_ref"),
-        Field("qpos", 15, "doubles", "m, quaternion wxyz, rad",
-              "MuJoCo qpos (free joint position and quaternion, wheel hinge angles); "
-              "absent for the analytic plant")))
+    "one physics-rate row of the run record (twsbr_mj.record.COLUMNS): state, axle position, "
+    "the voltages applied from this instant on, the output reference (and qpos)",
+    _viewer_fields(record.PHYSICS))
 
-CONTROL = MessageSpec(
-    "twsbr.Control", "one controller call, control rate",
-    (Field("v_l", 1, "double", "V", "left voltage the controller asked for"),
-     Field("v_r", 2, "double", "V", "right voltage the controller asked for"),
-     Field("v_l_applied", 3, "double", "V", "left voltage the motor got at the call instant"),
-     Field("v_r_applied", 4, "double", "V", "right voltage the motor got at the call instant"),
-     Field("saturated", 5, "bool", "-", "the controller clipped its output to its limit"),
-     Field("status", 6, "enum", "-", "solver status: 0 OK, 1 INACCURATE, 2 FAILED"),
-     Field("compute_time", 7, "double", "s", "wall time of the whole controller call"),
-     Field("solve_time", 8, "double", "s", "wall time inside the numerical solver"),
-     Field("iterations", 9, "int32", "-", "solver iterations"),
-     Field("state", 10, "doubles", "see /state", "the state x the controller saw", 6),
-     Field("reference", 11, "doubles", "rad", "the reference [theta, psi, phi] it was given", 3)))
+CONTROL = MessageSpec("twsbr.Control",
+                      "one controller call, control rate (twsbr_mj.record.COLUMNS)",
+                      _viewer_fields(record.CONTROL))
+
+VIEWER_SPECS = {record.PHYSICS: STATE, record.CONTROL: CONTROL}
+
+
+def viewer_columns(rec, rate: str, rows) -> dict[str, np.ndarray]:
+  """The viewer message columns (field name -> (n,) or (n, k) array) of
+  ``rows`` (an index array or slice) of the record ``rec``: the writer's one
+  mapping from the record to the viewer channels."""
+  cols: dict[str, np.ndarray] = {}
+  for c in record.columns_at(rate):
+    buf = rec.buffers.get(c.name)
+    if buf is None or c.viewer == "time":
+      continue
+    if c.viewer == "split" and c.parts:
+      block = buf[rows]
+      for j, p in enumerate(c.parts):
+        cols[p.name] = block[:, j]
+    else:
+      cols[c.field_name] = buf[rows]
+  for d in record.DERIVED:
+    if d.rate == rate:
+      cols[d.name] = record.derived_values(d.name, rec, rows)
+  return cols
+
 
 LIMITS = MessageSpec(
     "twsbr.Limits", "voltage limits, logged with the scene (about once per simulated second)",
@@ -233,10 +259,17 @@ def _fixed(k: int, parts: Sequence) -> np.ndarray:
   return buf
 
 
-def _rows(buf: np.ndarray) -> list[bytes]:
-  data = buf.tobytes()
-  w = buf.shape[1]
-  return [data[i:i + w] for i in range(0, len(data), w)]
+@functools.lru_cache(maxsize=64)
+def _splitter(n: int, w: int) -> struct.Struct:
+  return struct.Struct(f"{w}s" * n)
+
+
+def _rows(buf: np.ndarray) -> Sequence[bytes]:
+  """The rows of an (n, w) uint8 array as n bytes objects. One struct unpack
+  makes them in C (10x a Python loop of slices); the formats are cached per
+  shape, and a flush has one or two shapes."""
+  n, w = buf.shape
+  return _splitter(n, w).unpack(buf.tobytes()) if n else ()
 
 
 def _by_lengths(lengths: np.ndarray) -> list[tuple[np.ndarray, tuple[int, ...]]]:
@@ -404,17 +437,3 @@ def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray], encoding: str) 
   if encoding == "json":
     return encode_json(spec, columns)
   raise ValueError(f"scalar encoding must be 'protobuf' or 'json', got {encoding!r}")
-
-
-def dumps_exact(obj) -> str:
-  """JSON for metadata: floats in repr precision, non-finite as Infinity/NaN (read back
-  by :func:`json.loads`)."""
-  return json.dumps(obj, default=json_default)
-
-
-def json_default(o):
-  if hasattr(o, "tolist"):
-    return o.tolist()
-  if isinstance(o, (set, tuple)):
-    return list(o)
-  return str(o)

@@ -1,123 +1,34 @@
-"""Recover a log whose writer was killed: NAME.mcap.part -> NAME.mcap.
+"""Recover a log whose writer was killed, or a damaged one: -> a valid MCAP.
 
-A writer killed with ``kill -9`` leaves no footer or summary, so
-``mcap.reader.make_reader`` cannot open the file. Every record written before
-the kill is still there, though: this module walks the record framing
-(opcode + length) from the start, parses each complete record with mcap's
-``StreamReader`` (chunks CRC-checked and decompressed by ``breakup_chunk``)
-and stops at the first record cut short. The complete records are written to
-a new, indexed MCAP file (:func:`twsbr_mj.log.writer.write_records`).
+Every record that was written whole (:func:`twsbr_mj.log.scan.iter_records`:
+CRC-valid chunks and attachments, metadata, schemas, channels) is copied to a
+new, indexed MCAP file (:func:`write_records`); what was lost is reported:
+the bytes cut off, the corrupt chunks and the rows of the run record that no
+block holds (gaps, with the time they span).
 
-The writer flushes a chunk every simulated second, so a recovered log misses
-at most the last second before the kill.
+Refused, with one line: a ``.part`` still locked by the run writing it (named
+by its pid and host), anything that is not a twsbr log (no run settings, no
+record block), and an existing output without ``force``, which is never
+replaced, even if it appears while recovering.
+
+The writer flushes every simulated second, so a killed run's recovered log
+misses at most the last second before the kill.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
-import mmap
 import os
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable
 
-from twsbr_mj.log.reader import LogError, MCAP_MAGIC
+from twsbr_mj.log import blocks
+from twsbr_mj.log.lifecycle import PART_SUFFIX, is_locked
+from twsbr_mj.log.reader import decode_metadata, episode_of, settings_of
+from twsbr_mj.log.scan import LogError, ScanStats, iter_records
+from twsbr_mj.record import RunSettings
 
-_INDEX_OPCODES = frozenset({0x07, 0x08, 0x0A, 0x0B, 0x0D, 0x0E})  # indexes and summary records
-_FOOTER, _CHUNK, _DATA_END = 0x02, 0x06, 0x0F
-
-
-@dataclasses.dataclass
-class ScanStats:
-  """What a scan of a (possibly truncated) MCAP file found."""
-
-  size: int = 0
-  complete: bool = False       # the data section ended with DataEnd / a footer was found
-  chunks: int = 0              # chunks read whole and CRC-valid
-  bad_chunks: int = 0          # chunks complete in length but failing CRC / decompression
-  truncated_bytes: int = 0     # bytes after the last complete record
-  end_offset: int = 0          # where the last complete record ends
-
-
-def _open_bytes(path: Path):
-  try:
-    f = open(path, "rb")
-  except IsADirectoryError:
-    raise LogError(f"{str(path)!r} is a directory, not an MCAP file") from None
-  size = os.fstat(f.fileno()).st_size
-  if size < len(MCAP_MAGIC):
-    f.close()
-    raise LogError(f"{str(path)!r} is not an MCAP file (only {size} bytes)")
-  buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-  return f, buf
-
-
-def iter_complete_records(path: str | os.PathLike, stats: ScanStats | None = None) -> Iterator:
-  """Yield the data-section records of ``path`` that were written completely,
-  in file order: Header, Schema, Channel, Message (from complete chunks),
-  Metadata, Attachment. ``stats`` (if given) is filled in as the scan goes.
-
-  Raises LogError if the file is not MCAP at all.
-  """
-  from mcap.exceptions import McapError
-  from mcap.records import Chunk
-  from mcap.stream_reader import StreamReader, breakup_chunk
-
-  stats = stats if stats is not None else ScanStats()
-  path = Path(path)
-  f, buf = _open_bytes(path)
-  try:
-    n = stats.size = len(buf)
-    if buf[:len(MCAP_MAGIC)] != MCAP_MAGIC:
-      raise LogError(f"{str(path)!r} is not an MCAP file (bad magic bytes)")
-    pos = len(MCAP_MAGIC)
-    first = True
-    while True:
-      if pos + 9 > n:
-        break
-      opcode = buf[pos]
-      if first and opcode != 0x01:
-        raise LogError(f"{str(path)!r} is not a valid MCAP file (no header record)")
-      length = int.from_bytes(buf[pos + 1:pos + 9], "little")
-      end = pos + 9 + length
-      if end > n:
-        break
-      first = False
-      if opcode in (_FOOTER, _DATA_END):
-        stats.complete = True
-        stats.end_offset = end
-        break
-      if opcode not in _INDEX_OPCODES:
-        try:
-          rec = next(iter(StreamReader(io.BytesIO(buf[pos:end]), skip_magic=True,
-                                       emit_chunks=True).records))
-        except (McapError, ValueError, EOFError, IndexError, UnicodeDecodeError) as e:
-          if opcode == _CHUNK:
-            stats.bad_chunks += 1
-            pos = end
-            continue
-          raise LogError(f"{str(path)!r}: corrupt record at byte {pos}: {e}") from None
-        except Exception as e:  # struct.error and the like: a record cut inside
-          raise LogError(f"{str(path)!r}: corrupt record at byte {pos}: {e!r}") from None
-        if isinstance(rec, Chunk):
-          try:
-            inner = breakup_chunk(rec, validate_crc=True)
-          except Exception:  # CRC mismatch, bad compression: skip this chunk only
-            stats.bad_chunks += 1
-            pos = end
-            continue
-          stats.chunks += 1
-          yield from inner
-        else:
-          yield rec
-      pos = end
-      stats.end_offset = end
-    if first:
-      raise LogError(f"{str(path)!r} holds no complete MCAP record")
-    stats.truncated_bytes = 0 if stats.complete else n - stats.end_offset
-  finally:
-    buf.close()
-    f.close()
+PROFILE = "twsbr"
 
 
 @dataclasses.dataclass
@@ -130,13 +41,114 @@ class RecoverResult:
   stats: ScanStats
   first_time: float | None   # s, log time of the first/last message
   last_time: float | None
+  record_end: float | None   # s, time of the last physics row a record block holds
+  gaps: list[tuple[float, float]]  # [(t_start, t_stop)) s of physics rows no block holds
+  lost_s: float              # s of physics rows lost inside the run (gaps)
+  input_kept: bool           # the input file still exists after recovery
 
 
 def default_output(path: Path) -> Path:
   """NAME.mcap.part -> NAME.mcap; anything else -> NAME.recovered.mcap."""
-  if path.name.endswith(".part"):
-    return path.with_name(path.name[:-len(".part")])
+  if path.name.endswith(PART_SUFFIX):
+    return path.with_name(path.name[:-len(PART_SUFFIX)])
   return path.with_name(path.stem + ".recovered.mcap")
+
+
+def write_records(path: str | os.PathLike, records: Iterable, *, profile: str = PROFILE,
+                  library: str = "twsbr-mj recover") -> dict[str, int]:
+  """Write mcap records (Schema, Channel, Message, Metadata, Attachment, as read
+  by :class:`mcap.stream_reader.StreamReader`, in file order) to a new, indexed
+  MCAP file. Schema and channel ids are renumbered consistently.
+
+  Returns counts: {"messages", "channels", "metadata", "attachments"}.
+  """
+  from mcap import records as R
+  from mcap.writer import CompressionType, Writer
+
+  counts = {"messages": 0, "channels": 0, "metadata": 0, "attachments": 0}
+  with open(path, "wb") as f:
+    w = Writer(f, compression=CompressionType.ZSTD)
+    started = False
+    schema_ids: dict[int, int] = {0: 0}
+    pending_channels: dict[int, R.Channel] = {}
+    channel_ids: dict[int, int] = {}
+    for rec in records:
+      if isinstance(rec, R.Header):
+        if not started:
+          w.start(profile=rec.profile or profile, library=library)
+          started = True
+        continue
+      if not started:
+        w.start(profile=profile, library=library)
+        started = True
+      if isinstance(rec, R.Schema):
+        if rec.id not in schema_ids:
+          schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+      elif isinstance(rec, R.Channel):
+        if rec.id not in channel_ids and rec.id not in pending_channels:
+          pending_channels[rec.id] = rec
+      elif isinstance(rec, R.Message):
+        cid = channel_ids.get(rec.channel_id)
+        if cid is None:
+          ch = pending_channels.pop(rec.channel_id, None)
+          if ch is None or ch.schema_id not in schema_ids:
+            continue  # a message whose channel record was lost: cannot be decoded
+          cid = channel_ids[rec.channel_id] = w.register_channel(
+              ch.topic, ch.message_encoding, schema_ids[ch.schema_id], dict(ch.metadata))
+          counts["channels"] += 1
+        w.add_message(cid, log_time=rec.log_time, data=rec.data, publish_time=rec.publish_time,
+                      sequence=rec.sequence)
+        counts["messages"] += 1
+      elif isinstance(rec, R.Metadata):
+        w.add_metadata(rec.name, dict(rec.metadata))
+        counts["metadata"] += 1
+      elif isinstance(rec, R.Attachment):
+        w.add_attachment(create_time=rec.create_time, log_time=rec.log_time, name=rec.name,
+                         media_type=rec.media_type, data=rec.data)
+        counts["attachments"] += 1
+    if not started:
+      w.start(profile=profile, library=library)
+    w.finish()
+  return counts
+
+
+def _writer_of(path: Path) -> str:
+  """"process PID on HOST" from the log's provenance record, if readable."""
+  from mcap import records as R
+  try:
+    for rec in iter_records(path, chunks="skip"):
+      if isinstance(rec, R.Metadata) and rec.name == "twsbr":
+        pid, host = rec.metadata.get("pid"), rec.metadata.get("host")
+        if pid:
+          return f"process {pid}" + (f" on {host}" if host else "")
+  except LogError:
+    pass
+  return "another process"
+
+
+def _survey(path: Path) -> tuple[RunSettings, dict | None, list[tuple[str, int, int]]]:
+  """(the run's settings, its 'episode' record or None, [(rate, first row,
+  rows)] of the record blocks) of ``path``; refuses a file that is not a
+  twsbr log or whose settings are damaged."""
+  from mcap import records as R
+  meta, found = [], []
+  for rec in iter_records(path, chunks="skip"):
+    if isinstance(rec, R.Metadata):
+      meta.append((rec.name, rec.metadata))
+    elif isinstance(rec, R.Attachment) and blocks.parse_name(rec.name) is not None:
+      try:
+        rate, first, cols = blocks.decode(bytes(rec.data))
+      except Exception:  # CRC-valid but not our Arrow: counted as lost
+        continue
+      found.append((rate, first, len(next(iter(cols.values()))) if cols else 0))
+  md = decode_metadata(meta)
+  if "settings" not in md:
+    raise LogError(f"{str(path)!r} is not a twsbr log (no run settings in it); nothing to recover")
+  settings = settings_of(md, path)
+  if not any(rate == "physics" for rate, _, _ in found):
+    raise LogError(f"{str(path)!r} holds no complete run record block (cut short before its "
+                   f"first flush?); nothing to recover")
+  return settings, episode_of(md, settings, path), found
 
 
 def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
@@ -144,30 +156,43 @@ def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
   """Write every complete record of ``path`` to a valid MCAP file.
 
   Args:
-    path: the unfinished log (normally NAME.mcap.part).
+    path: the unfinished or damaged log (normally NAME.mcap.part).
     output: where to write (default :func:`default_output`).
     force: replace ``output`` if it exists.
   """
-  from twsbr_mj.log.writer import write_records
-
   path = Path(path)
-  if not path.exists():
-    raise FileNotFoundError(f"{str(path)!r} does not exist")
   out = Path(output) if output is not None else default_output(path)
-  if out.resolve() == path.resolve():
+  if not path.exists():
+    raise LogError(f"{str(path)!r} does not exist")
+  if out.exists() and out.resolve() == path.resolve():
     raise LogError(f"output {str(out)!r} is the input file; choose another with -o")
   if out.exists() and not force:
     raise LogError(f"{str(out)!r} exists; pass --force to replace it or -o for another name")
+  if is_locked(path):
+    raise LogError(f"{str(path)!r} is still being written by {_writer_of(path)}; wait until the "
+                   f"run ends (it then renames it) or stop that process first")
+  settings, episode, found = _survey(path)
+  dt = settings.dt
+  phys = sorted((first, first + n) for rate, first, n in found if rate == "physics")
+  n_phys = episode["n_phys"] if episode else phys[-1][1]
+  covered, gaps, at = 0, [], 0
+  for a, b in phys:
+    if a > at:
+      gaps.append((at, a))
+    at = max(at, b)
+    covered += b - a
+  if n_phys > at:
+    if episode:
+      gaps.append((at, n_phys))
   stats = ScanStats()
   times: list[int] = []
 
   def records():
-    for rec in iter_complete_records(path, stats):
+    for rec in iter_records(path, stats):
       lt = getattr(rec, "log_time", None)
       if lt is not None and hasattr(rec, "channel_id"):
         if not times:
-          times.append(lt)
-          times.append(lt)
+          times.extend((lt, lt))
         else:
           times[0] = min(times[0], lt)
           times[1] = max(times[1], lt)
@@ -176,9 +201,19 @@ def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
   tmp = out.with_name(out.name + ".recovering")
   try:
     counts = write_records(tmp, records())
-    os.replace(tmp, out)
+    if force:
+      os.replace(tmp, out)
+    else:
+      try:  # link, not rename: fails if the output appeared meanwhile (a run that finished)
+        os.link(tmp, out)
+      except FileExistsError:
+        raise LogError(f"{str(out)!r} appeared while recovering (did the run finish?); it was "
+                       f"not replaced: pass --force to replace it or -o for another name") from None
   finally:
     if tmp.exists():
       tmp.unlink()
   return RecoverResult(output=out, stats=stats, first_time=times[0] / 1e9 if times else None,
-                       last_time=times[1] / 1e9 if times else None, **counts)
+                       last_time=times[1] / 1e9 if times else None,
+                       record_end=(min(at, n_phys) - 1) * dt if phys else None,
+                       gaps=[(a * dt, b * dt) for a, b in gaps],
+                       lost_s=sum(b - a for a, b in gaps) * dt, input_kept=path.exists(), **counts)

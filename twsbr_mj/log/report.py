@@ -1,27 +1,28 @@
 """``twsbr report``: metrics recomputed from a log alone, and the standard plots.
 
-The metrics come from :func:`twsbr_mj.metrics.metrics_of` applied to the
-episode read back from the file, so they are the run's own metrics if the log
-holds every physics step (the writer stores doubles losslessly). They are
-compared with the values the writer stored at the end of the run.
+The metrics are the record's own (:meth:`twsbr_mj.record.RunRecord.metrics`):
+the log stores the run record exactly, with its settings and metric options,
+so they are the run's metrics, computed the same way as in ``twsbr run`` and
+``twsbr bench``. They are compared with the values the writer stored at the
+end of the run.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from twsbr_mj import metrics as metrics_mod
+from twsbr_mj.jsonio import write_json
 from twsbr_mj.log.reader import LogData
 
 TOLERANCE = 1e-12
 
 
 def recompute(data: LogData) -> dict:
-  return metrics_mod.metrics_of(data.episode, u_limit=data.u_limit, lead=data.lead)
+  """The metrics of the record read back (its settings' metric options)."""
+  return data.record.metrics()
 
 
 def compare(recomputed: dict, stored: dict | None) -> tuple[bool, float, list[str]]:
@@ -54,12 +55,6 @@ def compare(recomputed: dict, stored: dict | None) -> tuple[bool, float, list[st
   return not bad, worst, bad
 
 
-def _json_safe(o):
-  if isinstance(o, float) and not math.isfinite(o):
-    return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
-  return o
-
-
 def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """PNG plots of the episode into ``out``; returns the files written.
 
@@ -70,23 +65,17 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """
   from matplotlib.figure import Figure   # Agg canvas, no display needed
 
-  ep = data.episode
+  from twsbr_mj.plots import paper_figure
+
+  ep = data.record
+  s = ep.settings
   out.mkdir(parents=True, exist_ok=True)
-  v_supply = data.metadata.get("log", {}).get("v_supply")
-  R = data.metadata.get("params", {}).get("R")
   files = []
-  title = (f"{stem}: {ep.meta.get('controller', '')} on {ep.meta.get('scenario', '')} "
-           f"({ep.meta.get('plant', '')}, {ep.status.value})")
+  title = (f"{stem}: {s.controller_name} on {s.scenario_name} ({s.plant}, {ep.status.value})")
   path = out / f"{stem}_response.png"
-  try:
-    from twsbr_mj.plots import paper_figure
-  except ImportError:
-    paper_figure = None
-  if paper_figure is not None and R is not None:
-    paper_figure({str(ep.meta.get("controller", stem)): ep}, path, title=title,
-                 u_limit=data.u_limit, v_supply=v_supply, wheel_radius=float(R))
-  else:
-    _response_figure(ep, path, title=title, u_limit=data.u_limit, v_supply=v_supply)
+  u_limit = s.u_limit if s.u_limit is not None else s.metrics.u_limit
+  paper_figure({s.controller_name or stem: ep}, path, title=title, u_limit=u_limit,
+               v_supply=s.v_supply, wheel_radius=s.wheel_radius)
   files.append(path)
 
   fig = Figure(figsize=(10, 4), layout="constrained")
@@ -117,38 +106,6 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   return files
 
 
-def _response_figure(ep, path: Path, *, title: str, u_limit, v_supply) -> None:
-  from matplotlib.figure import Figure
-
-  fig = Figure(figsize=(10, 9), layout="constrained")
-  ax = fig.subplots(4, 1, sharex=True)
-  ax[0].plot(ep.t, ep.x[:, 1], label="psi")
-  ax[0].set_ylabel("pitch psi [rad]")
-  ax[1].plot(ep.t, ep.x[:, 0], label="theta")
-  ax[1].plot(ep.t, ep.r[:, 0], "--", label="theta_ref")
-  ax[1].set_ylabel("wheel angle theta [rad]")
-  ax[2].plot(ep.t, ep.x[:, 4], label="phi")
-  ax[2].plot(ep.t, ep.r[:, 2], "--", label="phi_ref")
-  ax[2].set_ylabel("yaw phi [rad]")
-  ax[3].step(ep.t, ep.u[:, 0], where="post", label="v_l")
-  ax[3].step(ep.t, ep.u[:, 1], where="post", label="v_r")
-  for lim, style, label in ((v_supply, ":", "supply limit"), (u_limit, "--", "controller limit")):
-    if lim is not None:
-      for sgn in (1, -1):
-        ax[3].axhline(sgn * lim, color="0.5", lw=0.8, ls=style, label=label if sgn > 0 else None)
-  ax[3].set_ylabel("voltage [V]")
-  ax[3].set_xlabel("time [s]")
-  for a in ax:
-    a.grid(True, alpha=0.3)
-    a.legend(loc="upper right", fontsize=8)
-  fig.suptitle(title)
-  fig.savefig(path, dpi=110)
-
-
 def write_metrics(recomputed: dict, stored: dict | None, out: Path, *, stem: str) -> Path:
-  out.mkdir(parents=True, exist_ok=True)
-  path = out / f"{stem}_metrics.json"
-  path.write_text(json.dumps({"recomputed": {k: _json_safe(v) for k, v in recomputed.items()},
-                              "stored": None if stored is None else
-                              {k: _json_safe(v) for k, v in stored.items()}}, indent=2) + "\n")
-  return path
+  """``STEM_metrics.json``: recomputed and stored metrics (non-finite as null)."""
+  return write_json(out / f"{stem}_metrics.json", {"recomputed": recomputed, "stored": stored})

@@ -1,0 +1,142 @@
+"""The exact run record inside a log: Arrow IPC blocks, one per rate per flush.
+
+The writer stores the record's columns (:data:`twsbr_mj.record.COLUMNS`)
+exactly, as the rows it flushes, in MCAP attachments named
+``record/<rate>/<first row>`` (media type :data:`MEDIA_TYPE`): each is one
+Arrow IPC stream holding one record batch, a column per record column
+(fixed-size lists for vector columns), units and meanings in the field
+metadata, the first row's index in the schema metadata. Any Arrow reader
+(pyarrow, polars, DuckDB) opens a block; :func:`assemble` puts them back
+into a :class:`~twsbr_mj.record.RunRecord`, vectorised (no Python per row).
+
+Attachments sit outside MCAP's chunks, so the reader finds them through the
+summary's attachment index (or, in a ``.part`` with no summary, by walking
+the top-level records) without decompressing the viewer messages.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.ipc
+
+from twsbr_mj import record
+from twsbr_mj.record import COLUMNS, RATES, RunRecord, RunSettings
+
+MEDIA_TYPE = "application/vnd.apache.arrow.stream"
+PREFIX = "record/"
+_ARROW = {"f8": pa.float64(), "i1": pa.int8(), "i4": pa.int32(), "?": pa.bool_()}
+
+
+def block_name(rate: str, first_row: int) -> str:
+  return f"{PREFIX}{rate}/{first_row:012d}"
+
+
+def parse_name(name: str) -> tuple[str, int] | None:
+  """(rate, first row) of a block's attachment name, None for another attachment."""
+  if not name.startswith(PREFIX):
+    return None
+  rate, _, first = name[len(PREFIX):].partition("/")
+  if rate not in RATES or not first.isdigit():
+    return None
+  return rate, int(first)
+
+
+def arrow_schema(settings: RunSettings, rate: str) -> pa.Schema:
+  """The Arrow schema of one rate's blocks (present columns only)."""
+  fields = []
+  for c in record.columns_at(rate):
+    if not c.present(settings):
+      continue
+    t = _ARROW[c.dtype]
+    w = c.width(settings)
+    if c.parts or c.width_setting:
+      t = pa.list_(t, w)
+    meta = {"unit": c.unit or ", ".join(p.unit for p in c.parts), "doc": c.doc}
+    if c.parts:
+      meta["parts"] = ",".join(p.name for p in c.parts)
+    fields.append(pa.field(c.name, t, nullable=False, metadata=meta))
+  return pa.schema(fields)
+
+
+def encode(rec: RunRecord, rate: str, start: int, stop: int) -> bytes:
+  """Rows [start, stop) of ``rate`` as one Arrow IPC stream."""
+  schema = arrow_schema(rec.settings, rate).with_metadata({"first_row": str(start), "rate": rate})
+  arrays = []
+  for f in schema:
+    data = rec.buffers[f.name][start:stop]
+    if data.ndim == 2:
+      arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(data.reshape(-1)), data.shape[1]))
+    else:
+      arrays.append(pa.array(data))
+  batch = pa.RecordBatch.from_arrays(arrays, schema=schema)
+  sink = pa.BufferOutputStream()
+  with pa.ipc.new_stream(sink, schema) as w:
+    w.write_batch(batch)
+  return sink.getvalue().to_pybytes()
+
+
+def decode(data: bytes) -> tuple[str, int, dict[str, np.ndarray]]:
+  """(rate, first row, column name -> array) of one block."""
+  table = pa.ipc.open_stream(data).read_all()
+  meta = table.schema.metadata or {}
+  rate = meta.get(b"rate", b"").decode()
+  first = int(meta.get(b"first_row", b"-1"))
+  if rate not in RATES or first < 0:
+    raise ValueError("not a twsbr record block (no rate/first_row metadata)")
+  cols = {}
+  for name in table.column_names:
+    col = table.column(name).combine_chunks()
+    if pa.types.is_fixed_size_list(col.type):
+      w = col.type.list_size
+      cols[name] = col.flatten().to_numpy(zero_copy_only=False).reshape(-1, w)
+    else:
+      cols[name] = col.to_numpy(zero_copy_only=False)
+  return rate, first, cols
+
+
+def assemble(settings: RunSettings, blocks: Iterable[bytes], *, n_phys: int | None = None,
+             n_ctrl: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, int],
+                                                   list[tuple[int, int]]]:
+  """The record's columns from its blocks.
+
+  Args:
+    n_phys, n_ctrl: the row counts the run ended with (None: up to the last
+      row any block holds, as for a log cut short).
+  Returns:
+    (columns, rows per rate, physics gaps [(first, stop)) of row indices no
+    block held; their values are the columns' initial values, NaN for floats).
+  """
+  decoded: dict[str, list[tuple[int, dict]]] = {r: [] for r in RATES}
+  for data in blocks:
+    rate, first, cols = decode(data)
+    decoded[rate].append((first, cols))
+  want = {record.PHYSICS: n_phys, record.CONTROL: n_ctrl}
+  rows: dict[str, int] = {}
+  for rate in RATES:
+    ends = [first + len(next(iter(cols.values()))) for first, cols in decoded[rate] if cols]
+    rows[rate] = want[rate] if want[rate] is not None else max(ends, default=0)
+  rec = RunRecord.allocate(settings, rows[record.PHYSICS], rows[record.CONTROL])
+  covered = {r: np.zeros(rows[r], bool) for r in RATES}
+  for rate in RATES:
+    for first, cols in decoded[rate]:
+      for name, a in cols.items():
+        buf = rec.buffers.get(name)
+        if buf is None:
+          continue
+        stop = min(first + a.shape[0], buf.shape[0])
+        if stop > first:
+          buf[first:stop] = a[:stop - first]
+          covered[rate][first:stop] = True
+  columns = {c.name: rec.buffers[c.name] for c in COLUMNS if c.name in rec.buffers}
+  return columns, rows, _runs(~covered[record.PHYSICS])
+
+
+def _runs(missing: np.ndarray) -> list[tuple[int, int]]:
+  """[(first, stop)) of the runs of True in ``missing``."""
+  if not missing.any():
+    return []
+  edges = np.flatnonzero(np.diff(np.concatenate([[0], missing.astype(np.int8), [0]])))
+  return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]

@@ -1,0 +1,92 @@
+"""One validator per concern: each returns the cleaned value or raises an
+:class:`~twsbr_mj.errors.InputError` (or the subclass given as ``error``)
+whose one-line message names the field and the value.
+
+``name`` is how the field is shown to the user, e.g. ``"parameter 'M'"``,
+``"--Ts"`` or ``"scenario 'x': duration"``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable, Sequence
+
+from twsbr_mj.errors import InputError
+
+_REAL = (int, float)
+
+
+def _is_real(value: Any) -> bool:
+  # bool is an int subclass: a True mass is a typo, not a number; NumPy scalars count
+  if isinstance(value, bool):
+    return False
+  if isinstance(value, _REAL):
+    return True
+  return type(value).__module__ == "numpy" and getattr(value, "ndim", 1) == 0 \
+      and getattr(value, "dtype", None) is not None and value.dtype.kind in "iuf"
+
+
+def finite(name: str, value: Any, *, error: type[InputError] = InputError) -> float:
+  """``value`` as a float if it is a finite real number."""
+  if not _is_real(value) or not math.isfinite(value):
+    raise error(f"{name} must be a finite number, got {value!r}")
+  return float(value)
+
+
+def positive(name: str, value: Any, *, unit: str = "", error: type[InputError] = InputError) -> float:
+  """``value`` as a float if it is a positive finite number."""
+  if not _is_real(value) or not math.isfinite(value) or value <= 0:
+    what = f"a positive number of {unit}" if unit else "a positive number"
+    raise error(f"{name} must be {what}, got {value!r}")
+  return float(value)
+
+
+def non_negative(name: str, value: Any, *, unit: str = "",
+                 error: type[InputError] = InputError) -> float:
+  """``value`` as a float if it is a finite number >= 0."""
+  if not _is_real(value) or not math.isfinite(value) or value < 0:
+    what = f"a non-negative number of {unit}" if unit else "a non-negative number"
+    raise error(f"{name} must be {what}, got {value!r}")
+  return float(value)
+
+
+def seconds(name: str, value: Any, *, error: type[InputError] = InputError) -> float:
+  """A positive finite duration or step [s]."""
+  return positive(name, value, unit="seconds", error=error)
+
+
+def optional_positive(name: str, value: Any, *, unit: str = "",
+                      error: type[InputError] = InputError) -> float | None:
+  """None, or a positive finite number."""
+  return None if value is None else positive(name, value, unit=unit, error=error)
+
+
+def in_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False,
+             hi_open: bool = False, unit: str = "", error: type[InputError] = InputError) -> float:
+  """A finite number in [lo, hi] (an end excluded where ``*_open``)."""
+  v = finite(name, value, error=error)
+  if (v < lo or (lo_open and v == lo)) or (v > hi or (hi_open and v == hi)):
+    left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+    u = f" {unit}" if unit else ""
+    raise error(f"{name} must be in {left}{lo:g}, {hi:g}{right}{u}, got {value!r}")
+  return v
+
+
+def positive_int(name: str, value: Any, *, minimum: int = 1,
+                 error: type[InputError] = InputError) -> int:
+  """An integer >= ``minimum`` (a float with an integer value is accepted)."""
+  if isinstance(value, bool) or not _is_real(value) or not math.isfinite(value) \
+      or value != int(value) or value < minimum:
+    raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
+  return int(value)
+
+
+def choice(name: str, value: Any, options: Iterable[str], *,
+           error: type[InputError] = InputError) -> str:
+  """One of ``options``, matched case-insensitively; returns the canonical spelling."""
+  opts: Sequence[str] = tuple(options)
+  if isinstance(value, str):
+    for o in opts:
+      if o.lower() == value.strip().lower():
+        return o
+  raise error(f"{name} must be one of {', '.join(opts)}; got {value!r}")
