@@ -97,9 +97,7 @@ def _probe(argv: list[str]) -> dict:
 @pytest.mark.parametrize("argv", [
     ["--help"], ["--version"], ["params"], ["params", "--set", "M=0.7", "--json"],
     ["run", "--help"], ["bench", "paper", "--help"], ["report", "--help"], ["recover", "--help"],
-    pytest.param(["scenarios"], marks=pytest.mark.xfail(
-        strict=True, reason="twsbr_mj.scenarios imports NumPy and twsbr_mj.analytic "
-                            "(python-control) at import: pending in scenarios.py")),
+    ["scenarios"],
 ])
 def test_light_commands_import_nothing_heavy(argv):
   r = _probe(argv)

@@ -516,3 +516,17 @@ def test_a_horizon_beyond_double_precision_is_refused_clearly():
   indefinite (cond ~4e16): construction must say so, naming p."""
   with pytest.raises(ValueError, match=r"p = 30: .*not numerically positive definite"):
     MPCController(p=30, u_limit=5.0)
+
+
+@pytest.mark.parametrize("Ts, why", [(10.0, "the predictions over the horizon overflow"),
+                                     (1.0, "is not numerically positive definite")])
+def test_a_period_the_horizon_cannot_hold_is_refused_without_warnings(Ts, why):
+  """`twsbr run --controller mpc --Ts 10` printed RuntimeWarnings (overflow in
+  the prediction matrices) and then ended in controller_error with u = NaN."""
+  import warnings
+
+  from twsbr_mj.errors import InputError
+  with warnings.catch_warnings():
+    warnings.simplefilter("error")
+    with pytest.raises(InputError, match=why):
+      MPCController(P, Ts=Ts)

@@ -36,11 +36,7 @@ from twsbr_mj import validators
 from twsbr_mj.errors import InputError
 from twsbr_mj.params import ParameterError, RobotParams, describe_changes, sagittal_det
 
-STATE_NAMES = ("theta", "psi", "dtheta", "dpsi", "phi", "dphi")
-INPUT_NAMES = ("v_l", "v_r")
-OUTPUT_NAMES = ("theta", "psi", "phi")
-# indices of y = [theta, psi, phi] in x
-OUTPUT_INDEX = (0, 1, 4)
+from twsbr_mj.conventions import INPUT_NAMES, OUTPUT_INDEX, OUTPUT_NAMES, STATE_NAMES  # noqa: F401
 NX, NU, NY = 6, 2, 3
 
 

@@ -142,7 +142,7 @@ def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
     specs: controllers (default :func:`case_controllers`).
 
   Returns {"scenario": dict, "rows": [metrics + controller/plant keys],
-  "episodes": {(key, plant): Episode}}.
+  "episodes": {(key, plant): RunRecord}}.
   """
   scenario = CASES[case]
   specs = case_controllers(case) if specs is None else specs

@@ -79,7 +79,8 @@ def episode_metrics(*, status: str, end_time: float, t: np.ndarray, x: np.ndarra
     out["frac_at_limit"] = float(np.mean(np.any(np.abs(u) >= u_limit * (1 - 1e-6), axis=1)))
   for name, col, rcol in (("theta", 0, 0), ("phi", 4, 2)):
     e = x[:, col] - r[:, rcol]
-    out[f"rms_{name}"] = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+    with np.errstate(over="ignore"):   # an error past 1e154 squares to inf: rms inf, no warning
+      out[f"rms_{name}"] = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
     ov, ts = step_response(t, x[:, col], r[:, rcol], lead=lead)
     out[f"overshoot_{name}_pct"] = ov
     out[f"settling_{name}_s"] = ts

@@ -33,7 +33,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.conventions import STATE_NAMES
 from twsbr_mj.errors import InputError
 
 PHYSICS, CONTROL = "physics", "control"

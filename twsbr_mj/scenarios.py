@@ -54,10 +54,11 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
-
 from twsbr_mj import validators
-from twsbr_mj.analytic import STATE_NAMES
+from twsbr_mj.conventions import STATE_NAMES
+
+# NumPy is imported inside the methods that compute: listing and validating
+# scenarios (`twsbr scenarios`, `twsbr --help`) starts without it.
 from twsbr_mj.errors import InputError
 from twsbr_mj.params import read_toml
 
@@ -120,6 +121,8 @@ class Reference:
       raise ScenarioError(f"reference.width must be positive for a pulse, got {self.width!r}")
 
   def __call__(self, t: np.ndarray) -> np.ndarray:
+
+    import numpy as np
     if self.shape == "constant":
       return np.full_like(t, self.amplitude)
     on = t >= self.start - 1e-9  # tolerate floating-point k*Ts
@@ -146,6 +149,8 @@ class Disturbance:
 
   def active(self, t: np.ndarray) -> np.ndarray:
     """True at the instants ``t`` where the disturbance acts."""
+
+    import numpy as np
     return (t >= self.start - 1e-12) & (t < self.start + self.duration - 1e-12)
 
   def coverage(self, t: np.ndarray, dt: float) -> np.ndarray:
@@ -155,6 +160,8 @@ class Disturbance:
     step boundary computed in floating point (k*dt) covers the step wholly or
     not at all, as :meth:`active` says.
     """
+
+    import numpy as np
     t = np.asarray(t, dtype=float)
     end = self.start + self.duration
     f = (np.minimum(t + dt, end) - np.maximum(t, self.start)) / dt
@@ -188,10 +195,13 @@ class Scenario:
 
   @property
   def x0(self) -> np.ndarray:
+    import numpy as np
     return np.array(self.initial, dtype=float)
 
   def reference(self, t, wheel_radius: float) -> np.ndarray:
     """Output reference y_r = [theta, psi, phi] at times ``t`` (N,) -> (N, 3)."""
+
+    import numpy as np
     t = np.atleast_1d(np.asarray(t, dtype=float))
     y = np.zeros((t.size, 3))
     for r in self.references:
@@ -211,17 +221,23 @@ class Scenario:
     to give each push its exact impulse (module docstring); without, the
     force at the instants ``t``.
     """
+
+    import numpy as np
     total = self._disturbance_sum("push", t, dt)
     return np.hstack([total, np.zeros((total.shape[0], 1))])
 
   def voltage_offset(self, t: np.ndarray, dt: float | None = None) -> np.ndarray:
     """Offset added to the applied motor voltages (N,) -> (N, 2) [V]: with
     ``dt`` its average over each step [t_i, t_i + dt), else at the instants ``t``."""
+
+    import numpy as np
     return self._disturbance_sum("voltage", t, dt)
 
   def _disturbance_sum(self, kind: str, t, dt: float | None = None) -> np.ndarray:
     """Sum of the disturbances of one kind, (N,) -> (N, 2): sampled at ``t``,
     or averaged over the steps [t, t + dt)."""
+
+    import numpy as np
     t = np.atleast_1d(np.asarray(t, dtype=float))
     if dt is not None:
       dt = validators.seconds("physics step dt", dt, error=ScenarioError)

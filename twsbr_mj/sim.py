@@ -26,12 +26,8 @@ from twsbr_mj.mjmodel import RobotModel
 from twsbr_mj.plants import AnalyticPlant, MuJoCoPlant
 from twsbr_mj.record import (CONTROL, PHYSICS, EpisodeStatus, MetricOptions, Period, RunRecord,
                              RunSettings, bytes_per_row, control_rows, physics_rows)
-from twsbr_mj.scenarios import Scenario
-
-try:  # the fall limit lives with the scenarios (an initial state must be inside it)
-  from twsbr_mj.scenarios import DEFAULT_PSI_LIMIT
-except ImportError:  # pragma: no cover
-  DEFAULT_PSI_LIMIT = 1.0  # rad; beyond it the robot counts as fallen
+# the fall limit lives with the scenarios (an initial state must be inside it)
+from twsbr_mj.scenarios import DEFAULT_PSI_LIMIT, Scenario
 
 # the record of one run lives in memory; a run that would need more is refused
 DEFAULT_MAX_MEMORY = 4 * 2**30  # bytes
@@ -202,9 +198,10 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
   b["tc"][:] = Ts * np.arange(n_ctrl)
   ref_ctrl = scenario.reference(Ts * np.arange(n_ctrl + preview + 1), R)
   b["rc"][:] = ref_ctrl[:n_ctrl]
-  force = scenario.push_force(t[:-1])
+  # each step gets the disturbance's average over it: a push's impulse is exact
+  force = scenario.push_force(t[:-1], dt)
   has_force = bool(np.any(force))
-  offset = scenario.voltage_offset(t[:-1])
+  offset = scenario.voltage_offset(t[:-1], dt)
   has_offset = bool(np.any(offset))
 
   controller.reset()

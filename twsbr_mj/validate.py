@@ -45,12 +45,16 @@ class Report:
     settings: the simulation settings and both models' parameters.
     plots: the overlay plot files written.
     elapsed: wall time of the validation [s].
+    mujoco_warnings: MuJoCo's own warnings during the checks (instabilities
+      and the like), collected instead of printed to stderr and
+      ``MUJOCO_LOG.TXT``.
   """
 
   checks: list[Check]
   settings: dict
   plots: list[str]
   elapsed: float
+  mujoco_warnings: list[str] = dataclasses.field(default_factory=list)
 
   @property
   def failures(self) -> list[Check]:
@@ -67,7 +71,7 @@ class Report:
   def as_dict(self) -> dict:
     return {"passed": self.passed, "settings": self.settings, "elapsed_s": self.elapsed,
             "plots": self.plots, "checks": [dataclasses.asdict(c) for c in self.checks],
-            "failures": [c.id for c in self.failures]}
+            "failures": [c.id for c in self.failures], "mujoco_warnings": self.mujoco_warnings}
 
 
 def validate(*, params: RobotParams | None = None, analytic_params: RobotParams | None = None,
@@ -96,8 +100,11 @@ def validate(*, params: RobotParams | None = None, analytic_params: RobotParams 
   groups = checks.select(lines)
   ctx = checks.Context.build(params=params, analytic_params=analytic_params, options=options,
                              out=folder, cases=cases)
-  rows = [row for group in groups for row in group(ctx)]
-  return Report(rows, ctx.settings(), ctx.plots, time.perf_counter() - t0)
+  from twsbr_mj.mjmodel import MujocoWarnings
+  with MujocoWarnings() as warned:  # the probes call mj_step directly, outside any plant
+    rows = [row for group in groups for row in group(ctx)]
+  return Report(rows, ctx.settings(), ctx.plots, time.perf_counter() - t0,
+                list(warned.messages))
 
 
 def format_report(report: Report, *, details: bool = True) -> str:
@@ -131,6 +138,8 @@ def format_report(report: Report, *, details: bool = True) -> str:
   else:
     lines.append(f"FAIL: {len(report.failures)} of {len(report.checks)} checks failed: "
                  + "; ".join(f"{c.id} ({c.name})" for c in report.failures))
+  for message in report.mujoco_warnings:
+    lines.append(f"MuJoCo warned: {message}")
   return "\n".join(lines)
 
 

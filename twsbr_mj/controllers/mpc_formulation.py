@@ -173,7 +173,13 @@ def build_condensed_qp(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int,
   n, nu = Bd.shape
   ny = C.shape[0]
   Ae, Be, Ce = augmented_model(Ad, Bd, C)
-  F, Phi = prediction_matrices(Ae, Be, Ce, p, m)
+  with np.errstate(over="ignore", invalid="ignore"):   # checked just below, with the reason
+    F, Phi = prediction_matrices(Ae, Be, Ce, p, m)
+  if not (np.isfinite(F).all() and np.isfinite(Phi).all()):
+    growth = float(np.abs(np.linalg.eigvals(Ad)).max())
+    raise InputError(f"p = {p}: the predictions over the horizon overflow (the model's largest "
+                     f"pole grows {growth:.3g}-fold per control period); use a shorter control "
+                     f"period Ts or a shorter horizon")
   soft = soft and psi_limit is not None
   ndu = m * nu
   nz = ndu + (1 if soft else 0)
@@ -313,6 +319,8 @@ def check_conditioning(qp: CondensedQP, *, p: int, Ts: float) -> None:
   Raises InputError naming p and Ts.
   """
   try:
+    if not np.isfinite(qp.P).all():
+      raise np.linalg.LinAlgError("non-finite Hessian")
     np.linalg.cholesky(qp.P)
   except np.linalg.LinAlgError:
     raise InputError(

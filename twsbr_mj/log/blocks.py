@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.ipc
 
 from twsbr_mj import record
-from twsbr_mj.record import COLUMNS, RATES, RunRecord, RunSettings
+from twsbr_mj.record import RATES, RunRecord, RunSettings
 
 MEDIA_TYPE = "application/vnd.apache.arrow.stream"
 PREFIX = "record/"
@@ -130,7 +130,7 @@ def assemble(settings: RunSettings, blocks: Iterable[bytes], *, n_phys: int | No
         if stop > first:
           buf[first:stop] = a[:stop - first]
           covered[rate][first:stop] = True
-  columns = {c.name: rec.buffers[c.name] for c in COLUMNS if c.name in rec.buffers}
+  columns = {c.name: rec.buffers[c.name] for c in record.COLUMNS if c.name in rec.buffers}
   return columns, rows, _runs(~covered[record.PHYSICS])
 
 

@@ -191,7 +191,7 @@ def metrics_json_schema(metrics: Mapping[str, object]) -> dict:
     else:
       props[k] = {"type": ["number", "null"], "description": "null = not finite (see metadata)"}
   return {"type": "object", "title": METRICS_SCHEMA_NAME,
-          "description": "final metrics of the episode (twsbr_mj.metrics.episode_metrics)",
+          "description": "final metrics of the run (twsbr_mj.metrics.record_metrics)",
           "properties": props}
 
 

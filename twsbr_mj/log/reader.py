@@ -216,8 +216,11 @@ def read_log(path: str | os.PathLike, *, check_chunks: bool = True) -> LogData:
     spans = ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in gaps)
     message = (message + "; " if message else "") + f"log damaged: rows at t = {spans} lost " \
                                                      f"({lost:.3f} s, NaN in the record)"
-  rec = RunRecord.from_columns(settings, {k: v[:rows[c]] for k, v, c in _with_rates(columns)},
-                               status=status, message=message, gaps=gaps)
+  try:
+    rec = RunRecord.from_columns(settings, {k: v[:rows[c]] for k, v, c in _with_rates(columns)},
+                                 status=status, message=message, gaps=gaps)
+  except (KeyError, ValueError) as e:  # a block without a declared column: another version?
+    raise LogError(f"{str(path)!r}: its run record does not match this version's ({e})") from None
   return LogData(path=path, record=rec, metadata=md, attachments=others, channels=raw.channels,
                  stored_metrics=md.get("metrics"),
                  complete=raw.footer and ep is not None and not gaps, gaps=gaps,
@@ -266,9 +269,9 @@ def episode_of(md: dict, settings: RunSettings, path: Path) -> dict | None:
 
 
 def _with_rates(columns: dict):
-  from twsbr_mj.record import COLUMN
+  from twsbr_mj import record
   for name, a in columns.items():
-    yield name, a, COLUMN[name].rate
+    yield name, a, record.COLUMN[name].rate
 
 
 def read_record(path: str | os.PathLike) -> RunRecord:
