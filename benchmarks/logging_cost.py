@@ -110,6 +110,9 @@ def run(*, smoke: bool) -> dict:
     row = {"case": name, "wall_ms": 1e3 * float(np.median(w)), "cpu_ms": 1e3 * float(np.median(c)),
            "ratio": float(np.median(w)) / base_w, "ratio_cpu": float(np.median(c)) / base_c,
            "ratio_min": float(np.min(w)) / base_min,
+           # each repeat's ratio to the unlogged run of the same round, then the median:
+           # the machine's drift over a round cancels (the figure the target is judged on)
+           "ratio_paired": float(np.median(w / np.array([u for u, _ in samples["unlogged"]]))),
            "us_per_step": 1e6 * float(np.median(w)) / n_steps,
            "samples_wall_s": w.tolist(), "samples_cpu_s": c.tolist()}
     if opts is not None:
@@ -127,7 +130,7 @@ def run(*, smoke: bool) -> dict:
   table = format_table(rows, [
       ("case", "case", "s"), ("wall_ms", "wall [ms]", ".1f"), ("ratio", "ratio", ".2f"),
       ("cpu_ms", "CPU [ms]", ".1f"), ("ratio_cpu", "ratio (CPU)", ".2f"),
-      ("ratio_min", "ratio (min)", ".2f"),
+      ("ratio_min", "ratio (min)", ".2f"), ("ratio_paired", "ratio (paired)", ".2f"),
       ("overhead_us_per_step", "logging/step [us]", ".2f"), ("messages", "messages", "d"),
       ("file_kib", "file [KiB]", ".0f"), ("read_ms", "read back [ms]", ".0f")])
   load = getattr(_harness, "loadavg", lambda: None)()
@@ -139,7 +142,7 @@ def run(*, smoke: bool) -> dict:
             + (f"; load {load}" if load else ""))
   return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
           "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
-          "ratio_min": main_row["ratio_min"],
+          "ratio_min": main_row["ratio_min"], "ratio_paired": main_row["ratio_paired"],
           "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
 
 

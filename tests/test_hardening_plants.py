@@ -38,28 +38,6 @@ def test_diverging_cli_run_reports_mujocos_words_and_leaves_no_log(tmp_path):
   assert "Nan, Inf or huge value in QVEL" in proc.stdout  # MuJoCo's own words, in "message"
 
 
-def test_diverging_episode_in_process(tmp_path, monkeypatch, capfd):
-  monkeypatch.chdir(tmp_path)
-  robot = RobotModel(RobotParams(v_supply=1e12))
-
-  class Huge:
-    Ts, preview = 0.1, 0
-
-    def reset(self):
-      pass
-
-    def __call__(self, t, x, ref):
-      from twsbr_mj.controllers.base import ControlInfo
-      return np.array([1e12, -1e12]), ControlInfo()
-
-  ep = sim.run(robot, Huge(), scenarios.BUILTIN["balance"])
-  out, err = capfd.readouterr()
-  assert (out, err) == ("", "")
-  assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
-  assert ep.status is sim.EpisodeStatus.DIVERGED
-  assert "instability" in ep.message and "huge value in CTRL" in ep.message
-
-
 def test_block_error_quotes_the_warning_and_the_plant_recovers(tmp_path, monkeypatch, capfd):
   monkeypatch.chdir(tmp_path)
   plant = MuJoCoPlant(RobotModel())

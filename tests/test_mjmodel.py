@@ -47,11 +47,6 @@ def _geom(m, name):
   return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-  return RobotModel()
-
-
 def test_packaged_model_path_resolves():
   path = mjmodel.default_model_path()
   assert path.is_file() and path.name == "twsbr.xml"

@@ -373,9 +373,13 @@ def test_lqr_cost_on_the_plants_matches_riccati(robot, lqr, plant, rel):
   assert _cost(ep.xc, ep.u_cmd, d.Q, d.R) == pytest.approx(sc.x0 @ d.S @ sc.x0, rel=rel)
 
 
-def test_diverging_simulation_ends_with_status_diverged_and_keeps_only_physics():
+def test_diverging_simulation_ends_with_status_diverged_and_keeps_only_physics(
+    tmp_path, monkeypatch, capfd):
   """A huge voltage makes MuJoCo unstable; MuJoCo then resets its data, and
-  the runner must end with DIVERGED and drop the rows after the reset."""
+  the runner must end with DIVERGED and drop the rows after the reset.
+  MuJoCo's warning text goes into the message, nothing to stdout/stderr and
+  no MUJOCO_LOG.TXT in the working directory."""
+  monkeypatch.chdir(tmp_path)
   from twsbr_mj.controllers.base import ControlInfo
   from twsbr_mj.mjmodel import RobotModel
   from twsbr_mj.params import RobotParams
@@ -393,8 +397,10 @@ def test_diverging_simulation_ends_with_status_diverged_and_keeps_only_physics()
       return np.array([1e12, -1e12]), ControlInfo()
 
   ep = sim.run(robot, Huge(), scenarios.BUILTIN["balance"])
+  assert capfd.readouterr() == ("", "")
+  assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
   assert ep.status is sim.EpisodeStatus.DIVERGED
-  assert "instability" in ep.message
+  assert "instability" in ep.message and "huge value in CTRL" in ep.message
   assert ep.end_time < 0.1
   assert np.all(np.diff(ep.t) > 0) and ep.x.shape[0] == ep.t.shape[0]
   assert np.all(np.isfinite(ep.x))

@@ -61,9 +61,12 @@ def arrow_schema(settings: RunSettings, rate: str) -> pa.Schema:
   return pa.schema(fields)
 
 
-def encode(rec: RunRecord, rate: str, start: int, stop: int) -> bytes:
-  """Rows [start, stop) of ``rate`` as one Arrow IPC stream."""
-  schema = arrow_schema(rec.settings, rate).with_metadata({"first_row": str(start), "rate": rate})
+def encode(rec: RunRecord, rate: str, start: int, stop: int, *,
+           schema: pa.Schema | None = None) -> bytes:
+  """Rows [start, stop) of ``rate`` as one Arrow IPC stream (``schema``: the
+  rate's :func:`arrow_schema`, if the caller keeps it across blocks)."""
+  schema = (schema or arrow_schema(rec.settings, rate)).with_metadata(
+      {"first_row": str(start), "rate": rate})
   arrays = []
   for f in schema:
     data = rec.buffers[f.name][start:stop]

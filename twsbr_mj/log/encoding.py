@@ -347,8 +347,44 @@ def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> lis
   return _scatter(n, groups)
 
 
+@functools.lru_cache(maxsize=64)
+def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
+  """The byte layout of one FrameTransforms message whose timestamp varints
+  are ``ls`` and ``ln`` bytes long: (template (w,) uint8, slots), a slot being
+  (offset, kind, frame j, component i) with kind "sec"/"nsec" (a varint of
+  the group's length) or "tr"/"rot" (one little-endian double). Built once
+  per layout; encoding then only copies columns into it."""
+  stamp_size = 2 + ls + ln
+  template = bytearray()
+  slots = []
+
+  def slot(kind, j, i, width):
+    slots.append((len(template), kind, j, i))
+    template.extend(bytes(width))
+
+  for j, (parent, child) in enumerate(frames):
+    p, c = parent.encode(), child.encode()
+    size = (2 + stamp_size + 2 + len(p) + 2 + len(c) + 2 + 27 + 2 + 36)
+    template.extend(_tag(1, _LEN) + _uvarint(size))           # FrameTransforms.transforms[j]
+    template.extend(_tag(1, _LEN) + _uvarint(stamp_size))     # .timestamp
+    template.extend(_tag(1, _VARINT))
+    slot("sec", j, 0, ls)
+    template.extend(_tag(2, _VARINT))
+    slot("nsec", j, 0, ln)
+    template.extend(_tag(2, _LEN) + _uvarint(len(p)) + p + _tag(3, _LEN) + _uvarint(len(c)) + c)
+    template.extend(_tag(4, _LEN) + _uvarint(27))             # .translation (3 doubles)
+    for i in range(3):
+      template.extend(_tag(i + 1, _I64))
+      slot("tr", j, i, 8)
+    template.extend(_tag(5, _LEN) + _uvarint(36))             # .rotation (4 doubles)
+    for i in range(4):
+      template.extend(_tag(i + 1, _I64))
+      slot("rot", j, i, 8)
+  return np.frombuffer(bytes(template), np.uint8), tuple(slots)
+
+
 def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]],
-                            translations: np.ndarray, rotations: np.ndarray) -> list[bytes]:
+                            translations: np.ndarray, rotations: np.ndarray) -> Sequence[bytes]:
   """foxglove.FrameTransforms messages, one per row.
 
   Args:
@@ -359,30 +395,26 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
   """
   log_ns = np.asarray(log_ns, dtype=np.int64)
   n = log_ns.shape[0]
-  translations = np.asarray(translations, dtype="<f8")
-  rotations = np.asarray(rotations, dtype="<f8")
+  frames = tuple((str(a), str(b)) for a, b in frames)
+  values = {"tr": np.asarray(translations, dtype="<f8"), "rot": np.asarray(rotations, dtype="<f8")}
   sec, sec_len = varint(log_ns // 1_000_000_000)
   nsec, nsec_len = varint(log_ns % 1_000_000_000)
+  stamps = {"sec": sec, "nsec": nsec}
   groups = []
   for idx, (ls, ln) in _by_lengths(np.stack([sec_len, nsec_len], 1)):
-    k = idx.size
-    stamp = [_tag(1, _VARINT), sec[idx, :ls], _tag(2, _VARINT), nsec[idx, :ln]]
-    stamp_size = 2 + ls + ln
-    parts: list = []
-    for j, (parent, child) in enumerate(frames):
-      p, c = parent.encode(), child.encode()
-      body = ([_tag(1, _LEN) + _uvarint(stamp_size)] + stamp
-              + [_tag(2, _LEN) + _uvarint(len(p)) + p + _tag(3, _LEN) + _uvarint(len(c)) + c
-                 + _tag(4, _LEN) + _uvarint(27)])
-      for i in range(3):
-        body += [_tag(i + 1, _I64), translations[idx, j, i]]
-      body.append(_tag(5, _LEN) + _uvarint(36))
-      for i in range(4):
-        body += [_tag(i + 1, _I64), rotations[idx, j, i]]
-      size = sum(len(b) if isinstance(b, bytes) else
-                 (b.shape[1] if b.dtype == np.uint8 else 8) for b in body)
-      parts += [_tag(1, _LEN) + _uvarint(size)] + body
-    groups.append((idx, _rows(_fixed(k, parts))))
+    whole = idx.size == n
+    template, slots = _tf_layout(frames, ls, ln)
+    buf = np.empty((idx.size, template.size), np.uint8)
+    buf[:] = template
+    width = {"sec": ls, "nsec": ln}
+    for off, kind, j, i in slots:
+      if kind in width:
+        col = stamps[kind] if whole else stamps[kind][idx]
+        buf[:, off:off + width[kind]] = col[:, :width[kind]]
+      else:
+        col = values[kind][:, j, i] if whole else values[kind][idx, j, i]
+        buf[:, off:off + 8] = np.ascontiguousarray(col).view(np.uint8).reshape(-1, 8)
+    groups.append((idx, _rows(buf)))
   return _scatter(n, groups)
 
 

@@ -44,6 +44,7 @@ the caller stops the run (:mod:`twsbr_mj.interrupt`).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -80,6 +81,12 @@ __all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE",
 
 def _ns(t: np.ndarray | float) -> np.ndarray:
   return np.rint(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
+
+
+def _each(log, messages, times) -> None:
+  """log(message, time) for each pair, iterated in C (map into a zero-length
+  deque): one SDK call per message and no Python bytecode between them."""
+  collections.deque(map(log, messages, times), maxlen=0)
 
 
 def _strings(d: Mapping[str, Any]) -> dict[str, str]:
@@ -219,6 +226,7 @@ class McapLogger:
     self._rec = rec
     s = rec.settings
     self._decimation = _decimation(self.rate, s.dt, s.Ts)
+    self._schemas = {rate: blocks.arrow_schema(s, rate) for rate in record.RATES}
     self._tf_decimation = max(1, round(1.0 / (min(self.tf_rate, 1.0 / s.dt) * s.dt)))
     self._write_static_records()
     self._log_scene(0)
@@ -289,18 +297,18 @@ class McapLogger:
       self._write_physics_viewer(rec, a, b)
       self._writer.attach(log_time=int(_ns(a * rec.settings.dt)), create_time=now,
                           name=blocks.block_name(record.PHYSICS, a), media_type=blocks.MEDIA_TYPE,
-                          data=blocks.encode(rec, record.PHYSICS, a, b))
+                          data=blocks.encode(rec, record.PHYSICS, a, b,
+                                             schema=self._schemas[record.PHYSICS]))
       self._done[record.PHYSICS] = b
     a, b = self._done[record.CONTROL], self._final[record.CONTROL]
     if b > a:
       msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)),
                         self.encoding)
-      log_c = self._log["control"]
-      for t, msg in zip(_ns(rec.buffers["tc"][a:b]).tolist(), msgs):
-        log_c(msg, t)
+      _each(self._log["control"], msgs, _ns(rec.buffers["tc"][a:b]).tolist())
       self._writer.attach(log_time=int(_ns(a * rec.settings.Ts)), create_time=now,
                           name=blocks.block_name(record.CONTROL, a), media_type=blocks.MEDIA_TYPE,
-                          data=blocks.encode(rec, record.CONTROL, a, b))
+                          data=blocks.encode(rec, record.CONTROL, a, b,
+                                             schema=self._schemas[record.CONTROL]))
       self._done[record.CONTROL] = b
     self._writer.flush()
 
@@ -313,9 +321,7 @@ class McapLogger:
       if ns[0] > 0:  # each flushed chunk starts with the scene (seeking shows the robot)
         self._log_scene(int(ns[0]))
       msgs = enc.encode(enc.STATE, enc.viewer_columns(rec, record.PHYSICS, rows), self.encoding)
-      log_state = self._log["state"]
-      for t, msg in zip(ns.tolist(), msgs):
-        log_state(msg, t)
+      _each(self._log["state"], msgs, ns.tolist())
     q = self._tf_decimation
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:
@@ -324,9 +330,8 @@ class McapLogger:
           self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
       tr, rot = self.scene.transforms(qp)
       tf_ns = _ns(t_all[tf_rows])
-      log_tf = self._log["tf"]
-      for t, msg in zip(tf_ns.tolist(), enc.encode_frame_transforms(tf_ns, self._frames, tr, rot)):
-        log_tf(msg, t)
+      _each(self._log["tf"], enc.encode_frame_transforms(tf_ns, self._frames, tr, rot),
+            tf_ns.tolist())
 
   def close(self) -> Path:
     """Finish the file. After :meth:`finish` it is renamed to its final name;
