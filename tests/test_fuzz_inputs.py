@@ -63,7 +63,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, note, settings
+from hypothesis import HealthCheck, Phase, given, note, settings
+from hypothesis.control import currently_in_test_context
 from hypothesis import strategies as st
 
 from twsbr_mj import cli
@@ -86,9 +87,10 @@ PEAK_RSS = 3 * 2**30         # bytes; the runs here need a few hundred MB
 FLOAT_MAX = sys.float_info.max
 
 
-def _settings(n: int):
+def _settings(n: int, *, shrink: bool = True):
+  phases = tuple(Phase) if shrink else tuple(p for p in Phase if p is not Phase.shrink)
   return settings(max_examples=n * (10 if EXPLORE else 1), deadline=None, database=None,
-                  derandomize=not EXPLORE,
+                  derandomize=not EXPLORE, phases=phases,
                   suppress_health_check=[HealthCheck.too_slow,
                                          HealthCheck.function_scoped_fixture])
 
@@ -125,6 +127,7 @@ class Result:
   caught: list[str]      # the Python warnings emitted during the call
   seconds: float
   files: dict[str, bytes]  # input files, shown with a failure
+  mujoco_log: str | None = None  # what MuJoCo wrote to MUJOCO_LOG.TXT in the working directory
 
   def reproducer(self) -> str:
     lines = [f"$ twsbr {shlex.join(self.argv)}"]
@@ -136,7 +139,7 @@ class Result:
   def explain(self) -> str:
     return (f"{self.reproducer()}\nexit code: {self.code!r} ({self.seconds:.2f} s)\n"
             f"stdout: {self.out[-1500:]!r}\nstderr: {self.err[-3000:]!r}\n"
-            f"warnings: {self.caught!r}")
+            f"warnings: {self.caught!r}\nMUJOCO_LOG.TXT: {self.mujoco_log!r}")
 
 
 def _utf8(data: bytes) -> bool:
@@ -168,10 +171,15 @@ def invoke(capfd, workdir: Path, argv: list[str], files: dict | None = None) -> 
       code = e.code
   seconds = time.perf_counter() - t0
   out, err = capfd.readouterr()
+  mujoco_log = None
+  if (workdir / "MUJOCO_LOG.TXT").exists():  # read and removed: the next call starts clean
+    mujoco_log = (workdir / "MUJOCO_LOG.TXT").read_text(errors="replace")
+    (workdir / "MUJOCO_LOG.TXT").unlink()
   res = Result(list(argv), code, out, err,
                [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught],
-               seconds, {str(k): v for k, v in (files or {}).items()})
-  note(res.reproducer())
+               seconds, {str(k): v for k, v in (files or {}).items()}, mujoco_log)
+  if currently_in_test_context():
+    note(res.reproducer())
   return res
 
 
@@ -267,6 +275,7 @@ def check(res: Result, expect: Expect, *, command: str = "run") -> None:
   assert res.seconds < CALL_SECONDS, why
   assert _peak_rss() < PEAK_RSS, f"peak RSS {_peak_rss() / 2**30:.2f} GiB\n{why}"
   assert "WARNING" not in res.out and "WARNING" not in res.err, f"MuJoCo's raw output\n{why}"
+  assert res.mujoco_log is None, f"MuJoCo wrote MUJOCO_LOG.TXT\n{why}"
   if expect.invalid:
     assert res.code == 2, f"an invalid input was accepted\n{why}"
   if res.code == 0:
@@ -289,10 +298,6 @@ def check(res: Result, expect: Expect, *, command: str = "run") -> None:
       assert "memory" in line, f"a huge duration must be refused for its memory\n{why}"
   elif res.code == 1:  # report: metrics differ (one line); recover: damage (stdout)
     assert res.err.strip() == "" or _error_line(res.err) is not None, why
-
-
-def _no_mujoco_log(workdir: Path, res: Result) -> None:
-  assert not (workdir / "MUJOCO_LOG.TXT").exists(), f"MuJoCo wrote MUJOCO_LOG.TXT\n{res.explain()}"
 
 
 # --- value strategies -----------------------------------------------------------------
@@ -464,7 +469,6 @@ def test_set_options(capfd, workdir, case):
   check(light, expect, command="params")
   res = invoke(capfd, workdir, ["run", "--scenario", "tilt", *argv])
   check(res, expect)
-  _no_mujoco_log(workdir, res)
   if light.code == 2:
     assert res.code == 2, f"params refused what run accepted\n{light.explain()}\n{res.explain()}"
 
@@ -583,7 +587,6 @@ def test_params_files(capfd, workdir, tmp_path_factory, data):
   check(light, expect, command="params")
   res = invoke(capfd, workdir, ["run", "--params", str(path), "--scenario", "tilt"], files)
   check(res, expect)
-  _no_mujoco_log(workdir, res)
   if light.code == 2:
     assert res.code == 2, f"params refused what run accepted\n{light.explain()}\n{res.explain()}"
 
@@ -790,7 +793,6 @@ def test_scenario_files(capfd, workdir, tmp_path_factory, data):
   path, expect = data.draw(scenario_files(tmp_path_factory))
   res = invoke(capfd, workdir, ["run", "--scenario", str(path)], {path: path.read_bytes()})
   check(res, expect)
-  _no_mujoco_log(workdir, res)
 
 
 # --- 4. the options of twsbr run ------------------------------------------------------
@@ -896,7 +898,6 @@ def test_run_options(capfd, workdir, short_scenario, tmp_path_factory, data):
   argv, expect, log, target = data.draw(run_options(short_scenario, tmp_path_factory))
   res = invoke(capfd, workdir, argv)
   check(res, expect)
-  _no_mujoco_log(workdir, res)
   if log is not None:
     leftovers = [p.name for p in log.parent.iterdir() if p.name != log.name]
     assert not leftovers, f"files left beside the log: {leftovers}\n{res.explain()}"
@@ -991,6 +992,45 @@ def test_report_and_recover_any_file(capfd, workdir, real_log, tmp_path_factory,
     assert not out.exists(), f"a refused recover left its output\n{res.explain()}"
 
 
+# --- 4d. report with plots of real runs -----------------------------------------------
+
+# file names as a shell may hand them over: a byte that is no UTF-8 arrives as
+# a lone surrogate (os.fsdecode), and Path writes it back as that byte
+NAMES = st.sampled_from(["run", "my run", "caf\u00e9", "\udcffrun", "r\udce9sum\u00e9"])
+
+
+@st.composite
+def logged_runs(draw, tmp_path_factory):
+  folder = tmp_path_factory.mktemp("plots")
+  doc = {"duration": draw(st.sampled_from([0.1, 0.3, 0.5]))}
+  initial = draw(st.sampled_from(["still", "tilt", "fall"]))
+  if initial == "tilt":
+    doc["initial"] = {"psi": draw(st.floats(-0.3, 0.3))}
+  elif initial == "fall":
+    doc["initial"] = {"psi": 0.95, "dpsi": 10.0}
+  if draw(st.booleans()):
+    doc["disturbance"] = [{"kind": "push", "force": [draw(st.floats(-3, 3)), 0.0],
+                           "start": 0.05, "duration": 0.05}]
+  scenario = folder / f"{draw(NAMES)}.toml"
+  scenario.write_text(toml_doc(doc, True))
+  log = folder / f"{draw(NAMES)}.mcap"
+  return scenario, log
+
+
+@_settings(6, shrink=False)  # ~2 s an example; the draws are small already
+@given(st.data())
+def test_report_plots_of_real_runs(capfd, workdir, tmp_path_factory, data):
+  """``twsbr run --log`` then ``twsbr report LOG`` with its plots, for a few
+  short runs (standing still, tilted, falling) with file names a shell may
+  give (spaces, accents, a byte that is no UTF-8): exit 0, no warning."""
+  scenario, log = data.draw(logged_runs(tmp_path_factory))
+  files = {scenario: scenario.read_bytes()}
+  res = invoke(capfd, workdir, ["run", "--scenario", str(scenario), "--log", str(log)], files)
+  check(res, Expect(codes=(0,)))
+  res = invoke(capfd, workdir, ["report", str(log)], files)
+  check(res, Expect(codes=(0,)), command="report")
+
+
 # --- the real console script ----------------------------------------------------------
 
 SCRIPT = Path(sys.executable).with_name("twsbr")
@@ -1013,12 +1053,14 @@ def _subprocess_cases(folder: Path) -> dict[str, tuple[list[str], list[str]]]:
                                  ["duration"]),
       "timestep_denormal": (["run", "--timestep", "5e-324"], ["timestep"]),
       "report_random": (["report", str(folder / "random.mcap")], ["random.mcap"]),
+      "mpc_long_period": (["run", "--scenario", "tilt", "--controller", "mpc", "--Ts", "5"],
+                          ["Ts"]),
   }
 
 
 SUBPROCESS_CASES = ("set_not_a_number", "set_nan_run", "params_nan", "params_huge_int",
                     "scenario_bad_toml", "scenario_huge_duration", "timestep_denormal",
-                    "report_random")
+                    "report_random", "mpc_long_period")
 
 
 @pytest.fixture(scope="module")
@@ -1103,3 +1145,41 @@ def test_regression_denormal_timestep(capfd, workdir):
   sim.compute_n_steps's round() raises OverflowError."""
   res = invoke(capfd, workdir, ["run", "--scenario", "tilt", "--timestep", "5e-324"])
   check(res, Expect(invalid=[option("--timestep")]))
+
+
+def test_regression_mpc_long_period_runtime_warning(capfd, workdir):
+  """``twsbr run --controller mpc --Ts 5``: the refusal (one line naming Ts) is
+  preceded on stderr by two NumPy warnings, "RuntimeWarning: overflow
+  encountered in matmul" (controllers/mpc_formulation.py, H and g)."""
+  res = invoke(capfd, workdir, ["run", "--scenario", "tilt", "--controller", "mpc", "--Ts", "5"])
+  check(res, Expect(invalid=[option("--Ts")]))
+
+
+def _logged(capfd, workdir, folder: Path, scenario_name: str, text: str, log_name: str) -> Path:
+  scenario = folder / scenario_name
+  scenario.write_text(text)
+  log = folder / log_name
+  res = invoke(capfd, workdir, ["run", "--scenario", str(scenario), "--log", str(log)])
+  check(res, Expect(codes=(0,)))
+  return log
+
+
+def test_regression_report_of_a_run_standing_still_warns(capfd, workdir, tmp_path):
+  """``twsbr report`` of a run whose pitch stays 0 (``duration = 0.2``, no
+  initial state): matplotlib's "UserWarning: Attempting to set identical low
+  and high ylims" twice on stderr (plots.py, set_ylim(-lim, lim) with lim = 0)."""
+  log = _logged(capfd, workdir, tmp_path, "still.toml", "duration = 0.2\n", "still.mcap")
+  res = invoke(capfd, workdir, ["report", str(log)])
+  check(res, Expect(codes=(0,)), command="report")
+
+
+@pytest.mark.parametrize("scenario_name, log_name", [("\udcffx.toml", "run.mcap"),
+                                                     ("x.toml", "\udcffrun.mcap")])
+def test_regression_report_with_a_non_utf8_name(capfd, workdir, tmp_path, scenario_name, log_name):
+  """``twsbr run --scenario $'\\xffx.toml' --log run.mcap && twsbr report run.mcap``
+  (or a log named $'\\xffrun.mcap'): TypeError traceback from matplotlib's
+  set_text, the plot title holds the lone surrogate of the file name."""
+  log = _logged(capfd, workdir, tmp_path, scenario_name,
+                "duration = 0.2\n[initial]\npsi = 0.1\n", log_name)
+  res = invoke(capfd, workdir, ["report", str(log)])
+  check(res, Expect(codes=(0,)), command="report")

@@ -75,11 +75,12 @@ def paper_figure(episodes: Mapping[str, object], path: str | Path, *, wheel_radi
   # keep the pitch panel readable when a run falls (|psi| up to 1 rad)
   finite = [np.abs(ep.x[:, 1]).max() for ep in episodes.values()
             if getattr(ep.status, "value", "") == "completed" and ep.x.size]
-  if finite:
+  # (a run that stands still has lim 0: leave matplotlib's own limits then)
+  if finite and max(max(finite), psi_bound or 0.0) > 0:
     lim = 1.15 * max(max(finite), psi_bound or 0.0)
     ax_psi.set_ylim(-lim, lim)
   vmax = [np.abs(ep.u).max() for ep in episodes.values() if ep.u.size]
-  if vmax:
+  if vmax and max(max(vmax), u_limit or 0.0) > 0:
     top = 1.1 * max(max(vmax), u_limit or 0.0)
     for ax in (ax_vl, ax_vr):
       ax.set_ylim(-top, top)

@@ -291,10 +291,15 @@ class RunSettings:
             lead=v.non_negative("settings.metrics.lead", metrics.get("lead", 0.0))))
 
 
+MAX_ROWS = 2**53  # past this a row index is no longer exact in a float (and no run is this long)
+
+
 def physics_rows(duration: float, dt: float) -> int:
   """Physics rows of a run of ``duration``: the initial state plus one per
-  whole physics step up to the duration (the run stops there)."""
-  return int(np.floor(duration / dt + 1e-9)) + 1
+  whole physics step up to the duration (the run stops there); at most
+  MAX_ROWS (a count that a size check then refuses)."""
+  steps = duration / dt + 1e-9
+  return int(np.floor(steps)) + 1 if steps < MAX_ROWS else MAX_ROWS
 
 
 def control_rows(n_phys: int, n_steps: int) -> int:

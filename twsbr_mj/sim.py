@@ -45,7 +45,11 @@ def compute_n_steps(control_period: float, physics_timestep: float) -> int:
   """Physics steps per control period; refuses a period that is no multiple of the step."""
   validators.seconds("control period Ts", control_period)
   validators.seconds("physics timestep", physics_timestep)
-  n = round(control_period / physics_timestep)
+  ratio = control_period / physics_timestep
+  if not ratio < 2**53:   # a denormal step: no whole count of steps fits in a float
+    raise InputError(f"control period Ts = {control_period!r} s is {ratio:.3g} physics steps of "
+                     f"{physics_timestep!r} s: choose a longer physics timestep")
+  n = round(ratio)
   if n < 1 or abs(n * physics_timestep - control_period) > 1e-9 * control_period:
     raise InputError(f"control period Ts = {control_period!r} s is not an integer multiple of the "
                      f"physics timestep {physics_timestep!r} s")
@@ -121,15 +125,15 @@ def run_settings(robot: RobotModel, controller, scenario: Scenario, *, plant,
 def check_size(settings: RunSettings, *, max_memory: float = DEFAULT_MAX_MEMORY) -> int:
   """Bytes the run will hold in memory; refuses (RunSizeError) a run above
   ``max_memory``, naming the duration, the timestep and the size."""
-  n_phys = physics_rows(settings.duration, settings.dt)
-  n_ctrl = control_rows(n_phys, settings.n_steps)
+  steps = settings.duration / settings.dt   # a float: it may be beyond any row count
+  n_ctrl = steps / settings.n_steps
   # the record, plus the reference, force and offset arrays computed up front
-  need = (n_phys * (bytes_per_row(settings, PHYSICS) + 8 * (1 + 3 + 3 + 2))
+  need = (steps * (bytes_per_row(settings, PHYSICS) + 8 * (1 + 3 + 3 + 2))
           + n_ctrl * bytes_per_row(settings, CONTROL))
-  if need > max_memory:
+  if not need <= max_memory:
     raise RunSizeError(
         f"scenario {settings.scenario_name!r}: duration = {settings.duration:g} s at physics "
-        f"timestep {settings.dt:g} s is {n_phys:.3g} physics steps, {need / 2**30:.3g} GiB of "
+        f"timestep {settings.dt:g} s is {steps:.3g} physics steps, {need / 2**30:.3g} GiB of "
         f"memory (limit {max_memory / 2**30:.3g} GiB): shorten the duration or lengthen the "
         f"timestep (--timestep)")
   return int(need)

@@ -16,38 +16,55 @@ from twsbr_mj.errors import InputError
 _REAL = (int, float)
 
 
-def _is_real(value: Any) -> bool:
-  # bool is an int subclass: a True mass is a typo, not a number; NumPy scalars count
+def _as_float(value: Any) -> float | None:
+  """``value`` as a float if it is a real number (an int too large for a float
+  becomes inf, so that it fails as "not finite"); None if it is not a number.
+  bool is an int subclass, but a True mass is a typo, not a number; NumPy
+  scalars count."""
   if isinstance(value, bool):
-    return False
-  if isinstance(value, _REAL):
-    return True
-  return type(value).__module__ == "numpy" and getattr(value, "ndim", 1) == 0 \
-      and getattr(value, "dtype", None) is not None and value.dtype.kind in "iuf"
+    return None
+  if not isinstance(value, _REAL) and not (
+      type(value).__module__ == "numpy" and getattr(value, "ndim", 1) == 0
+      and getattr(value, "dtype", None) is not None and value.dtype.kind in "iuf"):
+    return None
+  try:
+    return float(value)
+  except OverflowError:
+    return math.inf if value > 0 else -math.inf   # copysign would convert it again
+
+
+def show(value: Any, limit: int = 60) -> str:
+  """``repr(value)``, cut to ``limit`` characters: an error message stays one
+  short line whatever it quotes."""
+  text = repr(value)
+  return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def finite(name: str, value: Any, *, error: type[InputError] = InputError) -> float:
   """``value`` as a float if it is a finite real number."""
-  if not _is_real(value) or not math.isfinite(value):
-    raise error(f"{name} must be a finite number, got {value!r}")
-  return float(value)
+  v = _as_float(value)
+  if v is None or not math.isfinite(v):
+    raise error(f"{name} must be a finite number, got {show(value)}")
+  return v
 
 
 def positive(name: str, value: Any, *, unit: str = "", error: type[InputError] = InputError) -> float:
   """``value`` as a float if it is a positive finite number."""
-  if not _is_real(value) or not math.isfinite(value) or value <= 0:
+  v = _as_float(value)
+  if v is None or not math.isfinite(v) or v <= 0:
     what = f"a positive number of {unit}" if unit else "a positive number"
-    raise error(f"{name} must be {what}, got {value!r}")
-  return float(value)
+    raise error(f"{name} must be {what}, got {show(value)}")
+  return v
 
 
 def non_negative(name: str, value: Any, *, unit: str = "",
                  error: type[InputError] = InputError) -> float:
   """``value`` as a float if it is a finite number >= 0."""
-  if not _is_real(value) or not math.isfinite(value) or value < 0:
+  v = _as_float(value)
+  if v is None or not math.isfinite(v) or v < 0:
     what = f"a non-negative number of {unit}" if unit else "a non-negative number"
-    raise error(f"{name} must be {what}, got {value!r}")
-  return float(value)
+    raise error(f"{name} must be {what}, got {show(value)}")
+  return v
 
 
 def seconds(name: str, value: Any, *, error: type[InputError] = InputError) -> float:
@@ -68,16 +85,16 @@ def in_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = Fal
   if (v < lo or (lo_open and v == lo)) or (v > hi or (hi_open and v == hi)):
     left, right = "(" if lo_open else "[", ")" if hi_open else "]"
     u = f" {unit}" if unit else ""
-    raise error(f"{name} must be in {left}{lo:g}, {hi:g}{right}{u}, got {value!r}")
+    raise error(f"{name} must be in {left}{lo:g}, {hi:g}{right}{u}, got {show(value)}")
   return v
 
 
 def positive_int(name: str, value: Any, *, minimum: int = 1,
                  error: type[InputError] = InputError) -> int:
   """An integer >= ``minimum`` (a float with an integer value is accepted)."""
-  if isinstance(value, bool) or not _is_real(value) or not math.isfinite(value) \
-      or value != int(value) or value < minimum:
-    raise error(f"{name} must be an integer >= {minimum}, got {value!r}")
+  v = _as_float(value)
+  if v is None or not math.isfinite(v) or v != int(v) or v < minimum:
+    raise error(f"{name} must be an integer >= {minimum}, got {show(value)}")
   return int(value)
 
 
@@ -89,4 +106,4 @@ def choice(name: str, value: Any, options: Iterable[str], *,
     for o in opts:
       if o.lower() == value.strip().lower():
         return o
-  raise error(f"{name} must be one of {', '.join(opts)}; got {value!r}")
+  raise error(f"{name} must be one of {', '.join(opts)}; got {show(value)}")

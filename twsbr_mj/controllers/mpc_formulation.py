@@ -155,6 +155,16 @@ def prediction_matrices(Ae: np.ndarray, Be: np.ndarray, Ce: np.ndarray, p: int, 
   return F, Phi
 
 
+def _check_finite(p: int, Ad: np.ndarray, *arrays: np.ndarray) -> None:
+  """Refuse (InputError) a horizon whose predictions overflow a double."""
+  if all(np.isfinite(a).all() for a in arrays):
+    return
+  growth = float(np.abs(np.linalg.eigvals(Ad)).max())
+  raise InputError(f"p = {p}: the predictions over the horizon overflow (the model's largest "
+                   f"pole grows {growth:.3g}-fold per control period); use a shorter control "
+                   f"period Ts or a shorter horizon")
+
+
 def build_condensed_qp(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int, m: int,
                        Qy: np.ndarray, R_du: np.ndarray, R_u: np.ndarray, u_target: np.ndarray,
                        u_limit: float | None, du_limit: float | None, psi_limit: float | None,
@@ -173,13 +183,9 @@ def build_condensed_qp(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int,
   n, nu = Bd.shape
   ny = C.shape[0]
   Ae, Be, Ce = augmented_model(Ad, Bd, C)
-  with np.errstate(over="ignore", invalid="ignore"):   # checked just below, with the reason
+  with np.errstate(over="ignore", invalid="ignore"):   # checked below, with the reason
     F, Phi = prediction_matrices(Ae, Be, Ce, p, m)
-  if not (np.isfinite(F).all() and np.isfinite(Phi).all()):
-    growth = float(np.abs(np.linalg.eigvals(Ad)).max())
-    raise InputError(f"p = {p}: the predictions over the horizon overflow (the model's largest "
-                     f"pole grows {growth:.3g}-fold per control period); use a shorter control "
-                     f"period Ts or a shorter horizon")
+  _check_finite(p, Ad, F, Phi)
   soft = soft and psi_limit is not None
   ndu = m * nu
   nz = ndu + (1 if soft else 0)
@@ -203,8 +209,10 @@ def build_condensed_qp(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int,
   Qbar = np.kron(np.eye(p), Qy)
   Rbar = np.kron(np.eye(m), R_du)
   Rubar = np.kron(np.eye(p), R_u)
-  H = Phi.T @ Qbar @ Phi + Rbar + Su.T @ Rubar @ Su
-  g = Phi.T @ Qbar @ E0 + Su.T @ Rubar @ U0
+  with np.errstate(over="ignore", invalid="ignore"):   # checked just below
+    H = Phi.T @ Qbar @ Phi + Rbar + Su.T @ Rubar @ Su
+    g = Phi.T @ Qbar @ E0 + Su.T @ Rubar @ U0
+  _check_finite(p, Ad, H, g)
   P = np.zeros((nz, nz))
   P[:ndu, :ndu] = 2 * (H + H.T) / 2
   Gq = np.zeros((nz, nw))
