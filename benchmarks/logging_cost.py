@@ -7,11 +7,12 @@ interleaved (A, B, C, D, then D, C, B, A, ...) so that a busy machine slows
 all of them alike:
 
 * unlogged: ``sim.run`` alone;
-* logged (the default): the exact record in Arrow blocks, the ``/state``
-  viewer channel at every physics step (protobuf), ``/tf`` at 100 Hz, lz4;
-* the same with zstd chunks (smaller files, slower);
-* logged, JSON viewer channels;
-* logged, ``/state`` at the control rate (the record still whole).
+* logged (the default): the exact record, every physics step, in Arrow
+  blocks; the ``/state`` viewer channel at 500 Hz (protobuf), ``/tf`` at
+  100 Hz, lz4 chunks;
+* ``/state`` at every physics step too (one more SDK call per step);
+* the same with zstd chunks (smaller files, slower), or JSON viewer channels;
+* ``/state`` at the control rate (the record still whole).
 
 A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
@@ -49,11 +50,11 @@ TS = DEFAULT_TS
 
 CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
     "unlogged": None,
-    "protobuf, every step": {"rate": "physics", "scalar_encoding": "protobuf"},
-    "protobuf, every step, zstd": {"rate": "physics", "scalar_encoding": "protobuf",
-                                   "compression": "zstd"},
-    "json, every step": {"rate": "physics", "scalar_encoding": "json"},
-    "protobuf, control rate": {"rate": "control", "scalar_encoding": "protobuf"},
+    "record + /state 500 Hz (default)": {},
+    "record + /state every physics step": {"rate": "physics"},
+    "record + /state every step, zstd": {"rate": "physics", "compression": "zstd"},
+    "record + /state every step, json": {"rate": "physics", "scalar_encoding": "json"},
+    "record + /state at control rate": {"rate": "control"},
 }
 
 
@@ -137,12 +138,14 @@ def run(*, smoke: bool) -> dict:
   table += (f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
             f"medians of {repeats} interleaved repeats; ratio = logged / unlogged "
             f"(wall; CPU = this thread's time; min = fastest repeat of each); "
-            f"target <= {TARGET_RATIO} (protobuf, every step): "
-            f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}"
+            f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
+            f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}; /state at every "
+            f"step as well: {rows[2]['ratio']:.2f} (paired {rows[2]['ratio_paired']:.2f})"
             + (f"; load {load}" if load else ""))
   return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
           "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
           "ratio_min": main_row["ratio_min"], "ratio_paired": main_row["ratio_paired"],
+          "ratio_state_every_step": rows[2]["ratio"],
           "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
 
 

@@ -541,7 +541,7 @@ def param_entries(draw, expect: Expect, *, allow_robot_key: bool):
 def param_files(draw, tmp_path_factory):
   expect = Expect()
   layout = draw(st.sampled_from(["top", "top", "robot", "robot", "mixed", "robot_scalar",
-                                 "empty", "garbage"]))
+                                 "empty", "garbage", "missing", "folder"]))
   if layout == "top":
     doc = draw(param_entries(expect, allow_robot_key=False))
   elif layout == "robot":
@@ -573,7 +573,13 @@ def param_files(draw, tmp_path_factory):
     data = draw(st.sampled_from([b"M = \n", b"[robot\nM = 1\n", b"\xff\xfe\x00M", b"M = 1\nM = 2\n",
                                  b"= 1\n", b"M = 0.6 0.7\n", b"[robot]\nM = 1\n[robot]\n"]))
     expect.bad(path_name(path))
-  path.write_bytes(data)
+  if layout == "missing":
+    expect.bad(path_name(path))
+  elif layout == "folder":
+    path.mkdir()
+    expect.bad(path_name(path))
+  else:
+    path.write_bytes(data)
   return path, expect
 
 
@@ -582,7 +588,7 @@ def param_files(draw, tmp_path_factory):
 def test_params_files(capfd, workdir, tmp_path_factory, data):
   """``twsbr params --params FILE`` and ``twsbr run --params FILE --scenario tilt``."""
   path, expect = data.draw(param_files(tmp_path_factory))
-  files = {path: path.read_bytes()}
+  files = {path: path.read_bytes()} if path.is_file() else {}
   light = invoke(capfd, workdir, ["params", "--params", str(path)], files)
   check(light, expect, command="params")
   res = invoke(capfd, workdir, ["run", "--params", str(path), "--scenario", "tilt"], files)
@@ -628,16 +634,16 @@ def initial_tables(draw, expect: Expect):
     return draw(st.one_of(NUMBERS, TEXT, st.lists(st.floats(-1, 1), max_size=3)))
   out = {}
   for name in draw(st.lists(st.sampled_from(STATE), unique=True, max_size=6)):
-    variant = draw(st.sampled_from(["ok"] * 5 + ["extreme", "bad", "fallen"]))
+    variant = draw(st.sampled_from(["ok"] * 5 + ["extreme", "bad"]))
     if variant == "ok":
       out[name] = draw(st.floats(-0.9, 0.9) if name == "psi" else MODERATE)
       expect.vary(key(name))
-    elif variant == "extreme" and name != "psi":  # finite, allowed: the run says what happens
+    elif variant == "extreme" and name == "psi":  # beyond the fall limit: refused
+      out[name] = draw(st.sampled_from([1.0, -1.0, 1.5, 1e300, -FLOAT_MAX]))
+      expect.bad(key(name))
+    elif variant == "extreme":  # finite, allowed: the run says what happens
       out[name] = draw(EXTREME)
       expect.vary(key(name))
-    elif variant == "fallen" or name == "psi" and variant == "extreme":
-      out["psi"] = draw(st.sampled_from([1.0, -1.0, 1.5, 1e300, -FLOAT_MAX]))
-      expect.bad(key("psi"))
     else:
       out[name] = draw(BAD_NUMBER)
       expect.bad(key(name))
@@ -778,7 +784,7 @@ def scenario_files(draw, tmp_path_factory):
   doc = {k: doc[k] for k in order}
   data = toml_doc(doc, draw(st.booleans())).encode()
   folder = tmp_path_factory.mktemp("scenario")
-  path = folder / draw(st.sampled_from(["s.toml", "my scenario.toml", "s.TOML.toml"]))
+  path = folder / draw(st.sampled_from(["s.toml", "my scenario.toml", "s.TOML.toml", "scen"]))
   if draw(st.integers(0, 15)) == 0:
     data += draw(st.sampled_from([b"\n[[[\n", b"\nname = 1\nname = 2\n", b"\n\xff\n"]))
     expect.bad(path_name(path))
@@ -869,10 +875,12 @@ def run_options(draw, short: Path, tmp_path_factory):
   if draw(st.integers(0, 3)) == 0:
     argv.append("--json")
   log = None
-  target = draw(st.sampled_from([None] * 6 + ["new", "exists", "exists_force", "folder"]))
+  target = draw(st.sampled_from([None] * 6 + ["new", "exists", "exists_force", "folder", "no_dir"]))
   if target is not None:
     folder = tmp_path_factory.mktemp("log")
     log = folder / "run.mcap"
+    if target == "no_dir":  # created by the logger
+      log = folder / "new" / "run.mcap"
     if target.startswith("exists"):
       log.write_bytes(b"keep me")
     if target == "folder":
@@ -898,14 +906,14 @@ def test_run_options(capfd, workdir, short_scenario, tmp_path_factory, data):
   argv, expect, log, target = data.draw(run_options(short_scenario, tmp_path_factory))
   res = invoke(capfd, workdir, argv)
   check(res, expect)
-  if log is not None:
+  if log is not None and log.parent.exists():
     leftovers = [p.name for p in log.parent.iterdir() if p.name != log.name]
     assert not leftovers, f"files left beside the log: {leftovers}\n{res.explain()}"
     if target == "exists":
       assert log.read_bytes() == b"keep me", res.explain()
     elif target == "folder":
       assert log.is_dir(), res.explain()
-    elif res.code == 2 and target == "new":
+    elif res.code == 2 and target in ("new", "no_dir"):
       assert not log.exists(), f"a refused run left a log\n{res.explain()}"
     elif res.code == 0:
       assert log.is_file() and log.read_bytes()[:5] == b"\x89MCAP", res.explain()

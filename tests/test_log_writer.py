@@ -94,7 +94,7 @@ def test_counts_are_duration_times_rate_and_stamps_are_sim_time(logged, robot):
   msgs, _, _, _ = _messages(path)
   dt = robot.timestep
   n = round(DURATION / dt)
-  for topic, every in (("/state", 1), ("/tf", 20)):   # every step; 3D view at 100 Hz
+  for topic, every in (("/state", 4), ("/tf", 20)):   # viewer 500 Hz; 3D view 100 Hz
     times = np.array([t for t, _, _ in msgs[topic]])   # in file order
     assert times.size == n // every + 1, topic
     np.testing.assert_array_equal(times, np.rint(np.arange(0, n + 1, every) * dt * 1e9))
@@ -179,7 +179,7 @@ def test_round_trip_gives_the_runs_record_and_metrics(logged, u_limit):
   assert data.record.metrics() == m_run or _nan_equal(data.record.metrics(), m_run)
   assert _nan_equal(data.stored_metrics, m_run) and _nan_equal(logger.metrics, m_run)
   assert data.complete and data.gaps == []
-  assert data.channels["/state"].messages == ep.n_phys
+  assert data.channels["/state"].messages == (ep.n_phys - 1) // 4 + 1   # 500 Hz
   assert data.channels["/tf"].messages == round(DURATION * 100) + 1   # 100 Hz
 
 
@@ -243,7 +243,8 @@ class _Raises(_Zero):
     return np.zeros(2), ControlInfo(status=ControlStatus.INACCURATE, iterations=self.k)
 
 
-@pytest.mark.parametrize("rate, per_s", [("control", 1 / TS), (50.0, 50.0), (1000.0, 1000.0)])
+@pytest.mark.parametrize("rate, per_s", [("control", 1 / TS), (50.0, 50.0), (1000.0, 1000.0),
+                                         ("physics", 2000.0), ("viewer", 500.0)])
 def test_logging_rate(robot, tmp_path, rate, per_s):
   ep, _ = _run(robot, tmp_path / "r.mcap", rate=rate, scenario=_scenario("tilt", 1.0))
   msgs, _, _, _ = _messages(tmp_path / "r.mcap")
@@ -350,7 +351,7 @@ def test_two_runs_in_one_process_never_mix(robot, tmp_path):
     b.close()
   for name, sc in (("a", a_sc), ("b", b_sc)):
     msgs, _, meta, _ = _messages(tmp_path / f"{name}.mcap")
-    assert len(msgs["/state"]) == round(sc.duration / robot.timestep) + 1
+    assert len(msgs["/state"]) == round(sc.duration / robot.timestep) // 4 + 1
     assert json.loads(meta["settings"]["scenario"])["name"] == sc.name
 
 

@@ -18,8 +18,9 @@ What a log holds (timestamps = simulation time, log_time = publish_time):
 ======================  ==========================  ==================================
 topic                   schema (encoding)           rate
 ======================  ==========================  ==================================
-/state                  twsbr.State                 ``rate``: every physics step
-                                                    (default), "control" or Hz
+/state                  twsbr.State                 ``rate``: 500 Hz (default),
+                                                    every physics step, "control"
+                                                    or Hz
 /control                twsbr.Control               control rate (every controller call)
 /tf                     foxglove.FrameTransforms    ``tf_rate`` (default 100 Hz)
 /scene                  foxglove.SceneUpdate        start, then with every flush
@@ -75,6 +76,10 @@ TOPICS = {"tf": "/tf", "scene": "/scene", "state": "/state", "control": "/contro
 ENCODINGS = ("protobuf", "json")
 COMPRESSIONS = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
 DEFAULT_TF_RATE = 100.0  # Hz
+# the /state viewer channel's default rate: the exact record holds every physics
+# step; Foxglove plots each signal at 2 ms (20x the control rate), which costs a
+# quarter of the SDK calls of every step (benchmarks/logging_cost.py)
+DEFAULT_VIEWER_RATE = 500.0  # Hz
 
 __all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS"]
 
@@ -94,8 +99,15 @@ def _strings(d: Mapping[str, Any]) -> dict[str, str]:
   return {str(k): dumps_exact(v) for k, v in d.items()}
 
 
+def _nearest_decimation(hz: float, dt: float) -> int:
+  """Physics steps between rows for about ``hz`` (at most the physics rate)."""
+  return max(1, round(1.0 / (min(hz, 1.0 / dt) * dt)))
+
+
 def _decimation(rate, dt: float, Ts: float) -> int:
   """Physics steps between logged viewer rows for ``rate``."""
+  if rate == "viewer":
+    return _nearest_decimation(DEFAULT_VIEWER_RATE, dt)
   if rate == "physics":
     return 1
   if rate == "control":
@@ -114,9 +126,10 @@ class McapLogger:
   Args:
     path: final file name, normally NAME.mcap (written as NAME.mcap.part).
     robot: the :class:`twsbr_mj.mjmodel.RobotModel` being simulated.
-    rate: rows of the ``/state`` viewer channel: "physics" (default: every
-      physics step), "control" or Hz dividing the physics rate. The exact
-      record is always stored whole.
+    rate: rows of the ``/state`` viewer channel: "viewer" (default:
+      DEFAULT_VIEWER_RATE, 500 Hz, as the nearest whole number of physics
+      steps), "physics" (every physics step), "control" or Hz dividing the
+      physics rate. The exact record is always stored whole, every step.
     tf_rate: [Hz] rate of the ``/tf`` frames of the 3D view (at most the
       physics rate; the nearest whole number of physics steps).
     scalar_encoding: "protobuf" (default) or "json".
@@ -127,7 +140,7 @@ class McapLogger:
     force: replace an existing NAME.mcap (refused otherwise, at once).
   """
 
-  def __init__(self, path: str | os.PathLike, *, robot, rate: str | float = "physics",
+  def __init__(self, path: str | os.PathLike, *, robot, rate: str | float = "viewer",
                tf_rate: float = DEFAULT_TF_RATE, scalar_encoding: str = "protobuf",
                flush_every: float = 1.0, seed: int | None = None,
                extra: Mapping[str, Any] | None = None, compression: str | None = "lz4",
@@ -227,7 +240,7 @@ class McapLogger:
     s = rec.settings
     self._decimation = _decimation(self.rate, s.dt, s.Ts)
     self._schemas = {rate: blocks.arrow_schema(s, rate) for rate in record.RATES}
-    self._tf_decimation = max(1, round(1.0 / (min(self.tf_rate, 1.0 / s.dt) * s.dt)))
+    self._tf_decimation = _nearest_decimation(self.tf_rate, s.dt)
     self._write_static_records()
     self._log_scene(0)
 
