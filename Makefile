@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 OUT    ?= out
 
-.PHONY: setup install test paper bench clean
+.PHONY: setup install test test-viewer viewer-check paper bench clean
 
 $(BIN)/twsbr: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,9 +21,22 @@ setup: $(BIN)/twsbr
 install: setup
 	$(BIN)/pip install --quiet --no-deps --force-reinstall .
 
-test: install
+test: install viewer-check
 	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider
 	$(BIN)/python -m benchmarks --smoke --out $(OUT)/bench-smoke
+
+# the end-to-end test in Foxglove Studio 1.48 (tests/test_viewer.py): needs node,
+# Debian's chromium and `npm ci` in tests/viewer (.ci/run installs them)
+CHROMIUM ?= /usr/bin/chromium
+viewer-check:
+	@if command -v node >/dev/null && [ -x "$(CHROMIUM)" ] && [ -d tests/viewer/node_modules ]; then \
+	  echo "viewer test: will run (node, $(CHROMIUM), tests/viewer/node_modules found)"; \
+	else \
+	  echo "viewer test: SKIPPED - it needs node, Debian's chromium ($(CHROMIUM)) and 'npm ci' in tests/viewer (see .ci/run)"; \
+	fi
+
+test-viewer: install viewer-check
+	cd tests && TWSBR_CHROMIUM=$(CHROMIUM) ../$(BIN)/pytest -q -p no:cacheprovider -rs test_viewer.py
 
 paper: install
 	$(BIN)/twsbr bench paper --out $(OUT)/paper

@@ -15,6 +15,12 @@ MPC: the reference is the bare physics plus the time the controller reports
 inside OSQP (``solve_time``, summed over the episode, taken from the same
 timed runs), so the ratio is the glue's cost over physics + solver.
 
+Sensing rows (issue 11): the LQR through the ``nxt`` sensors and the Kalman
+filter (sensor sampling at 250 Hz, noise models, MuJoCo's position and velocity
+stages once per period for the sample at the control instant, the filter over
+the period's 25 samples), against the bare physics of the same trajectory.
+Target: ratio <= 1.5.
+
 ``python -m benchmarks.closed_loop [--smoke]``
 """
 
@@ -35,6 +41,7 @@ from twsbr_mj.plants import MuJoCoPlant
 
 NAME = "closed_loop"
 TARGET_RATIO = 1.3
+TARGET_SENSING = 1.5   # with sensors and an estimator in the loop (issue 11)
 DURATION = 20.0  # s: the episode issue 2 asks for
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -116,14 +123,17 @@ def bare_rest(robot: RobotModel, n: int):
   return once
 
 
-def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver: bool) -> dict:
+def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver: bool,
+            loop: dict | None = None) -> dict:
   """Interleaved closed-loop and bare-physics timings of one episode.
 
   add_solver: add the controller's reported solver time to the reference
-  (MPC: physics + OSQP is the floor; LQR has no solver).
+  (MPC: physics + OSQP is the floor; LQR has no solver). loop: the sensing
+  keyword arguments of sim.run (None: ideal).
   """
+  loop = loop or {}
   rec = _RecordingPlant(robot)
-  ep = sim.run(robot, controller, scenario, plant=rec)
+  ep = sim.run(robot, controller, scenario, plant=rec, **loop)
   if ep.status is not sim.EpisodeStatus.COMPLETED:
     return {"status": ep.status.value, "message": ep.message}
   n_steps = ep.t.size - 1
@@ -133,7 +143,7 @@ def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver
 
   def closed() -> tuple[float, float]:
     with _harness.Timer() as tm:
-      e = sim.run(robot, controller, scenario)
+      e = sim.run(robot, controller, scenario, **loop)
     solve.append(float(e.solve_time.sum()) if add_solver else 0.0)
     compute.append(float(e.compute_time.sum()))
     return tm.wall, tm.cpu
@@ -175,16 +185,24 @@ def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   duration = 2.0 if smoke else DURATION
   repeats = 3 if smoke else 25
-  controllers = [("LQR", LQRController(robot.params)), ("MPC", make_mpc(robot.params))]
+  from twsbr_mj import sensing
+  from twsbr_mj.estimators.kalman import KalmanFilter
+  nxt = sensing.load("nxt")
+  kf_loop = {"sensing": nxt, "estimator": KalmanFilter(robot.params, nxt), "seed": 0}
+  controllers = [("LQR", LQRController(robot.params), None),
+                 ("MPC", make_mpc(robot.params), None),
+                 ("LQR nxt+kf", LQRController(robot.params), kf_loop)]
   rows = []
-  for cname, ctrl in controllers:
+  for cname, ctrl, loop in controllers:
     for sname in ("balance", "pulse"):
       sc = scenarios.BUILTIN[sname].with_changes(duration=duration)
       row = {"controller": cname, "scenario": sname, "duration_s": duration}
-      row.update(measure(robot, ctrl, sc, repeats=repeats, add_solver=cname == "MPC"))
+      row.update(measure(robot, ctrl, sc, repeats=repeats, add_solver=cname == "MPC", loop=loop))
+      target = TARGET_RATIO if loop is None else TARGET_SENSING
       if "ratio" in row:  # absent when the episode did not complete (status says why)
-        row["meets_target"] = bool(row["ratio"] <= TARGET_RATIO)
-        row["meets_target_cpu"] = bool(row["ratio_cpu"] <= TARGET_RATIO)
+        row["target"] = target
+        row["meets_target"] = bool(row["ratio"] <= target)
+        row["meets_target_cpu"] = bool(row["ratio_cpu"] <= target)
       rows.append(row)
   table = format_table(rows, [
       ("controller", "ctrl", "s"), ("scenario", "scenario", "s"), ("steps", "mj_steps", "d"),
@@ -197,8 +215,10 @@ def run(*, smoke: bool) -> dict:
   table += (f"\n{repeats} interleaved repeats. ratio = median closed / (median bare + median OSQP) "
             f"(wall); paired = median of the per-repeat ratios, p10/p90 their spread; best = "
             f"fastest closed / fastest bare; CPU = the same with this thread's CPU time. "
-            f"Target <= {TARGET_RATIO}; load {_harness.loadavg()}")
-  return {"target_ratio": TARGET_RATIO, "rows": rows, "table": table}
+            f"Target <= {TARGET_RATIO} (with nxt sensing + KF <= {TARGET_SENSING}); "
+            f"load {_harness.loadavg()}")
+  return {"target_ratio": TARGET_RATIO, "target_sensing": TARGET_SENSING, "rows": rows,
+          "table": table}
 
 
 if __name__ == "__main__":

@@ -11,8 +11,13 @@ all of them alike:
   blocks; the ``/state`` viewer channel at 500 Hz (protobuf), ``/tf`` at
   100 Hz, lz4 chunks;
 * ``/state`` at every physics step too (one more SDK call per step);
-* the same with zstd chunks (smaller files, slower), or JSON viewer channels;
-* ``/state`` at the control rate (the record still whole).
+* the same with zstd chunks (smaller files, slower);
+* ``/state`` at the control rate (the record still whole);
+* logged and streamed live (``twsbr run --live --log``, unpaced): the same
+  logger feeding the Foxglove SDK's WebSocket server as well, flushed every
+  0.25 s, with no client, and with one client (a ``websockets`` client in
+  this process's other thread, subscribed to every channel, as Foxglove
+  would be).
 
 A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
@@ -53,15 +58,57 @@ CASES = {  # name -> McapLogger options (None: not logged); the first logged one
     "record + /state 500 Hz (default)": {},
     "record + /state every physics step": {"rate": "physics"},
     "record + /state every step, zstd": {"rate": "physics", "compression": "zstd"},
-    "record + /state every step, json": {"rate": "physics", "scalar_encoding": "json"},
     "record + /state at control rate": {"rate": "control"},
+    "record + /state 500 Hz + live server (no client)": {"live": 0},
+    "record + /state 500 Hz + live server, 1 client": {"live": 1},
 }
 
 
+_CLIENT = r"""
+import asyncio, json, sys, websockets
+async def main(url):
+  async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
+    n = got = 0
+    async for frame in ws:
+      if isinstance(frame, str):
+        msg = json.loads(frame)
+        if msg["op"] == "advertise":
+          subs = [{"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(msg["channels"])]
+          n += len(subs)
+          await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+          if n >= 5:
+            print("subscribed", flush=True)
+      else:
+        got += 1
+  print(got, flush=True)
+asyncio.run(main(sys.argv[1]))
+"""
+
+
+class _Client:
+  """A Foxglove WebSocket client in another process (as Foxglove would be):
+  subscribes to every channel and counts the messages it receives."""
+
+  def __init__(self, url: str):
+    import subprocess
+    self.proc = subprocess.Popen([sys.executable, "-c", _CLIENT, url], stdout=subprocess.PIPE,
+                                 text=True)
+
+  def wait_subscribed(self) -> bool:
+    return self.proc.stdout.readline().strip() == "subscribed"
+
+  def close(self) -> int:
+    """Messages received (the server closes the connection when it stops)."""
+    out, _ = self.proc.communicate(timeout=30)
+    return int((out.split() or ["0"])[-1])
+
+
 def _timed(fn) -> tuple[float, float]:
+  """(wall, this thread's CPU) [s] of fn(), less the wall seconds fn() returns
+  as not its own (the live client's start and end: the viewer's, not the run's)."""
   c0, w0 = time.thread_time(), time.perf_counter()
-  fn()
-  return time.perf_counter() - w0, time.thread_time() - c0
+  excluded = fn() or 0.0
+  return time.perf_counter() - w0 - excluded, time.thread_time() - c0
 
 
 def run(*, smoke: bool) -> dict:
@@ -74,21 +121,41 @@ def run(*, smoke: bool) -> dict:
   counter = [0]
   sizes: dict[str, int] = {}
   files: dict[str, Path] = {}
+  received: dict[str, int] = {}   # messages the live client got (last repeat)
 
   def case(name, opts):
     def once():
       if opts is None:
         sim.run(robot, ctrl, sc)
-        return
+        return 0.0
+      excluded = 0.0
       counter[0] += 1
       path = tmp / f"{counter[0]}.mcap"
-      with McapLogger(path, robot=robot, **opts) as logger:
-        sim.run(robot, ctrl, sc, observers=[logger])
+      if "live" in opts:
+        from twsbr_mj.log.live import LIVE_FLUSH_EVERY, LiveServer
+        with LiveServer(port=0) as live:
+          with live.follow(McapLogger(path, robot=robot, context=live.context,
+                                      flush_every=LIVE_FLUSH_EVERY)) as logger:
+            t0 = time.perf_counter()
+            client = _Client(live.url) if opts["live"] else None   # sees the channels
+            if client is not None and not (client.wait_subscribed()
+                                           and live.wait_for_subscribers(5, timeout=10)):
+              raise RuntimeError("the benchmark's WebSocket client did not subscribe")
+            excluded = time.perf_counter() - t0
+            sim.run(robot, ctrl, sc, observers=[logger])
+          t0 = time.perf_counter()
+        if client is not None:
+          received[name] = client.close()
+        excluded += time.perf_counter() - t0
+      else:
+        with McapLogger(path, robot=robot, **opts) as logger:
+          sim.run(robot, ctrl, sc, observers=[logger])
       sizes[name] = path.stat().st_size
       old = files.get(name)
       files[name] = path
       if old is not None:
         old.unlink()
+      return excluded
     return lambda: _timed(once)
 
   fns = {name: case(name, opts) for name, opts in CASES.items()}
@@ -123,6 +190,8 @@ def run(*, smoke: bool) -> dict:
       data = read_log(files[name])
       row["read_ms"] = 1e3 * (time.perf_counter() - t0)
       row["messages"] = int(sum(ch.messages for ch in data.channels.values()))
+      if name in received:
+        row["streamed"] = received[name]
     rows.append(row)
   for f in files.values():
     f.unlink()
@@ -133,6 +202,7 @@ def run(*, smoke: bool) -> dict:
       ("cpu_ms", "CPU [ms]", ".1f"), ("ratio_cpu", "ratio (CPU)", ".2f"),
       ("ratio_min", "ratio (min)", ".2f"), ("ratio_paired", "ratio (paired)", ".2f"),
       ("overhead_us_per_step", "logging/step [us]", ".2f"), ("messages", "messages", "d"),
+      ("streamed", "streamed", "d"),
       ("file_kib", "file [KiB]", ".0f"), ("read_ms", "read back [ms]", ".0f")])
   load = getattr(_harness, "loadavg", lambda: None)()
   table += (f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
@@ -146,6 +216,9 @@ def run(*, smoke: bool) -> dict:
           "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
           "ratio_min": main_row["ratio_min"], "ratio_paired": main_row["ratio_paired"],
           "ratio_state_every_step": rows[2]["ratio"],
+          "ratio_live_client": next(r["ratio"] for r in rows if r["case"].endswith("1 client")),
+          "ratio_paired_live_client": next(r["ratio_paired"] for r in rows
+                                           if r["case"].endswith("1 client")),
           "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
 
 

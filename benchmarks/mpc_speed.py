@@ -1,27 +1,27 @@
-"""MPC compute per control period, with all Python glue, and OSQP settings.
+"""MPC compute per control period, with all Python glue, for both QP backends
+(DAQP, OSQP) on both formulations (the paper's velocity form, the
+prestabilised one).
 
-Part 1, episodes: each MPC configuration runs the paper's case on the MuJoCo
-robot (``twsbr_mj.bench.CASES``); the runner times every controller call
-(``Episode.compute_time``: the whole ``controller(t, x, ref)`` call). Then the
-same (x, ref) sequence is replayed through a fresh controller in a tight
-loop (no physics in between), timed per call. LQR beside as the floor of
-glue. Medians and p99 over the episode; target: median <= 50 us.
+Part 1, episodes: each configuration runs its paper case on the MuJoCo robot
+(``twsbr_mj.bench.CASES``); the runner times every controller call (the whole
+``controller(t, x, ref)`` call). Then every configuration's recorded
+(x, ref) sequence is replayed through a fresh controller, the configurations
+interleaved round by round (so machine load hits them alike), timed per call.
+LQR beside as the floor of glue. Medians and p99 over the episode; targets:
+the prestabilised N = 30 controller with both bounds median <= 50 us and
+p99 <= 200 us; the paper preset no slower with the default backend than
+with OSQP (the backend of the previous version).
 
-Part 2, OSQP settings (skipped with --smoke): the recorded case-2 sequence is
-replayed with one setting changed at a time; each applied input is compared
-with the exact minimiser of the same QP (clarabel, an interior-point solver,
-at 1e-10 if installed; else the controller's own active-set solver), giving
-accuracy vs time. Also: the condensed QP without the preconditioning, and
-the public OSQP wrapper instead of its extension object.
+Part 2, accuracy (skipped with --smoke): the same replay, every applied
+input compared with the exact minimiser of the same QP at that state
+(clarabel, an interior-point solver, at 1e-10 if installed; else OSQP at
+1e-10 with polishing).
 
 ``python -m benchmarks.mpc_speed [--smoke] [--out DIR]``
 """
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import os
 import sys
 import time
 
@@ -32,22 +32,32 @@ from twsbr_mj import bench, sim
 from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.controllers.mpc import DEFAULT_OSQP_SETTINGS, MPCController
-from twsbr_mj.controllers.mpc_formulation import soft_feasible_point
-from twsbr_mj.controllers.qp import ActiveSetStage
+from twsbr_mj.controllers.mpc import MPCController
+from twsbr_mj.controllers.qp import DEFAULT_BACKEND, DEFAULT_DAQP_SETTINGS, DEFAULT_OSQP_SETTINGS
 from twsbr_mj.mjmodel import RobotModel
 
 NAME = "mpc_speed"
 TARGET_MEDIAN_US = 50.0
+TARGET_P99_US = 200.0
+BOUNDS = {"u_limit": bench.U_LIMIT, "psi_limit": bench.PSI_BOUND}
+PRESTAB30 = {"formulation": "prestabilised", "p": 30, "m": 30, "psi_backoff": 0.05, **BOUNDS}
+TARGET_CONFIG = "prestabilised N=30 |u| |psi| (daqp)"
 
 CONFIGS = [
-    # label, MPCController kwargs, case
+    # label, MPCController kwargs (None: LQR), case
     ("LQR (floor)", None, "case2"),
-    ("MPC closed form", {}, "case2"),
-    ("MPC via OSQP, unconstrained", {"solver": "osqp"}, "case2"),
-    ("MPC |u|<=5V (case 1: bound inactive)", {"u_limit": bench.U_LIMIT}, "case1"),
-    ("MPC |u|<=5V |psi|<=0.01", {"u_limit": bench.U_LIMIT, "psi_limit": bench.PSI_BOUND}, "case2"),
+    ("paper MPC, closed form", {}, "case2"),
+    ("paper MPC |u| (daqp)", {"u_limit": bench.U_LIMIT, "solver": "daqp"}, "case1"),
+    ("paper MPC |u| (osqp)", {"u_limit": bench.U_LIMIT, "solver": "osqp"}, "case1"),
+    ("paper MPC |u| |psi| (daqp)", {**BOUNDS, "solver": "daqp"}, "case2"),
+    ("paper MPC |u| |psi| (osqp)", {**BOUNDS, "solver": "osqp"}, "case2"),
+    (TARGET_CONFIG, {**PRESTAB30, "solver": "daqp"}, "case2"),
+    ("prestabilised N=30 |u| |psi| (osqp)", {**PRESTAB30, "solver": "osqp"}, "case2"),
+    ("prestabilised N=60 |u| |psi| (daqp)", {**PRESTAB30, "p": 60, "m": 60, "solver": "daqp"},
+     "case2"),
 ]
+SMOKE_CONFIGS = ("LQR (floor)", "paper MPC |u| |psi| (daqp)", "paper MPC |u| |psi| (osqp)",
+                 TARGET_CONFIG)
 
 
 def _make(params, kw):
@@ -90,13 +100,22 @@ def _episode(robot, kw, case):
 
 
 def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
-  rows, episodes = [], {}
-  for label, kw, case in CONFIGS:
-    c, ep, refs = _episode(robot, kw, case)
+  configs = [c for c in CONFIGS if not smoke or c[0] in SMOKE_CONFIGS]
+  episodes = {}
+  for label, kw, case in configs:
+    _, ep, refs = _episode(robot, kw, case)
     episodes[label] = (kw, case, ep, refs)
-    rep = _replay(_make(robot.params, kw), ep, refs, repeats=1 if smoke else 5)
-    run = _stats(ep.compute_time)
-    rp = _stats(rep)
+  # replays interleaved: one repeat of every configuration per round
+  rounds = 1 if smoke else 7
+  replays = {label: [] for label, _, _ in configs}
+  for _ in range(rounds):
+    for label, kw, _ in configs:
+      _, _, ep, refs = episodes[label]
+      replays[label].append(_replay(_make(robot.params, kw), ep, refs))
+  rows = []
+  for label, kw, case in configs:
+    _, _, ep, refs = episodes[label]
+    run, rp = _stats(ep.compute_time), _stats(np.median(replays[label], axis=0))
     rows.append({"config": label, "case": case, "status": ep.status.value,
                  "periods": int(ep.tc.size),
                  "episode_median_us": run["median_us"], "episode_p99_us": run["p99_us"],
@@ -104,148 +123,154 @@ def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
                  "solver_us": float(np.median(ep.solve_time) * 1e6),
                  "iter_median": float(np.median(ep.iterations)),
                  "iter_p99": float(np.percentile(ep.iterations, 99)),
-                 "failures": int(np.sum(ep.ctrl_status == ControlStatus.FAILED)),
-                 "meets_target": bool(kw is None or rp["median_us"] <= TARGET_MEDIAN_US)})
-  return rows, episodes
+                 "failures": int(np.sum(ep.ctrl_status == ControlStatus.FAILED))})
+  by = {r["config"]: r for r in rows}
+  t = by[TARGET_CONFIG]
+  summary = {"target": TARGET_CONFIG, "median_us": t["replay_median_us"],
+             "p99_us": t["replay_p99_us"],
+             "meets_target": bool(t["replay_median_us"] <= TARGET_MEDIAN_US
+                                  and t["replay_p99_us"] <= TARGET_P99_US),
+             # the paper preset with both bounds: default backend over OSQP (paired replay)
+             "paper_preset_default_over_osqp": (
+                 by[f"paper MPC |u| |psi| ({DEFAULT_BACKEND})"]["replay_median_us"]
+                 / by["paper MPC |u| |psi| (osqp)"]["replay_median_us"])}
+  return rows, episodes, summary
 
 
 # --- part 2 --------------------------------------------------------------------------
 
-@contextlib.contextmanager
-def _quiet_stdout():
-  """OSQP's polishing prints to the C stdout even with verbose off."""
-  sys.stdout.flush()
-  fd = os.dup(1)
-  with open(os.devnull, "w") as null:
-    os.dup2(null.fileno(), 1)
-    try:
-      yield
-    finally:
-      sys.stdout.flush()
-      os.dup2(fd, 1)
-      os.close(fd)
+TIGHT_OSQP = {"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True}
 
 
 def _reference_solver():
-  return "clarabel" if _harness.optional_import("clarabel") is not None else "active-set"
+  return "clarabel" if _harness.optional_import("clarabel") is not None else "osqp 1e-10"
 
 
-def _exact_du0(c: MPCController, w: np.ndarray, how: str) -> np.ndarray:
-  """The exact first move of the controller's (soft) QP at w."""
-  qp = c.qp
+class _Infeasible(Exception):
+  pass
+
+
+def _exact_z(qp, w: np.ndarray, how: str) -> np.ndarray:
+  """The exact minimiser of the QP at w (clarabel, or OSQP at 1e-10);
+  raises _Infeasible if the QP has none."""
   if qp.A.shape[0] == 0:  # unconstrained: the closed form
-    return np.linalg.solve(qp.P, -(qp.Gq @ w))[:2]
+    return np.linalg.solve(qp.P, -(qp.Gq @ w))
+  import scipy.sparse as sp
+  l, u = qp.Gl @ w, qp.Gu @ w
   if how == "clarabel":
     import clarabel
-    import scipy.sparse as sp
-    l, u = qp.Gl @ w, qp.Gu @ w
     fu, fl = u < 1e29, l > -1e29
     A = np.vstack([qp.A[fu], -qp.A[fl]])
     b = np.concatenate([u[fu], -l[fl]])
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-10
-    solver = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(A), b,
-                                    [clarabel.NonnegativeConeT(b.size)], s)
-    return np.asarray(solver.solve().x)[:2]
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(A), b,
+                                 [clarabel.NonnegativeConeT(b.size)], s).solve()
+    if "Infeasible" in str(sol.status):
+      raise _Infeasible
+    return np.asarray(sol.x)
+  import osqp
+  prob = osqp.OSQP()
+  prob.setup(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(qp.A), l, u, verbose=False,
+             **TIGHT_OSQP)
+  res = prob.solve(raise_error=False)
+  if "infeasible" in str(res.info.status).lower():
+    raise _Infeasible
+  return np.asarray(res.x)
+
+
+def _exact_soft_z(c, w: np.ndarray, how: str) -> np.ndarray:
+  """The exact soft QP's minimiser: the hard-bounded QP's where it is
+  feasible (eps = 0), else the soft QP's with the weight the controller's
+  certificate settled on."""
   if c.psi_limit is not None:
-    start = functools.partial(soft_feasible_point, qp, u_limit=c.u_limit, psi_limit=c.psi_limit)
-  else:
-    start = lambda w: np.zeros(qp.nz)  # noqa: E731 (only the input bound: 0 is feasible)
-  st = ActiveSetStage(qp, start)
-  st.solve(w)
-  return st.z[:2].copy()
+    hard = _hard_qp(c)
+    try:
+      z = _exact_z(hard, w, how)
+      return np.concatenate([z, [0.0]])
+    except _Infeasible:
+      pass
+  return _exact_z(_qp_as_solved(c), w, how)
 
 
-def _replay_with(robot, kw, ep, refs, *, settings=None, precondition=True, public_api=False,
-                 how="clarabel", repeats=3):
-  """Replay ep's states; per call: time, iterations, |u - u_exact|."""
-  # the measurement knobs of the OSQP stages: condensed QP as it stands, or
-  # the wrapper's update()/solve() instead of its extension object
-  c = MPCController(robot.params, osqp_settings=settings, precondition=precondition,
-                    osqp_extension=not public_api, **kw)
-  times = np.empty((repeats, ep.tc.size))
-  its = np.zeros(ep.tc.size)
+def _hard_qp(c):
+  """The controller's QP with the pitch bound hard (built once per controller)."""
+  from twsbr_mj.controllers.mpc_formulation import build_condensed_qp
+  hard = getattr(c, "_bench_hard_qp", None)
+  if hard is None:
+    cfg = c.config
+    hard = c._bench_hard_qp = build_condensed_qp(
+        c.prediction, Qy=np.array(cfg.Qy), R_du=np.array(cfg.R_du), R_u=np.array(cfg.R_u),
+        u_target=np.array(cfg.u_target), u_limit=cfg.u_limit, du_limit=cfg.du_limit,
+        psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights, soft=False)
+  return hard
+
+
+def _accuracy(robot, kw, ep, refs, how) -> dict:
+  """Replay ep's states; per call |u - u_exact| with u_exact from the exact
+  minimiser of the controller's exact soft QP (:func:`_exact_soft_z`)."""
+  c = MPCController(robot.params, **kw)
   err = np.zeros(ep.tc.size)
-  fails = 0
-  perf = time.perf_counter
-  for r in range(repeats):
-    c.reset()
-    for k in range(ep.tc.size):
-      ref = _preview(refs, k, c.preview)
-      w_before = None
-      if r == 0:
-        up = c.last_input
-        xp = ep.xc[k] if k == 0 else ep.xc[k - 1]
-        w_before = np.concatenate([ep.xc[k], xp, ref[1:].ravel(), up, [1.0]])
-      t0 = perf()
-      u, info = c(ep.tc[k], ep.xc[k], ref)
-      times[r, k] = perf() - t0
-      if r == 0:
-        its[k] = info.iterations
-        fails += info.status == ControlStatus.FAILED
-        du = _exact_du0(c, w_before, how)
-        u_exact = np.clip(w_before[-3:-1] + du, -c.u_limit, c.u_limit)
-        err[k] = float(np.abs(u - u_exact).max())
-  t = np.median(times, axis=0) * 1e6
-  return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
-          "iter_median": float(np.median(its)), "iter_p99": float(np.percentile(its, 99)),
-          "err_median_V": float(np.median(err)), "err_max_V": float(err.max()),
-          "failures": fails}
+  for k in range(ep.tc.size):
+    ref = _preview(refs, k, c.preview)
+    u, _ = c(ep.tc[k], ep.xc[k], ref)
+    z = _exact_soft_z(c, c._w, how)
+    du = c.qp.M0 @ c._w + c.qp.Mv @ z[:c.qp.nv]
+    u_exact = np.clip(c._w[c.qp.layout.u_prev] + du, -c.u_limit, c.u_limit)
+    err[k] = float(np.abs(u - u_exact).max())
+  return {"err_median_V": float(np.median(err)), "err_max_V": float(err.max())}
 
 
-def part2(robot, episodes) -> list[dict]:
+def _qp_as_solved(c):
+  """The controller's soft QP with the linear slack weight its solver holds now."""
+  import dataclasses
+  weight = getattr(c.qp_solver, "weight", None)
+  if weight is None or not c.qp.soft:
+    return c.qp
+  Gq = c.qp.Gq.copy()
+  Gq[c.qp.nv, c.qp.layout.one] = weight
+  return dataclasses.replace(c.qp, Gq=Gq)
+
+
+def part2(robot, episodes) -> tuple[list[dict], str]:
   how = _reference_solver()
-  _, _, ep, refs = episodes["MPC |u|<=5V |psi|<=0.01"]
-  variants = [("defaults", {}, True, False)]
-  for eps in (1e-3, 1e-4, 1e-6):
-    variants.append((f"eps {eps:g}", {"eps_abs": eps, "eps_rel": eps}, True, False))
-  for chk in (5, 10):
-    variants.append((f"check_termination {chk}", {"check_termination": chk}, True, False))
-  for rho in (0.1, 1.0):
-    variants.append((f"rho {rho:g}", {"rho": rho}, True, False))
-  variants += [("polishing", {"polishing": True}, True, False),
-               ("no scaling", {"scaling": 0}, True, False),
-               ("no adaptive rho", {"adaptive_rho": False}, True, False),
-               ("no preconditioning", {}, False, False),
-               ("public OSQP API", {}, True, True)]
   rows = []
-  for cfg_label, kw in (("|u|<=5V |psi|<=0.01", {"u_limit": bench.U_LIMIT,
-                                                  "psi_limit": bench.PSI_BOUND}),
-                        ("|u|<=5V", {"u_limit": bench.U_LIMIT})):
-    for label, settings, pre, public in variants:
-      with _quiet_stdout():
-        res = _replay_with(robot, kw, ep, refs, settings=settings, precondition=pre,
-                           public_api=public, how=how)
-      rows.append({"config": cfg_label, "variant": label, **res})
+  for label, (kw, case, ep, refs) in episodes.items():
+    if kw is None or not kw:
+      continue
+    rows.append({"config": label, "case": case, **_accuracy(robot, kw, ep, refs, how)})
   return rows, how
 
 
 COLUMNS1 = [("config", "configuration", "s"), ("case", "case", "s"), ("status", "status", "s"),
             ("periods", "periods", "d"), ("episode_median_us", "run med[us]", ".1f"),
             ("episode_p99_us", "run p99[us]", ".1f"), ("replay_median_us", "replay med[us]", ".1f"),
-            ("replay_p99_us", "replay p99[us]", ".1f"), ("solver_us", "in OSQP med[us]", ".1f"),
+            ("replay_p99_us", "replay p99[us]", ".1f"), ("solver_us", "in solver med[us]", ".1f"),
             ("iter_median", "iter med", ".0f"), ("iter_p99", "iter p99", ".0f"),
             ("failures", "fails", "d")]
-COLUMNS2 = [("config", "MPC", "s"), ("variant", "OSQP setting", "s"),
-            ("median_us", "med[us]", ".1f"), ("p99_us", "p99[us]", ".1f"),
-            ("iter_median", "iter med", ".0f"), ("iter_p99", "iter p99", ".0f"),
-            ("err_median_V", "|u-u*| med[V]", ".1e"), ("err_max_V", "|u-u*| max[V]", ".1e"),
-            ("failures", "fails", "d")]
+COLUMNS2 = [("config", "configuration", "s"), ("case", "case", "s"),
+            ("err_median_V", "|u-u*| med[V]", ".1e"), ("err_max_V", "|u-u*| max[V]", ".1e")]
 
 
 def run(*, smoke: bool) -> dict:
   robot = RobotModel()
-  rows1, episodes = part1(robot, smoke=smoke)
+  rows1, episodes, summary = part1(robot, smoke=smoke)
   table = ("per-period controller call incl. Python glue (MuJoCo episode; replay = same "
-           "states, calls back to back)\n" + format_table(rows1, COLUMNS1))
-  out = {"target_median_us": TARGET_MEDIAN_US, "default_osqp_settings": DEFAULT_OSQP_SETTINGS,
-         "episodes": rows1}
+           "states, calls back to back, configurations interleaved)\n"
+           + format_table(rows1, COLUMNS1)
+           + f"\n{TARGET_CONFIG}: median {summary['median_us']:.1f} us, p99 "
+             f"{summary['p99_us']:.1f} us (targets {TARGET_MEDIAN_US:g} / {TARGET_P99_US:g}); "
+             f"paper preset {DEFAULT_BACKEND}/osqp "
+             f"{summary['paper_preset_default_over_osqp']:.2f}x")
+  out = {"target_median_us": TARGET_MEDIAN_US, "target_p99_us": TARGET_P99_US,
+         "default_backend": DEFAULT_BACKEND, "default_osqp_settings": DEFAULT_OSQP_SETTINGS,
+         "default_daqp_settings": DEFAULT_DAQP_SETTINGS, "episodes": rows1, "summary": summary}
   if not smoke:
     rows2, how = part2(robot, episodes)
-    table += (f"\n\nOSQP settings on the case-2 states (reference: {how}; one change at a time "
-              "from the defaults)\n" + format_table(rows2, COLUMNS2))
-    out["settings"] = rows2
+    table += (f"\n\naccuracy of the applied input on the recorded states (reference: {how})\n"
+              + format_table(rows2, COLUMNS2))
+    out["accuracy"] = rows2
     out["reference_solver"] = how
   out["table"] = table
   return out

@@ -24,10 +24,17 @@ def _row(res, key, plant="mujoco"):
 
 def test_case1_stays_below_the_limit(robot):
   res = bench.run_case("case1", robot=robot, plants=("mujoco",))
-  assert {r["controller"] for r in res["rows"]} == {"lqr", "mpc"}
+  assert {r["controller"] for r in res["rows"]} >= {"lqr", "mpc", "lqr_cont", "lqt"}
   for r in res["rows"]:
     assert r["status"] == "completed"
     assert r["max_abs_u_cmd"] < bench.U_LIMIT  # "no controller reaches 5 V"
+    # per-edge position figures: two edges of the pulse, settled, back at 0 at 15 s
+    assert r["pos_edges"] == 2 and np.isfinite(r["settling2_pos_s"])
+    assert abs(r["final_pos_error_m"]) < 1e-3
+  # the rows say which LQR they are, and the tracker previews as far as the MPC
+  assert "dlqr" in _row(res, "lqr")["label"] and "continuous" in _row(res, "lqr_cont")["label"]
+  assert _row(res, "lqr_cont")["settings"]["continuous"] is True
+  assert _row(res, "lqt")["preview_s"] == _row(res, "mpc")["preview_s"] > 0
 
 
 def test_case2_unconstrained_controllers_exceed_the_limit(case2, robot):
@@ -54,6 +61,34 @@ def test_case2_pitch_bounded_mpc_done_when(case2):
   assert b["max_abs_psi"] <= 0.011 and b["max_abs_u_cmd"] <= bench.U_LIMIT
 
 
+def test_case2_prestabilised_mpc_holds_both_bounds_and_tracks(case2):
+  """Issue 10's targets on MuJoCo: |u| <= 5 V; with the 5 % back-off |psi| <=
+  0.01 rad at every physics step and at every control instant; no fall;
+  position overshoot <= 10 % on both edges, |position error| <= 1 cm at 15 s,
+  settled (2 %) within 5 s after the return edge. After the first edge the
+  metric's window closes 3 s (the preview) before the return edge, at 6 s,
+  and the 0.5 m move from rest needs at least 5.8 s under the pitch bound
+  (twsbr_mj.bounds): the robot is still overshooting then (measured 7.6 %
+  peak at 6.3 s), so that edge is not asserted settled. The paper preset
+  misses the tracking (measured 48 % / 77 % overshoot, -0.39 m at 15 s)."""
+  key = "mpc_pre_u_psi_backoff"
+  r = _row(case2, key)
+  ep = case2["episodes"][(key, "mujoco")]
+  assert r["status"] == "completed" and r["solver_failures"] == 0
+  assert np.abs(ep.u_cmd).max() <= bench.U_LIMIT + 1e-9
+  assert r["max_abs_psi"] <= bench.PSI_BOUND and r["max_abs_psi_ctrl"] <= bench.PSI_BOUND
+  assert r["pos_edges"] == 2
+  for i in (1, 2):
+    assert r[f"overshoot_pos_edge{i}_pct"] <= 10.0
+  assert r["settling2_pos_edge2_s"] <= 5.0
+  assert abs(r["final_pos_error_m"]) <= 0.01
+  paper = _row(case2, "mpc_u_psi")
+  assert paper["overshoot_pos_edge2_pct"] > 50 and abs(paper["final_pos_error_m"]) > 0.1
+  # without the back-off the bound holds at the instants within the model error only
+  raw = _row(case2, "mpc_pre_u_psi")
+  assert raw["status"] == "completed" and raw["max_abs_psi"] <= 0.011
+
+
 def test_case2_input_bound_alone_and_clipped_lqr_fall(case2):
   for key in ("mpc_u", "lqr_u"):
     r = _row(case2, key)
@@ -67,7 +102,13 @@ def test_run_paper_writes_tables_json_figures_and_logs(robot, tmp_path, capsys, 
   bench.run_paper(out=out, robot=robot, plants=("mujoco",), log_dir=out)
   text = capsys.readouterr().out
   assert "case1" in text and "case2" in text and "max|psi|@Ts" in text and str(out) in text
+  assert "os_pos[%] per edge" in text and "e_pos(end)[m]" in text
+  assert text.count("min-time bound") == 1            # beside case 2 only
   data = json.loads((out / "paper.json").read_text())
+  b = data["cases"]["case2"]["min_time_bound"]
+  assert "min_time_bound" not in data["cases"]["case1"]
+  assert b["distance"] == 0.5 and b["psi_max"] == bench.PSI_BOUND and b["exact"]
+  assert b["time"] == pytest.approx(2 * np.sqrt(0.5 / b["accel"])) and 5 < b["time"] < 7
   assert set(data["cases"]) == {"case1", "case2"}
   assert "NXTway-GS" in data["robot"]
   for case, entry in data["cases"].items():
@@ -90,7 +131,11 @@ def test_sweep_smoke(robot, tmp_path):
   res = bench.run_sweep(out=tmp_path, robot=robot, smoke=True, echo=lambda *_: None)
   assert (tmp_path / "sweep.json").exists()
   labels = [r["label"] for r in res["rows"]]
-  assert labels[:2] == ["LQR", "LQR clipped 5V"] and len(labels) == 2 + len(bench.sweep_variants())
+  # LQRs, the paper's variants at p = 10, m = 2, the prestabilised MPC at N = 30
+  assert labels[:2] == ["LQR", "LQR clipped 5V"] and len(labels) == 3 + len(bench.sweep_variants())
+  pre = res["rows"][-1]
+  assert pre["p"] == pre["m"] == bench.PRESTAB_N and "pre-stabilised" in pre["label"]
+  assert pre["cond_P"] < 10 and pre["largest_tracked_m"] == max(bench.SMOKE_AMPLITUDES)
   for r in res["rows"]:
     runs = r["runs"]
     # the scan stops at the first fall and reports the amplitude before it

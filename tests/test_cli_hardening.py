@@ -4,6 +4,8 @@ pipes and output folders checked before any work."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import ast
 import importlib.metadata
 import json
@@ -68,6 +70,11 @@ def test_choice_lists_agree_with_the_implementation():
     sim.make_plant(robot, plant)
   for name in cli_args.CONTROLLERS:
     assert cli_args.make_controller(name, robot.params, Ts=DEFAULT_TS, u_limit=None) is not None
+  from twsbr_mj.controllers.mpc_prediction import FORMULATIONS
+  from twsbr_mj.controllers.mpc_settings import SOLVERS, MPCSettings
+  assert cli_args.MPC_FORMULATIONS == FORMULATIONS and cli_args.MPC_SOLVERS == SOLVERS
+  fields = {f.name for f in dataclasses.fields(MPCSettings)}
+  assert set(cli_args.MPC_OPTIONS.values()) <= fields
 
 
 # --- start-up: what the light commands import ------------------------------------
@@ -136,8 +143,8 @@ def test_version(capsys, cli_run):
 def test_help_lists_the_choices(capsys, cli_run):
   code, out, _ = cli_run(["run", "--help"])
   assert code == 0
-  for choices in ("{lqr,mpc}", "{mujoco,analytic}", "{euler,implicitfast,implicit,rk4}",
-                  "{affine,callback,dcmotor}"):
+  for choices in ("{lqr,mpc,lqt}", "{dlqr,continuous}", "{paper,bryson}", "{mujoco,analytic}",
+                  "{euler,implicitfast,implicit,rk4}", "{affine,callback,dcmotor}"):
     assert choices in out
   code, out, _ = cli_run(["bench", "paper", "--help"])
   assert code == 0 and "{euler,implicitfast,implicit,rk4}" in out
@@ -154,7 +161,7 @@ def test_names_are_case_insensitive():
 
 
 @pytest.mark.parametrize("argv, expected", [
-    (["run", "--controller", "pid"], "twsbr run: error: --controller must be one of lqr, mpc; "
+    (["run", "--controller", "pid"], "twsbr run: error: --controller must be one of lqr, mpc, lqt; "
                                      "got 'pid'"),
     (["run", "--plant", "toy"], "twsbr run: error: --plant must be one of mujoco, analytic; "
                                 "got 'toy'"),

@@ -126,24 +126,37 @@ def test_frame_transforms_equal_the_sdk_encoding():
     assert dec(ours[i]) == dec(sdk)
 
 
-def test_json_rows_are_lossless_and_valid_json():
-  y = _special_floats()
-  cols = {name: y for name in ("theta", "psi", "dtheta", "dpsi", "phi", "dphi", "x", "y")}
-  cols["qpos"] = np.tile(y[:, None], (1, 3))
-  for i, data in enumerate(enc.encode_json(enc.STATE, cols)):
-    d = json.loads(data)
-    assert d["theta"] == y[i] and d["qpos"] == [y[i]] * 3
-  lim = enc.encode_json(enc.LIMITS, {"supply_max": np.array([8.0]), "supply_min": np.array([-8.0]),
-                                     "controller_max": np.array([np.nan]),
-                                     "controller_min": np.array([-np.inf])})[0]
-  assert json.loads(lim) == {"supply_max": 8.0, "supply_min": -8.0, "controller_max": None,
-                             "controller_min": None}
-  ctl = enc.encode_json(enc.CONTROL, {"saturated": np.array([True, False]),
-                                      "iterations": np.array([3, 70000])})
-  assert [json.loads(c) for c in ctl] == [{"saturated": True, "iterations": 3},
-                                          {"saturated": False, "iterations": 70000}]
-  schema = enc.json_schema(enc.STATE)
-  assert schema["title"] == "twsbr.State" and "[rad]" in schema["properties"]["psi"]["description"]
+def test_metrics_message_keeps_non_finite_doubles_and_types():
+  m = {"status": "fell", "end_time": 1.25, "settling_theta_s": np.inf, "overshoot_phi_pct": np.nan,
+       "low": -np.inf, "fell_at": None, "periods": 12, "solver_failures": 0,
+       "supply_saturated": True, "message": ""}
+  spec = enc.metrics_spec(m)
+  data = enc.encode_metrics(spec, m)
+  fds = enc.file_descriptor_set((spec,), file=enc.METRICS_FILE)
+  d = _decoder("twsbr.Metrics", fds)(data)   # google.protobuf's dynamic decoder
+  assert d.status == "fell" and d.end_time == 1.25 and d.periods == 12
+  assert d.settling_theta_s == np.inf and d.low == -np.inf
+  assert np.isnan(d.overshoot_phi_pct) and np.isnan(d.fell_at)
+  assert d.supply_saturated is True and d.solver_failures == 0 and d.message == ""
+  units = json.loads(enc.channel_units(spec))
+  assert units["settling_theta_s"] == "s" and units["overshoot_phi_pct"] == "%"
+  assert units["periods"] == "1" and units["status"] == ""
+
+
+def test_metadata_json_is_standard_and_exact():
+  from twsbr_mj.log import metajson
+  values = {"a": [1.0, np.inf, -np.inf, np.nan, 0.1 + 0.2, 5e-324], "b": {"c": np.float64(-0.0)},
+            "s": "NaN", "n": None, "i": 2**60}
+  text = metajson.dumps(values)
+  strict = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard token {c}"))
+  assert strict["a"][1] == {"$float": "Infinity"} and strict["s"] == "NaN"
+  back = metajson.loads(text)
+  assert back["a"][:3] == [1.0, np.inf, -np.inf] and np.isnan(back["a"][3])
+  assert back["a"][4] == 0.1 + 0.2 and back["a"][5] == 5e-324
+  assert str(back["b"]["c"]) == "-0.0" and back["s"] == "NaN" and back["n"] is None
+  assert back["i"] == 2**60
+  # logs written before the fix (Python's NaN/Infinity tokens) read the same
+  assert metajson.loads('{"x": Infinity, "y": NaN}')["x"] == np.inf
 
 
 # --- scene ---------------------------------------------------------------------

@@ -84,9 +84,76 @@ def test_channels_schemas_and_encodings_are_what_foxglove_expects(logged):
   for topic, name in (("/state", "twsbr.State"), ("/control", "twsbr.Control"),
                       ("/limits", "twsbr.Limits")):
     assert info[topic][:3] == (name, "protobuf", "protobuf")
-    assert json.loads(info[topic][3]["units"])   # units travel with the channel
-  assert info["/metrics"][:3] == ("twsbr.Metrics", "jsonschema", "json")
+  # a JSON-encoded channel would need a JSON schema Foxglove 1.48 can parse, and
+  # JSON cannot hold the NaN/inf a run produces: every channel is protobuf
+  assert info["/metrics"][:3] == ("twsbr.Metrics", "protobuf", "protobuf")
   assert set(info) == {"/tf", "/scene", "/state", "/control", "/limits", "/metrics"}
+  for topic, (_, _, _, meta) in info.items():   # units travel with every channel
+    units = json.loads(meta["units"])
+    assert isinstance(units, dict) and units, topic
+
+
+def test_metrics_channel_holds_the_non_finite_metrics_exactly(robot, tmp_path):
+  """An MPC-free tilt run of 0.5 s does not settle: settling times are inf,
+  overshoots NaN. The /metrics protobuf message keeps them (decoded by
+  mcap-protobuf's dynamic decoder, not our code), and every metadata value
+  and the config.json attachment parse with a strict (RFC 8259) parser."""
+  from mcap_protobuf.decoder import DecoderFactory
+  ep, _ = _run(robot, tmp_path / "r.mcap", scenario=_scenario("tilt", 0.5))
+  m = ep.metrics()
+  non_finite = [k for k, v in m.items() if isinstance(v, float) and not np.isfinite(v)]
+  assert non_finite, m   # the case this test is about
+  with open(tmp_path / "r.mcap", "rb") as f:
+    r = make_reader(f, decoder_factories=[DecoderFactory()])
+    (_, _, _, dec), = list(r.iter_decoded_messages(topics=["/metrics"]))
+    meta = {x.name: x.metadata for x in r.iter_metadata()}
+    att = {a.name: a.data for a in r.iter_attachments()}
+  for k, v in m.items():
+    got = getattr(dec, k)
+    if v is None:
+      assert np.isnan(got), k
+    elif isinstance(v, float):
+      assert got == v or (np.isnan(got) and np.isnan(v)), k
+    else:
+      assert got == v, k
+
+  def strict(text):
+    return json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON {c}"))
+  for name, rec in meta.items():   # every record, every value: JSON text
+    for k, v in rec.items():
+      strict(v)
+  strict(att["config.json"])
+  # the exact values come back through the reader
+  back = read_log(tmp_path / "r.mcap").stored_metrics
+  assert _nan_equal(back, m)
+  assert {k for k, v in back.items() if isinstance(v, float) and not np.isfinite(v)} == \
+      set(non_finite)
+
+
+def test_json_schemas_on_the_log_are_what_foxglove_148_parses(logged):
+  """Foxglove Studio 1.48's JSON-schema parser (parseJsonSchema in the app's
+  bundle, tests/viewer/node_modules/@foxglove/studio-base/assets/8790.*.js)
+  takes a string "type" of boolean/string/number/integer/object/array only;
+  a type array such as ["number", "null"] makes it drop the topic. Today the
+  log has no JSON channel at all; any that comes back must pass this."""
+  path, _, _ = logged
+  accepted = {"boolean", "string", "number", "integer", "object", "array"}
+
+  def check(schema, where):
+    t = schema.get("type")
+    assert isinstance(t, str) and t in accepted, (where, t)
+    for k, sub in schema.get("properties", {}).items():
+      check(sub, f"{where}.{k}")
+    if t == "array":
+      check(schema["items"], f"{where}[]")
+
+  with open(path, "rb") as f:
+    summary = make_reader(f).get_summary()
+  for ch in summary.channels.values():
+    schema = summary.schemas[ch.schema_id]
+    if schema.encoding == "jsonschema":
+      check(json.loads(schema.data), ch.topic)
+    assert ch.message_encoding != "json" or schema.encoding == "jsonschema", ch.topic
 
 
 def test_counts_are_duration_times_rate_and_stamps_are_sim_time(logged, robot):
@@ -137,9 +204,10 @@ def test_log_describes_itself(logged, robot, u_limit):
   path, ep, logger = logged
   _, _, meta, att = _messages(path)
   assert {"twsbr", "settings", "params", "options", "log", "metrics", "episode"} <= set(meta)
-  assert meta["twsbr"]["mujoco"] and meta["twsbr"]["foxglove-sdk"] and "git" in meta["twsbr"]
+  prov = {k: json.loads(v) for k, v in meta["twsbr"].items()}   # JSON text like every record
+  assert prov["mujoco"] and prov["foxglove-sdk"] and "git" in prov
   import os
-  assert meta["twsbr"]["pid"] == str(os.getpid())
+  assert prov["pid"] == str(os.getpid())
   params = {k: json.loads(v) for k, v in meta["params"].items()}
   assert params == dataclasses.asdict(robot.params)
   settings = {k: json.loads(v) for k, v in meta["settings"].items()}
@@ -195,12 +263,10 @@ def _nan_equal(a, b):
   return True
 
 
-@pytest.mark.parametrize("case", ["json", "analytic", "fell", "controller_error"])
+@pytest.mark.parametrize("case", ["analytic", "fell", "controller_error"])
 def test_round_trip_edge_cases(robot, tmp_path, case):
   kw, ctrl, sc, plant = {}, None, None, None
-  if case == "json":
-    kw["scalar_encoding"] = "json"
-  elif case == "analytic":
+  if case == "analytic":
     plant = sim.make_plant(robot, "analytic")
     sc = _scenario("tilt", 0.5)
   elif case == "fell":
@@ -209,7 +275,7 @@ def test_round_trip_edge_cases(robot, tmp_path, case):
     ctrl, sc = _Raises(at=7), _scenario("balance", 2.0)
   ep, _ = _run(robot, tmp_path / "r.mcap", controller=ctrl, scenario=sc, plant=plant, **kw)
   back = read_log(tmp_path / "r.mcap").record
-  expected = {"json": "completed", "analytic": "completed", "fell": "fell",
+  expected = {"analytic": "completed", "fell": "fell",
               "controller_error": "controller_error"}[case]
   assert ep.status.value == expected == back.status.value
   _assert_same_record(ep, back)
@@ -265,7 +331,9 @@ def test_logging_rate(robot, tmp_path, rate, per_s):
 def test_bad_options_are_refused(robot, tmp_path):
   from twsbr_mj.errors import InputError
   for kw, match in (({"rate": 300.0}, "does not divide"), ({"rate": "fast"}, "rate must be"),
-                    ({"scalar_encoding": "xml"}, "scalar_encoding"), ({"flush_every": 0}, "flush_every"),
+                    ({"scalar_encoding": "xml"}, "scalar_encoding"),
+                    ({"scalar_encoding": "json"}, "scalar_encoding = 'json' is no longer"),
+                    ({"flush_every": 0}, "flush_every"),
                     ({"compression": "gzip"}, "compression"), ({"tf_rate": -1}, "tf_rate")):
     with pytest.raises(InputError, match=match):
       McapLogger(tmp_path / "x.mcap", robot=robot, **kw)
@@ -398,3 +466,22 @@ def test_reader_refuses_an_mcap_that_is_not_a_twsbr_log(tmp_path):
     w.finish()
   with pytest.raises(LogError, match="not a twsbr log"):
     read_log(tmp_path / "other.mcap")
+
+
+def test_logs_of_the_previous_format_read_exactly_as_before():
+  """tests/data/log_v1_tilt.mcap was written by the format before strict
+  metadata JSON (commit 9316191: Python's NaN tokens in the metadata, plain
+  strings in the "twsbr" record, JSON-schema /metrics): 0.5 s of LQR on
+  'tilt'. The values below are what that run printed as it ended."""
+  from pathlib import Path
+  data = read_log(Path(__file__).resolve().parent / "data" / "log_v1_tilt.mcap")
+  m = data.stored_metrics
+  assert m["status"] == "completed" and m["periods"] == 5 and m["fell_at"] is None
+  assert m["max_abs_u"] == 1.9457096937917795 and m["rms_theta"] == 0.36239508559377837
+  for k in ("overshoot_theta_pct", "settling_theta_s", "overshoot_phi_pct", "settling_phi_s"):
+    assert isinstance(m[k], float) and np.isnan(m[k]), k
+  assert data.metadata["twsbr"]["mujoco"] and isinstance(data.metadata["twsbr"]["host"], str)
+  rec = data.record
+  assert rec.n_phys == 1001 and data.complete
+  assert float(np.abs(rec.x[:, 1]).max()) == m["max_abs_psi"]
+  assert data.channels["/metrics"].schema_encoding == "jsonschema"   # it is the old format

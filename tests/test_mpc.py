@@ -178,8 +178,16 @@ def _problem_for(c: MPCController, x_prev, x, u_prev, ref):
   return AbsoluteInputProblem(
       c.Ad, c.Bd, c.C, p=cfg.p, m=cfg.m, Qy=np.array(cfg.Qy), Rdu=np.array(cfg.R_du),
       Ru=np.array(cfg.R_u), u_target=np.array(cfg.u_target), u_limit=cfg.u_limit,
-      psi_limit=cfg.psi_limit, weights=cfg.soft_weights,
+      psi_limit=cfg.psi_limit, weights=_exact_weights(c),
       x_prev=x_prev, x=x, u_prev=u_prev, ref=ref)
+
+
+def _exact_weights(c: MPCController):
+  """The soft weights the controller's exact-penalty solver ended the last
+  solve with (its linear weight grows tenfold where a smaller violation was
+  found feasible: the configured one was not exact there)."""
+  lin = getattr(c.qp_solver, "weight", c.config.soft_weights[0])
+  return (lin, c.config.soft_weights[1])
 
 
 def _absolute(c: MPCController, z_du, u_prev):
@@ -210,7 +218,7 @@ def _wang_closed_form(Ad, Bd, C, p, m, Qy, Rdu, x_prev, x, ref):
   return np.linalg.solve(Phi.T @ Q @ Phi + R, Phi.T @ Q @ (Rs - F @ xa))
 
 
-@pytest.mark.parametrize("p,m", [(10, 2), (5, 1), (20, 5)])
+@pytest.mark.parametrize("p,m", [(10, 2), (5, 1), (15, 5)])
 def test_unconstrained_equals_closed_form(p, m):
   rng = np.random.default_rng(p * 10 + m)
   auto = MPCController(P, Ts=TS, p=p, m=m)
@@ -224,7 +232,7 @@ def test_unconstrained_equals_closed_form(p, m):
     f = _call_at(forced, x_prev, x, u_prev, ref)
     assert a.info.status is ControlStatus.OK and f.info.status is ControlStatus.OK
     # both sides solve with the same Hessian: its condition number (5e4 at
-    # p = 10, m = 2; 2e11 at p = 20, m = 5) bounds the agreement
+    # p = 10, m = 2; 1e8 at p = 15, m = 5) bounds the agreement
     rel = max(1e-9, 10 * np.linalg.cond(auto.qp.P) * np.finfo(float).eps)
     scale = max(1.0, np.abs(want).max())
     np.testing.assert_allclose(a.plan.ravel(), want, atol=rel * scale, rtol=0)
@@ -302,9 +310,9 @@ def test_soft_bound_is_exact_when_feasible():
 
 def test_osqp_public_api_path_gives_the_same_inputs():
   rng = np.random.default_rng(3)
-  fast = MPCController(P, u_limit=5.0, psi_limit=0.01)
-  slow = MPCController(P, u_limit=5.0, psi_limit=0.01, osqp_extension=False)
-  osqp_stage = 0  # the hard-bounded QP's OSQP stage; stage 1 is the exact one
+  fast = MPCController(P, u_limit=5.0, psi_limit=0.01, solver="osqp")
+  slow = MPCController(P, u_limit=5.0, psi_limit=0.01, solver="osqp", osqp_extension=False)
+  osqp_stage = 0  # the hard-bounded QP's OSQP stage; stage 1 is the soft one
   assert fast.qp_solver.stages[osqp_stage].ext is not None
   assert slow.qp_solver.stages[osqp_stage].ext is None  # the wrapper's update()/solve()
   x = np.zeros(6)
@@ -351,7 +359,7 @@ def test_hard_bounds_never_exceeded(robot):
 
 
 def test_solver_failure_keeps_run_alive_and_is_counted(robot):
-  c = MPCController(P, u_limit=5.0, osqp_settings={"max_iter": 1})
+  c = MPCController(P, u_limit=5.0, solver="osqp", osqp_settings={"max_iter": 1})
   sc = Scenario(name="tilt", duration=2.0, initial=(0.0, 0.02, 0.0, 0.0, 0.0, 0.0))
   ep = sim.run(robot, c, sc)
   assert ep.status in (sim.EpisodeStatus.FELL, sim.EpisodeStatus.COMPLETED)
@@ -364,7 +372,7 @@ def test_solver_failure_keeps_run_alive_and_is_counted(robot):
 def test_failure_applies_the_next_move_of_the_previous_plan():
   good = MPCController(P, u_limit=5.0, m=3)
   # the same MPC whose every solve fails: one OSQP iteration, from cold
-  bad = MPCController(P, u_limit=5.0, m=3, osqp_settings={"max_iter": 1})
+  bad = MPCController(P, u_limit=5.0, m=3, solver="osqp", osqp_settings={"max_iter": 1})
   x = np.zeros(6)
   ref = np.zeros((good.p + 1, 3))
   ref[:, 0] = 1.0
@@ -384,7 +392,7 @@ def test_failure_applies_the_next_move_of_the_previous_plan():
 
 
 def test_first_failure_holds_zero_input():
-  bad = MPCController(P, u_limit=5.0, osqp_settings={"max_iter": 1})
+  bad = MPCController(P, u_limit=5.0, solver="osqp", osqp_settings={"max_iter": 1})
   x = np.array([0.0, 0.05, 0.0, 0.3, 0.0, 0.0])
   step = bad.solve(MPCState(), x, np.ones((bad.p + 1, 3)))
   assert step.info.status is ControlStatus.FAILED and step.plan is None
@@ -401,8 +409,11 @@ def test_reset_makes_runs_repeatable(robot):
 
 # --- the public API: solve(), settings ---------------------------------------------------
 
-@pytest.mark.parametrize("kw", [{}, {"u_limit": 5.0}, {"u_limit": 5.0, "psi_limit": 0.01}],
-                         ids=["closed-form", "u", "u-psi"])
+@pytest.mark.parametrize("kw", [{}, {"u_limit": 5.0}, {"u_limit": 5.0, "solver": "osqp"},
+                                {"u_limit": 5.0, "psi_limit": 0.01},
+                                {"u_limit": 5.0, "psi_limit": 0.01, "formulation": "prestabilised",
+                                 "p": 30, "m": 30}],
+                         ids=["closed-form", "u", "u-osqp", "u-psi", "u-psi-prestabilised"])
 def test_calls_equal_solve_chained_through_the_returned_state(kw):
   """controller(t, x, ref) is solve() with the memory kept: the same inputs
   bit for bit (both controllers' solver stages see the same sequence)."""
@@ -427,14 +438,16 @@ def test_calls_equal_solve_chained_through_the_returned_state(kw):
     u_max, n_sat = max(u_max, float(np.abs(u).max())), n_sat + info.saturated
     n_failed += info.status is ControlStatus.FAILED
     x = Ad @ x + Bd @ u
-  # what each case exercised (measured: 12 V unbounded; 6 clipped periods and
-  # 8 failures, the fallback; the exact stage once)
+  # what each case exercised (measured: 12 V unbounded; with OSQP 6 clipped
+  # periods and 8 failures, the fallback; the soft stage at least once)
   if not kw:
     assert u_max > 5.0
   elif "psi_limit" not in kw:
-    assert n_sat > 0 and n_failed > 0
-  else:
+    assert n_sat > 0 and (n_failed > 0) == (kw.get("solver") == "osqp")
+  elif "formulation" not in kw:
     assert called.stage_counts[1] >= 1 and sum(called.stage_counts) == 25
+  else:  # the long horizon keeps the bound feasible: the hard QP every period
+    assert called.stage_counts == [25, 0]
 
 
 def test_solve_is_a_function_of_its_arguments():
@@ -459,13 +472,14 @@ def test_settings_record_is_json_and_rebuilds_the_settings():
   rec = c.settings()
   assert json.loads(json.dumps(rec)) == rec
   fields = {f.name for f in dataclasses.fields(MPCSettings)}
-  assert set(rec) == fields | {"type", "solved_by"}
-  assert rec["type"] == "mpc" and rec["solved_by"] == "osqp + active set"
+  assert set(rec) == fields | {"type", "solved_by", "hessian_condition"}
+  assert rec["type"] == "mpc" and rec["solved_by"] == "daqp + exact soft bound"
   assert rec["Qy"] == [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]]
   assert rec["osqp_settings"]["eps_abs"] == 1e-6 and rec["osqp_settings"]["rho"] == 3.0
   assert MPCSettings(**{k: rec[k] for k in fields}) == c.config
   assert MPCController(P).settings()["solved_by"] == "closed form"
   assert MPCController(P, solver="osqp").settings()["solved_by"] == "osqp"
+  assert MPCController(P, u_limit=5.0).settings()["solved_by"] == "daqp"
 
 
 def test_settings_are_frozen_and_revalidated_on_replace():
@@ -480,7 +494,7 @@ def test_settings_are_frozen_and_revalidated_on_replace():
   # a config and keyword options: the options replace its fields
   c = MPCController(P, config=cfg, p=15, m=3)
   assert (c.p, c.m, c.u_limit, c.preview) == (15, 3, 5.0, 15)
-  assert c.qp.ndu == 6
+  assert c.qp.nv == 6
 
 
 # --- input checks ---------------------------------------------------------------------
@@ -498,6 +512,10 @@ def test_settings_are_frozen_and_revalidated_on_replace():
     (dict(soft_weights=(-1.0, 1.0)), "soft_weights[0]"), (dict(soft_weights=1.0), "soft_weights"),
     (dict(inaccurate_tol=0), "inaccurate_tol"), (dict(Ts=0.0), "Ts"),
     (dict(model=(np.eye(6), np.zeros((6, 1)))), "model"),
+    (dict(formulation="dual"), "formulation"), (dict(psi_backoff=1.0), "psi_backoff"),
+    (dict(psi_backoff=-0.1), "psi_backoff"), (dict(terminal_cost="yes"), "terminal_cost"),
+    (dict(daqp_settings={"tol": 1}), "daqp_settings"), (dict(max_condition=0), "max_condition"),
+    (dict(solver="quadprog"), "solver"),
 ])
 def test_bad_options_raise_naming_the_argument(kwargs, word):
   # the message starts with the option's name (one line for the CLI)
@@ -512,14 +530,16 @@ def test_bad_reference_shape_raises():
 
 
 def test_a_horizon_beyond_double_precision_is_refused_clearly():
-  """At p = 30 the unstable mode makes the condensed Hessian numerically
-  indefinite (cond ~4e16): construction must say so, naming p."""
-  with pytest.raises(ValueError, match=r"p = 30: .*not numerically positive definite"):
+  """At p = 30 the unstable mode makes the velocity form's condensed Hessian
+  numerically indefinite (cond ~1e18): construction must say so, naming p,
+  the number and the remedy."""
+  with pytest.raises(ValueError, match=r"p = 30, m = 2: the velocity QP's Hessian has "
+                                       r"condition number .* formulation='prestabilised'"):
     MPCController(p=30, u_limit=5.0)
 
 
 @pytest.mark.parametrize("Ts, why", [(10.0, "the predictions over the horizon overflow"),
-                                     (1.0, "is not numerically positive definite")])
+                                     (1.0, "condition number")])
 def test_a_period_the_horizon_cannot_hold_is_refused_without_warnings(Ts, why):
   """`twsbr run --controller mpc --Ts 10` printed RuntimeWarnings (overflow in
   the prediction matrices) and then ended in controller_error with u = NaN."""

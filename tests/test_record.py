@@ -20,10 +20,15 @@ def test_every_declared_column_is_a_record_attribute_with_its_shape(robot):
   rows = {record.PHYSICS: 1001, record.CONTROL: 5}
   for c in record.COLUMNS:
     a = getattr(rec, c.name)
+    if c.width_setting and not getattr(rec.settings, c.width_setting):
+      assert a is None, c.name   # a per-run width of 0: absent (the sensing columns, ideal run)
+      continue
     assert a.dtype == np.dtype(c.dtype), c.name
-    width = robot.model.nq if c.width_setting else len(c.parts)
+    width = getattr(rec.settings, c.width_setting) if c.width_setting else len(c.parts)
     assert a.shape == ((rows[c.rate], width) if width else (rows[c.rate],)), c.name
-  assert [c.name for c, _ in rec.columns()] == [c.name for c in record.COLUMNS]
+  assert rec.settings.nq == robot.model.nq
+  assert [c.name for c, _ in rec.columns()] == [c.name for c in record.COLUMNS
+                                                 if c.present(rec.settings)]
 
 
 def test_the_viewer_schemas_are_generated_from_the_declaration():
@@ -85,7 +90,8 @@ def test_block_columns_are_the_declared_ones(robot, tmp_path):
     atts = {a.name: a.data for a in make_reader(f).iter_attachments()}
   for rate in record.RATES:
     table = pa.ipc.open_stream(atts[blocks.block_name(rate, 0)]).read_all()
-    assert table.column_names == [c.name for c in record.columns_at(rate)]
+    assert table.column_names == [c.name for c in record.columns_at(rate)
+                                  if c.present(rec.settings)]
     assert table.schema == blocks.arrow_schema(rec.settings, rate).with_metadata(table.schema.metadata)
 
 

@@ -99,15 +99,15 @@ def test_every_registered_line_passes_within_its_declared_tolerances(default_run
 
 def test_a_new_registry_entry_is_run_reported_and_can_fail(monkeypatch):
   def extra(ctx, tol):
-    return [checks.within("8a", "always too large", 2.0, tol["bound"], "rel", "on purpose")]
+    return [checks.within("98a", "always too large", 2.0, tol["bound"], "rel", "on purpose")]
 
-  entry = checks.CheckGroup("8", "extra line", extra, {"bound": 1.0}, "a test entry")
+  entry = checks.CheckGroup("98", "extra line", extra, {"bound": 1.0}, "a test entry")
   monkeypatch.setattr(checks, "REGISTRY", checks.REGISTRY + (entry,))
-  report = validate.validate(out=None, lines=["1", "8"])
-  assert [c.id for c in report.failures] == ["8a"] and report.exit_code == 1
+  report = validate.validate(out=None, lines=["1", "98"])
+  assert [c.id for c in report.failures] == ["98a"] and report.exit_code == 1
   table = validate.format_report(report)
   assert "extra line: always too large" in table
-  assert table.splitlines()[-1] == "FAIL: 1 of 4 checks failed: 8a (always too large)"
+  assert table.splitlines()[-1] == "FAIL: 1 of 4 checks failed: 98a (always too large)"
 
 
 def test_table_output_names_every_line(tmp_path, capsys):
@@ -245,7 +245,7 @@ def test_out_that_cannot_be_a_folder_fails_before_any_work(tmp_path, capsys, mon
 
 
 @pytest.mark.parametrize("kwargs, needle", [
-    ({"lines": ["8"]}, "lines must be one of 1, "),
+    ({"lines": ["98"]}, "lines must be one of 1, "),
     ({"cases": ["4z"]}, "cases must be one of 4a, "),
     ({"out": "notes.txt"}, "out 'notes.txt' exists and is not a folder"),
 ])

@@ -7,17 +7,30 @@ it writes ``paper.json``, one PNG per case and plant, and (unless
 ``--no-log``) an MCAP log per run into the output folder.
 
 * Case 1 (the paper's unconstrained comparison): pulses small enough that no
-  controller reaches 5 V. LQR vs MPC.
+  controller reaches 5 V. LQR (``dlqr``, the default design) vs MPC; beside
+  them the paper's own LQR design (continuous ``lqr`` applied at Ts) and the
+  LQ tracker previewing the reference as far as the MPC does.
 * Case 2 (the paper's constrained case): pulses large enough that both
   unconstrained controllers exceed 5 V. MPC unconstrained; MPC with |u| <= 5 V;
   MPC with |u| <= 5 V and |psi| <= 0.01 rad (soft, exact penalty); the same
   with the pitch bound backed off 2% in the prediction (beyond the paper: a
   margin for the model error, the bound in the prediction is 0.0098 rad);
-  LQR clipped at 5 V; and, for reference, the unconstrained LQR.
+  beyond the paper, the prestabilised MPC with a 3 s horizon (N = 30) and
+  both bounds, without and with a 5 % back-off (which keeps the bound
+  between the control instants too);
+  LQR clipped at 5 V; and, for reference, the unconstrained LQR. Under the
+  table: the minimum-time bound of the 0.5 m move under the pitch bound
+  (:func:`min_time_bound`).
 
-``twsbr bench sweep [--out DIR]`` varies the MPC's horizons (p in {5, 10, 20},
-m in {1, 2, 5}) and the position pulse's amplitude, and reports for each
-controller the largest pulse it survives and its compute time.
+Every table gives, besides the paper's figures, the position overshoot and
+2 % settling time after each edge of the position pulse and the position
+error at the end (:func:`twsbr_mj.metrics.position_figures`).
+
+``twsbr bench sweep [--out DIR]`` varies the MPC's horizons (the paper's
+velocity form: p in {5, 10, 20}, m in {1, 2, 5}, where the conditioning guard
+refuses p = 20; the prestabilised form with both bounds: N in {10, 20, 30, 45,
+60}) and the position pulse's amplitude, and reports for each controller the
+largest pulse it survives and tracks, and its compute time.
 
 The robot is the NXTway-GS (Yamamoto 2008), not the paper's parameter set,
 which is not legible in the seed paper. The motor supply stays at the
@@ -39,9 +52,12 @@ import numpy as np
 from twsbr_mj import sim
 from twsbr_mj.bench_cli import DEFAULT_OUT, DEFAULT_SWEEP_OUT, PLANTS
 from twsbr_mj.cli_args import UsageError, output_dir, robot_from_args
+from twsbr_mj.errors import InputError
 from twsbr_mj.jsonio import write_json
+from twsbr_mj.controllers.lq_tracker import LQTracker
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
+from twsbr_mj.controllers.mpc_settings import DEFAULT_P
 from twsbr_mj.params import RobotParams
 from twsbr_mj.record import MetricOptions, RunRecord
 from twsbr_mj.scenarios import Reference, Scenario
@@ -50,6 +66,20 @@ from twsbr_mj.tables import format_table
 U_LIMIT = 5.0        # V, the paper's input constraint
 PSI_BOUND = 0.01     # rad, the paper's pitch interval
 PSI_BACKOFF = 0.02   # relative margin of the backed-off variant (chosen by measurement)
+# The prestabilised MPC of case 2: a horizon that sees the braking distance
+# (braking from 0.17 m/s under the pitch bound takes ~2.9 s) and a back-off
+# that keeps |psi| <= 0.01 rad between the control instants too (measured:
+# 0.0099 rad at every physics step with 5 %, 0.0107 without)
+PRESTAB_N = 30
+PRESTAB_BACKOFF = 0.05
+SWEEP_PRESTAB_N = (10, 20, 30, 45, 60)
+
+
+def prestabilised_mpc(params, *, N: int = PRESTAB_N, backoff: float = PRESTAB_BACKOFF,
+                      **bounds) -> MPCController:
+  """The prestabilised MPC with horizon p = m = N and the given bounds."""
+  return MPCController(params, formulation="prestabilised", p=N, m=N, psi_backoff=backoff,
+                       **bounds)
 
 
 def paper_scenario(name: str, *, position: float, yaw: float, description: str = "") -> Scenario:
@@ -74,7 +104,7 @@ CASES: dict[str, Scenario] = {
 
 # What the paper reports (SEED_NOTES.md), keyed by case and controller key.
 PAPER_FIGURES: dict[str, dict[str, str]] = {
-    "case1": {"mpc": "max|psi| 0.042 rad", "lqr": "max|psi| 0.025 rad"},
+    "case1": {"mpc": "max|psi| 0.042 rad", "lqr_cont": "max|psi| 0.025 rad"},
     "case2": {"mpc_u_psi": "max|psi| 0.01 rad at |u| <= 5 V"},
 }
 
@@ -89,11 +119,21 @@ class ControllerSpec:
 
 
 def case_controllers(case: str) -> list[ControllerSpec]:
-  """The controllers the paper compares in ``case`` ("case1" or "case2")."""
-  lqr = ControllerSpec("lqr", "LQR", lambda p: LQRController(p))
+  """The controllers the paper compares in ``case`` ("case1" or "case2").
+
+  The LQR rows say their design: ``dlqr`` on the ZOH model (this project's
+  default) or the paper's continuous ``lqr`` applied at Ts. Case 1 adds the
+  fair baseline for the previewing MPC: the LQ tracker with the same preview
+  (p periods, :class:`~twsbr_mj.controllers.lq_tracker.LQTracker`).
+  """
+  lqr = ControllerSpec("lqr", "LQR (dlqr)", lambda p: LQRController(p))
   mpc = ControllerSpec("mpc", "MPC", lambda p: MPCController(p))
   if case == "case1":
-    return [lqr, mpc]
+    return [lqr, mpc,
+            ControllerSpec("lqr_cont", "LQR (paper: continuous lqr at Ts)",
+                           lambda p: LQRController(p, continuous=True)),
+            ControllerSpec("lqt", f"LQ tracker (dlqr, preview {DEFAULT_P})",
+                           lambda p: LQTracker(p, preview=DEFAULT_P))]
   if case == "case2":
     return [
         mpc,
@@ -101,9 +141,17 @@ def case_controllers(case: str) -> list[ControllerSpec]:
         ControllerSpec("mpc_u_psi", "MPC |u|<=5V |psi|<=0.01",
                        lambda p: MPCController(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND)),
         ControllerSpec("mpc_u_psi_backoff", f"MPC |u|<=5V |psi|<=0.01 ({PSI_BACKOFF:.0%} back-off)",
-                       lambda p: MPCController(p, u_limit=U_LIMIT,
-                                               psi_limit=PSI_BOUND * (1 - PSI_BACKOFF))),
-        ControllerSpec("lqr_u", "LQR clipped 5V", lambda p: LQRController(p, u_limit=U_LIMIT)),
+                       lambda p: MPCController(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND,
+                                               psi_backoff=PSI_BACKOFF)),
+        ControllerSpec("mpc_pre_u_psi", f"MPC pre-stabilised N={PRESTAB_N} |u|<=5V |psi|<=0.01",
+                       lambda p: prestabilised_mpc(p, backoff=0.0, u_limit=U_LIMIT,
+                                                   psi_limit=PSI_BOUND)),
+        ControllerSpec("mpc_pre_u_psi_backoff",
+                       f"MPC pre-stabilised N={PRESTAB_N} |u|<=5V |psi|<=0.01 "
+                       f"({PRESTAB_BACKOFF:.0%} back-off)",
+                       lambda p: prestabilised_mpc(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND)),
+        ControllerSpec("lqr_u", "LQR (dlqr) clipped 5V",
+                       lambda p: LQRController(p, u_limit=U_LIMIT)),
         lqr,
     ]
   raise ValueError(f"case must be one of {', '.join(CASES)}, got {case!r}")
@@ -116,22 +164,24 @@ def metric_options(controller) -> MetricOptions:
 
 
 def run_one(robot, controller, scenario: Scenario, *, plant: str = "mujoco",
-            observers: Sequence = ()) -> tuple[RunRecord, dict]:
+            observers: Sequence = (), loop: dict | None = None) -> tuple[RunRecord, dict]:
   """One run and its metrics (:meth:`RunRecord.metrics`, with :func:`metric_options`).
 
   Overshoot and settling of a previewing controller are judged up to its
   preview (p * Ts) before the next reference change, where it starts to
-  anticipate that change (:func:`twsbr_mj.metrics.step_response`).
+  anticipate that change (:func:`twsbr_mj.metrics.step_response`). ``loop``:
+  the sensing keyword arguments of :func:`twsbr_mj.sim.run` (None: ideal).
   """
   rec = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, plant),
-                observers=observers, metrics=metric_options(controller))
+                observers=observers, metrics=metric_options(controller), **(loop or {}))
   return rec, rec.metrics()
 
 
 def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
              observers_factory: Callable[[str, ControllerSpec, str, Any], Sequence] | None = None,
-             specs: Sequence[ControllerSpec] | None = None) -> dict:
-  """Run every controller of ``case`` on every plant.
+             specs: Sequence[ControllerSpec] | None = None, loop: dict | None = None) -> dict:
+  """Run every controller of ``case`` on every plant (through the sensing
+  ``loop`` of :func:`run_one` if given: rows labelled with it).
 
   Args:
     robot: the compiled :class:`twsbr_mj.mjmodel.RobotModel`.
@@ -152,7 +202,7 @@ def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
       controller = spec.make(robot.params)
       observers = list(observers_factory(case, spec, plant, controller)) if observers_factory else []
       try:
-        ep, m = run_one(robot, controller, scenario, plant=plant, observers=observers)
+        ep, m = run_one(robot, controller, scenario, plant=plant, observers=observers, loop=loop)
       finally:
         for obs in observers:
           close = getattr(obs, "close", None)
@@ -164,6 +214,10 @@ def run_case(case: str, *, robot, plants: Sequence[str] = PLANTS,
       m.update({"case": case, "controller": spec.key, "label": spec.label, "plant": plant,
                 "paper": PAPER_FIGURES.get(case, {}).get(spec.key, ""),
                 "settings": controller.settings() if hasattr(controller, "settings") else {}})
+      if loop:
+        from twsbr_mj.sensing.quality import estimation_error, loop_label
+        m.update(estimation_error(ep), sensing=loop_label(loop))
+        m["label"] = f"{spec.label} [{m['sensing']}]"
       for obs in observers:
         if getattr(obs, "path", None) is not None:
           m["log"] = str(obs.path)
@@ -182,33 +236,69 @@ TABLE_COLUMNS = [
     ("max_abs_psi", "max|psi|", ".4f"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
     ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"), ("frac_at_limit_pct", "t@5V[%]", ".1f"),
     ("rms_theta", "rms e_th[rad]", ".3f"), ("overshoot_theta_pct", "os_th[%]", ".1f"),
-    ("settling_theta_s", "ts_th[s]", ".2f"), ("rms_phi", "rms e_phi[rad]", ".3f"),
+    ("settling_theta_s", "ts_th[s]", ".2f"),
+    ("os_pos_edges", "os_pos[%] per edge", "s"), ("ts2_pos_edges", "ts2%_pos[s] per edge", "s"),
+    ("final_pos_error_m", "e_pos(end)[m]", "+.3f"), ("rms_phi", "rms e_phi[rad]", ".3f"),
     ("overshoot_phi_pct", "os_phi[%]", ".1f"), ("settling_phi_s", "ts_phi[s]", ".2f"),
     ("solver_failures", "fails", "d"), ("compute_median_us", "med[us]", ".1f"),
     ("compute_p99_us", "p99[us]", ".1f"), ("paper", "paper", "s"),
 ]
 
 
+def _per_edge(m: dict, key: str, fmt: str) -> str | None:
+  """``key`` (with {i}) of each position-reference edge, joined by "/"."""
+  n = m.get("pos_edges") or 0
+  return "/".join(format(m[key.format(i=i)], fmt) for i in range(1, n + 1)) if n else None
+
+
 def format_case_table(rows: list[dict]) -> str:
-  """The table of one case (rows from :func:`run_case`)."""
+  """The table of one case (rows from :func:`run_case`); per-edge position
+  figures (overshoot, 2 % settling) show as "edge 1/edge 2"."""
   view = []
   for m in rows:
     v = dict(m)
     v["status_cell"] = _status_cell(m)
     frac = m.get("frac_at_limit")
     v["frac_at_limit_pct"] = None if frac is None else 100.0 * frac
+    v["os_pos_edges"] = _per_edge(m, "overshoot_pos_edge{i}_pct", ".0f")
+    v["ts2_pos_edges"] = _per_edge(m, "settling2_pos_edge{i}_s", ".2f")
     if m["status"] != "completed":
       # a fallen run's tracking and settling figures describe the fall, not tracking
       for k in ("rms_theta", "rms_phi", "overshoot_theta_pct", "overshoot_phi_pct",
-                "settling_theta_s", "settling_phi_s"):
+                "settling_theta_s", "settling_phi_s", "os_pos_edges", "ts2_pos_edges",
+                "final_pos_error_m"):
         v[k] = None
     view.append(v)
   return format_table(view, TABLE_COLUMNS)
 
 
+def min_time_bound(case: str, params: RobotParams):
+  """The fastest rest-to-rest move of case 2's position pulse (each edge is a
+  move of its amplitude) under the pitch bound, on the linear model
+  (:func:`twsbr_mj.bounds.min_time_rest_to_rest`); None for case 1 (no bound)."""
+  if case != "case2":
+    return None
+  from twsbr_mj import bounds
+  move = next(r.amplitude for r in CASES[case].references if r.signal == "position")
+  return bounds.min_time_rest_to_rest(params, abs(move), PSI_BOUND)
+
+
+def format_min_time_bound(b) -> str:
+  """One line: the bound beside the case-2 table."""
+  return (f"min-time bound: a {b.distance:g} m rest-to-rest move with |psi| <= {b.psi_max:g} rad "
+          f"takes >= {b.time:.2f} s on the linear model, any input (steady acceleration "
+          f"{b.accel:.4f} m/s^2 at {b.psi_max:g} rad, peak speed {b.peak_speed:.3f} m/s; "
+          f"bang-bang lean{'' if b.exact else '; NOT exact: wheel friction couples the rates'}); "
+          f"a controller previewing the edge can start before it")
+
+
 def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PLANTS,
-              figures: bool = True, log_dir: Path | None = None, echo=print) -> dict:
-  """``twsbr bench paper``: both cases, tables, JSON, figures, logs. Returns the JSON dict."""
+              figures: bool = True, log_dir: Path | None = None, echo=print,
+              loop: dict | None = None) -> dict:
+  """``twsbr bench paper``: both cases, tables, JSON, figures, logs. Returns the JSON dict.
+
+  ``loop``: every run through these sensors, estimator and delay
+  (:func:`run_one`; rows labelled, estimation errors printed below each table)."""
   from twsbr_mj.mjmodel import RobotModel
   t0 = time.perf_counter()
   robot = robot if robot is not None else RobotModel()
@@ -219,16 +309,28 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
                            "parameter set is not legible",
                   "params": robot.params.as_dict(), "u_limit": U_LIMIT, "psi_bound": PSI_BOUND,
                   "psi_backoff": PSI_BACKOFF, "cases": {}}
+  if loop:
+    from twsbr_mj.sensing.quality import loop_label
+    result["sensing"] = {"label": loop_label(loop), "profile": loop["sensing"].as_dict(),
+                         "estimator": getattr(loop["estimator"], "name", "none"),
+                         "delay": loop["delay"], "seed": loop["seed"]}
   for case in CASES:
-    res = run_case(case, robot=robot, plants=plants, observers_factory=factory)
+    res = run_case(case, robot=robot, plants=plants, observers_factory=factory, loop=loop)
     sc = CASES[case]
     echo(f"\n== {case}: {sc.description} ==")
     echo(format_case_table(res["rows"]))
+    if loop and loop.get("estimator") is not None:
+      from twsbr_mj.sensing.quality import format_estimation_table
+      echo(format_estimation_table(res["rows"]))
     if any(r.get("supply_saturated") for r in res["rows"]):
       echo(f"* commanded more than the {robot.params.v_supply:g} V supply: the motor driver "
            "saturated (see --set v_supply=...)")
     entry = {"scenario": res["scenario"], "rows": res["rows"],
              "paper": PAPER_FIGURES.get(case, {})}
+    bound = min_time_bound(case, robot.params)
+    if bound is not None:
+      echo(format_min_time_bound(bound))
+      entry["min_time_bound"] = bound.as_dict()
     if figures:
       from twsbr_mj import plots
       entry["figures"] = []
@@ -238,7 +340,8 @@ def run_paper(*, out: Path = DEFAULT_OUT, robot=None, plants: Sequence[str] = PL
                res["episodes"][(spec.key, plant)] for spec in case_controllers(case)
                if (spec.key, plant) in res["episodes"]}
         path = out / f"{case}_{plant}.png"
-        plots.paper_figure(eps, path, title=f"{case} ({plant}): {sc.description}",
+        through = f", {result['sensing']['label']}" if loop else ""
+        plots.paper_figure(eps, path, title=f"{case} ({plant}{through}): {sc.description}",
                            u_limit=U_LIMIT, psi_bound=PSI_BOUND if case == "case2" else None,
                            v_supply=robot.params.v_supply, wheel_radius=robot.params.R)
         entry["figures"].append(str(path))
@@ -328,7 +431,8 @@ def sweep_variants() -> list[tuple[str, dict]]:
 
 SWEEP_COLUMNS = [
     ("label", "controller", "s"), ("p", "p", "d"), ("m", "m", "d"),
-    ("case2_status", "case2", "s"), ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
+    ("case2_status", "case2", "s"), ("max_abs_psi", "max|psi|", ".4f"),
+    ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
     ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"), ("compute_median_us", "med[us]", ".1f"),
     ("compute_p99_us", "p99[us]", ".1f"), ("cond_P", "cond(P)", ".1e"),
     ("largest_m", "survives[m]", ".2f"), ("first_fall_m", "falls at[m]", ".2f"),
@@ -348,16 +452,20 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   rows = []
 
   def add(label, make, p=None, m=None):
-    ctrl = make()
+    try:
+      ctrl = make()
+    except InputError as e:   # the conditioning guard refuses the horizon: a row saying so
+      rows.append({"label": label, "p": p, "m": m, "case2_status": "refused",
+                   "refused": str(e)})
+      return
     _, c2 = run_one(robot, ctrl, CASES["case2"])
     scan = largest_survived(robot, make, amplitudes=amps)
-    qp = getattr(ctrl, "qp", None)
     rows.append({"label": label, "p": p, "m": m, "case2_status": _status_cell(c2),
-                 # condition number of the QP's Hessian over the moves dU
-                 "cond_P": (float(np.linalg.cond(qp.P[:2 * ctrl.m, :2 * ctrl.m]))
-                            if qp is not None else None),
-                 "exact_stage_periods": (ctrl.stage_counts[-1] if getattr(ctrl, "psi_limit", None)
-                                         else None),
+                 # condition number of the QP's Hessian over its decision variables
+                 "cond_P": getattr(ctrl, "condition", None),
+                 "soft_stage_periods": (ctrl.stage_counts[-1] if getattr(ctrl, "psi_limit", None)
+                                        else None),
+                 "max_abs_psi": c2["max_abs_psi"],
                  "max_abs_psi_ctrl": c2["max_abs_psi_ctrl"], "max_abs_u_cmd": c2["max_abs_u_cmd"],
                  "compute_median_us": c2["compute_median_us"],
                  "compute_p99_us": c2["compute_p99_us"], "solver_failures": c2["solver_failures"],
@@ -370,6 +478,9 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
       for m in ms:
         if m <= p:
           add(label, lambda kw=kw, p=p, m=m: MPCController(params, p=p, m=m, **kw), p, m)
+  for N in ((PRESTAB_N,) if smoke else SWEEP_PRESTAB_N):
+    add(f"MPC pre-stabilised |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF:.0%} back-off)",
+        lambda N=N: prestabilised_mpc(params, N=N, u_limit=U_LIMIT, psi_limit=PSI_BOUND), N, N)
   table = format_table(rows, SWEEP_COLUMNS)
   echo(f"== sweep: case 2 and position pulses {amps[0]:g}..{amps[-1]:g} m (1-9 s, no yaw), "
        "MuJoCo ==")
@@ -397,10 +508,18 @@ def _cmd(args) -> int:
     if bad or not plants:
       raise UsageError(f"--plants must be a comma-separated list of {', '.join(PLANTS)}; "
                        f"got {args.plants!r}")
+    loop = None
+    if args.sensing.strip().lower() != "ideal" or args.delay or args.estimator not in (None, "none"):
+      from twsbr_mj.cli_args import loop_from_args
+      loop = loop_from_args(args, robot.params)
+      if args.out == str(DEFAULT_OUT):   # never overwrite the ideal study's folder by default
+        tail = f"_delay{loop['delay']:g}" if loop["delay"] else ""
+        args.out = str(DEFAULT_OUT.parent / f"paper_{loop['sensing'].name}{tail}")
     out = output_dir("--out", args.out)  # checked before any work
     log_dir = (None if args.no_log else output_dir("--log-dir", args.log_dir) if args.log_dir
                else out)
-    run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir)
+    run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir,
+              loop=loop)
     return 0
   run_sweep(out=output_dir("--out", args.out), robot=robot, smoke=args.smoke)
   return 0

@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twsbr_mj.cli_args import PLANTS, Checked, add_robot_arguments, folder_option
+from twsbr_mj.cli_args import (PLANTS, Checked, add_robot_arguments, add_sensing_arguments,
+                               folder_option)
 
 DEFAULT_OUT = Path("out/paper")
 DEFAULT_SWEEP_OUT = Path("out/sweep")
@@ -34,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="folder for one MCAP log per run (default: the output folder)")
   paper.add_argument("--no-log", action="store_true", help="write no MCAP logs")
   paper.add_argument("--no-figures", action="store_true", help="write no PNG figures")
+  # --sensing nxt: every run through the sensors and an estimator (rows labelled;
+  # default output folder out/paper_nxt)
+  add_sensing_arguments(paper)
   add_robot_arguments(paper)
   sweep = sub.add_parser("sweep", help="horizons and pulse amplitude: largest pulse survived",
                          description="horizons and pulse amplitude: largest pulse survived")

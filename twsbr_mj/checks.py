@@ -475,6 +475,38 @@ def overlay_plots(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
                 ", ".join(ctx.plots))]
 
 
+# --- line 8: pitch estimation through the NXT's sensors ----------------------------
+
+ESTIMATION_SCENARIO = "pulse"
+ESTIMATION_SEED = 0
+TOL_PSI_EST_RMS = 2e-3   # rad: pitch estimation error RMS after 1 s (issue 11's target)
+TOL_PSI_EST_MAX = 1e-2   # rad: its maximum
+
+
+def pitch_estimation(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
+  """The LQR on ``pulse`` on MuJoCo through the ``nxt`` sensors (seed 0), the
+  Kalman filter built on the analytic model: the pitch it estimated against
+  MuJoCo's at the control instants after 1 s."""
+  from twsbr_mj import scenarios, sensing
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.estimators.kalman import KalmanFilter
+  from twsbr_mj.sensing.quality import SETTLE, estimation_error
+  profile = sensing.load("nxt")
+  kf = KalmanFilter(ctx.ap, profile)
+  rec = sim.run(ctx.robot, LQRController(ctx.ap, Ts=CONTROL_PERIOD),
+                scenarios.load(ESTIMATION_SCENARIO), sensing=profile, estimator=kf,
+                seed=ESTIMATION_SEED)
+  where = f"LQR on {ESTIMATION_SCENARIO}, nxt + kf, seed {ESTIMATION_SEED}, t >= {SETTLE:g} s"
+  if rec.status is not sim.EpisodeStatus.COMPLETED:
+    return [Check("8a", "error RMS after 1 s", None, None, "rad", FAIL,
+                  f"{where}: {rec.status.value} {rec.message}")]
+  e = estimation_error(rec)
+  return [within("8a", "error RMS after 1 s", e["psi_est_rms"], tol["rms"], "rad", where),
+          within("8b", "error max after 1 s", e["psi_est_max"], tol["max"], "rad", where),
+          Check("8c", "gyro offset time constant", kf.bias_time_constant(), None, "s", INFO,
+                "slowest pole of the filter's error dynamics")]
+
+
 # --- the registry ----------------------------------------------------------------
 
 @dataclasses.dataclass(frozen=True)
@@ -530,6 +562,10 @@ REGISTRY: tuple[CheckGroup, ...] = (
            "cost of one mj_step"),
     _group("7", "overlay plots", overlay_plots, {},
            "PNG overlays of each trajectory case, MuJoCo on the analytic model"),
+    _group("8", "pitch estimation", pitch_estimation,
+           {"rms": TOL_PSI_EST_RMS, "max": TOL_PSI_EST_MAX},
+           "the Kalman filter on the analytic model, fed MuJoCo's encoders and gyro through the "
+           "nxt sensing profile, against MuJoCo's pitch while the LQR drives the pulse case"),
 )
 
 

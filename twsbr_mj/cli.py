@@ -22,9 +22,11 @@ import os
 import sys
 from typing import Callable
 
-from twsbr_mj.cli_args import (EXIT_OK, EXIT_FAIL, EXIT_USAGE, UsageError, add_control_arguments,
-                               add_param_arguments, add_robot_arguments, make_controller,
-                               params_from_args, parse_assignments, robot_from_args)
+from twsbr_mj.cli_args import (DEFAULT_LIVE_PORT, EXIT_OK, EXIT_FAIL, EXIT_USAGE, UsageError,
+                               add_control_arguments, add_live_arguments, add_param_arguments,
+                               add_robot_arguments, add_sensing_arguments, live_speed,
+                               loop_from_args, make_controller, mpc_options, params_from_args,
+                               parse_assignments, robot_from_args)
 from twsbr_mj.errors import InputError
 from twsbr_mj.jsonio import dumps
 from twsbr_mj.tables import RUN_COLUMNS, format_table
@@ -97,6 +99,8 @@ def _add_run(p: argparse.ArgumentParser) -> None:
   p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
   p.add_argument("--log", metavar="FILE.mcap", help="write the run to an MCAP log")
   p.add_argument("--force", action="store_true", help="let --log replace an existing file")
+  add_live_arguments(p)
+  add_sensing_arguments(p)
   add_robot_arguments(p)
 
 
@@ -105,26 +109,61 @@ def _cmd_run(args) -> int:
   from twsbr_mj.interrupt import StopOnSignal
   robot = robot_from_args(args)
   scenario = scenarios.load(args.scenario)
-  controller = make_controller(args.controller, robot.params, Ts=args.Ts, u_limit=args.u_limit)
+  controller = make_controller(args.controller, robot.params, Ts=args.Ts, u_limit=args.u_limit,
+                               lqr_design=args.lqr_design, lqr_weights=args.lqr_weights,
+                               mpc=mpc_options(args))
   plant = sim.make_plant(robot, args.plant)
+  loop = loop_from_args(args, robot.params)
+  if loop["sensing"].measurements:
+    plant.use_sensors(loop["sensing"].measurements)   # refuses what this plant cannot measure
   # everything the run will refuse is refused before a log file exists
-  sim.check_size(sim.run_settings(robot, controller, scenario, plant=plant))
+  sim.check_size(sim.run_settings(robot, controller, scenario, plant=plant, **loop))
   observers = []
-  logger = None
-  if args.log:
+  logger = live = None
+  if (args.realtime or args.speed is not None or args.port != DEFAULT_LIVE_PORT) and not args.live:
+    raise UsageError("--realtime, --speed and --port go with --live")
+  if args.live:
+    from twsbr_mj.log.live import LIVE_FLUSH_EVERY, LiveServer, Pacer
+    live = LiveServer(port=args.port)   # a taken port: one line, exit 2, before any file
+  if args.log or live is not None:
     from twsbr_mj.log.writer import McapLogger
     # refuses an existing file without --force: a typo such as --log README.md destroys nothing
-    logger = McapLogger(args.log, robot=robot, force=args.force)
+    try:
+      logger = McapLogger(args.log or None, robot=robot, force=args.force,
+                          **({"context": live.context, "flush_every": LIVE_FLUSH_EVERY}
+                             if live is not None else {}))
+    except BaseException:
+      if live is not None:
+        live.stop()
+      raise
     observers.append(logger)
+  if live is not None:
+    live.follow(logger)
+    observers.append(Pacer(live_speed(args)))
+    print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr,
+          flush=True)
   try:
     with StopOnSignal() as stop:
-      rec = sim.run(robot, controller, scenario, plant=plant, observers=observers, stop=stop)
+      rec = sim.run(robot, controller, scenario, plant=plant, observers=observers, stop=stop,
+                    **loop)
   finally:
-    if logger is not None:
-      logger.close()
+    try:
+      if logger is not None:
+        logger.close()
+    finally:
+      if live is not None:
+        live.stop()
+  if logger is not None and logger.path is None:
+    logger = None   # streamed only: no file to name
   m = rec.metrics()
   m.update({"scenario": scenario.name, "controller": rec.settings.controller_name,
             "plant": rec.settings.plant})
+  sensed = bool(rec.settings.n_meas)
+  if sensed or loop["delay"]:
+    from twsbr_mj.sensing.quality import estimation_error
+    m.update({"sensing": loop["sensing"].name, "estimator": getattr(loop["estimator"], "name", "none"),
+              "delay": loop["delay"], "seed": rec.settings.sensing.get("seed"),
+              **estimation_error(rec)})
   if logger is not None:
     m["log"] = str(logger.written)
   if args.json:
@@ -133,6 +172,13 @@ def _cmd_run(args) -> int:
     print(f"{m['controller']} on scenario {scenario.name!r} ({m['plant']}): {rec.status.value}"
           + (f" - {rec.message}" if rec.message else ""))
     print(format_table([m], RUN_COLUMNS))
+    if sensed:
+      rms, mx = m["psi_est_rms"], m["psi_est_max"]
+      shown = "no instant after 1 s" if rms is None else f"RMS {rms:.2e} rad, max {mx:.2e} rad"
+      print(f"sensing {m['sensing']}, estimator {m['estimator']}, seed {m['seed']}, delay "
+            f"{m['delay']:g} s: pitch estimation error after 1 s {shown}")
+    elif loop["delay"]:
+      print(f"delay {loop['delay']:g} s")
     if m["supply_saturated"]:
       print(f"note: the controller commanded up to {m['max_abs_u_cmd']:.3g} V; the motor driver "
             f"saturated at the {rec.settings.v_supply:g} V supply (max|u| is what it applied)")

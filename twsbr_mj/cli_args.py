@@ -34,7 +34,11 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 # The choices offered on the command line. They repeat names defined next to
 # the code that implements them (which imports NumPy or MuJoCo);
 # tests/test_cli_hardening.py proves that both lists agree.
-CONTROLLERS = ("lqr", "mpc")
+CONTROLLERS = ("lqr", "mpc", "lqt")                              # lqt: LQ preview tracker
+LQR_DESIGNS = ("dlqr", "continuous")                             # twsbr_mj.controllers.lqr.DESIGNS
+LQR_WEIGHTS = ("paper", "bryson")                                # twsbr_mj.controllers.lqr.WEIGHTS
+MPC_FORMULATIONS = ("velocity", "prestabilised")  # twsbr_mj.controllers.mpc_prediction.FORMULATIONS
+MPC_SOLVERS = ("auto", "daqp", "osqp")             # twsbr_mj.controllers.mpc_settings.SOLVERS
 PLANTS = ("mujoco", "analytic")                                  # twsbr_mj.sim.make_plant
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")       # twsbr_mj.mjmodel.Integrator
 MOTORS = ("affine", "callback", "dcmotor")                       # twsbr_mj.motor.MotorBackend
@@ -108,13 +112,73 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_control_arguments(p: argparse.ArgumentParser) -> None:
-  """``--controller``, ``--Ts``, ``--u-limit`` and ``--plant`` (``twsbr run``)."""
-  add_choice(p, "--controller", CONTROLLERS, default="lqr", help="the controller")
+  """``--controller``, ``--lqr-design``, ``--lqr-weights``, ``--Ts``, ``--u-limit``
+  and ``--plant`` (``twsbr run``)."""
+  add_choice(p, "--controller", CONTROLLERS, default="lqr",
+             help="the controller (lqt: LQ tracker previewing the reference as the MPC does)")
+  add_choice(p, "--lqr-design", LQR_DESIGNS, default=None,
+             help="lqr: dlqr on the ZOH model at Ts, or the paper's continuous lqr applied at Ts "
+                  "(default dlqr)")
+  add_choice(p, "--lqr-weights", LQR_WEIGHTS, default=None,
+             help="lqr, lqt: the paper's Q, R in radians and volts, or per-unit weights by "
+                  "Bryson's rule (default paper)")
   p.add_argument("--Ts", type=float, default=DEFAULT_TS, action=Checked, check=_seconds,
                  help=f"control period [s] (default {DEFAULT_TS:g})")
   p.add_argument("--u-limit", type=float, default=None, action=Checked, check=_positive_volts,
                  help="controller's input limit [V] (default: none)")
   add_choice(p, "--plant", PLANTS, default="mujoco", help="what the controller drives")
+  add_mpc_arguments(p)
+
+
+# the MPC's options on the command line: option -> MPCSettings field
+MPC_OPTIONS = {"--formulation": "formulation", "--horizon": "p", "--control-horizon": "m",
+               "--psi-limit": "psi_limit", "--psi-backoff": "psi_backoff", "--solver": "solver"}
+
+
+def _positive_int(name: str, value) -> int:
+  return validators.positive_int(name, value, error=UsageError)
+
+
+def _positive_rad(name: str, value: float) -> float:
+  return validators.positive(name, value, unit="rad", error=UsageError)
+
+
+def _fraction(name: str, value: float) -> float:
+  v = validators.non_negative(name, value, error=UsageError)
+  if v >= 1:
+    raise UsageError(f"{name} must be a fraction in [0, 1), got {value!r}")
+  return v
+
+
+def add_mpc_arguments(p: argparse.ArgumentParser) -> None:
+  """The MPC's options (``--controller mpc`` only): formulation, horizons,
+  pitch bound and its back-off, QP backend."""
+  add_choice(p, "--formulation", MPC_FORMULATIONS, default=None,
+             help="mpc: the paper's velocity form, or prestabilised (well conditioned at any "
+                  "horizon; default velocity)")
+  p.add_argument("--horizon", type=int, default=None, action=Checked, check=_positive_int,
+                 metavar="N", help="mpc: prediction horizon p [periods] (default 10; "
+                                   "prestabilised: also the control horizon)")
+  p.add_argument("--control-horizon", type=int, default=None, action=Checked,
+                 check=_positive_int, metavar="M", help="mpc: control horizon m [periods] "
+                                                        "(default 2; prestabilised: N)")
+  p.add_argument("--psi-limit", type=float, default=None, action=Checked, check=_positive_rad,
+                 metavar="RAD", help="mpc: soft pitch bound |psi| <= RAD (exact penalty)")
+  p.add_argument("--psi-backoff", type=float, default=None, action=Checked, check=_fraction,
+                 metavar="FRAC", help="mpc: tighten the predicted pitch bound by this fraction, "
+                                      "e.g. 0.05, to keep it between control instants too")
+  add_choice(p, "--solver", MPC_SOLVERS, default=None,
+             help="mpc: QP backend (auto: closed form without bounds, else daqp)")
+
+
+def mpc_options(args) -> dict:
+  """The MPC options given on the command line, as MPCSettings fields."""
+  opts = {field: getattr(args, opt[2:].replace("-", "_"), None)
+          for opt, field in MPC_OPTIONS.items()}
+  opts = {k: v for k, v in opts.items() if v is not None}
+  if opts.get("formulation") == "prestabilised" and "p" in opts and "m" not in opts:
+    opts["m"] = opts["p"]
+  return opts
 
 
 def parse_assignments(items: list[str], option: str) -> dict[str, float]:
@@ -163,14 +227,39 @@ def robot_from_args(args) -> "RobotModel":
   return RobotModel(params, SimOptions(**opts))
 
 
-def make_controller(name: str, params: RobotParams, *, Ts: float, u_limit: float | None):
-  """A controller by CLI name (any case)."""
+def make_controller(name: str, params: RobotParams, *, Ts: float, u_limit: float | None,
+                    lqr_design: str | None = None, lqr_weights: str | None = None,
+                    mpc: dict | None = None):
+  """A controller by CLI name (any case). ``lqr_design`` ("dlqr"/"continuous",
+  lqr only) and ``lqr_weights`` ("paper"/"bryson", lqr and lqt): None for the
+  default; given for a controller they do not apply to, a :class:`UsageError`."""
   name = validators.choice("--controller", name, CONTROLLERS, error=UsageError)
+  if lqr_design is not None:
+    lqr_design = validators.choice("--lqr-design", lqr_design, LQR_DESIGNS, error=UsageError)
+    if name != "lqr":
+      raise UsageError(f"--lqr-design applies to --controller lqr only, not {name}")
+  if lqr_weights is not None:
+    lqr_weights = validators.choice("--lqr-weights", lqr_weights, LQR_WEIGHTS, error=UsageError)
+    if name not in ("lqr", "lqt"):
+      raise UsageError(f"--lqr-weights applies to --controller lqr or lqt only, not {name}")
+  if mpc and name != "mpc":
+    field_to_option = {v: k for k, v in MPC_OPTIONS.items()}
+    given = ", ".join(field_to_option[k] for k in mpc if k in field_to_option)
+    verb = "applies" if len(mpc) == 1 else "apply"
+    raise UsageError(f"{given} {verb} to --controller mpc only, not {name}")
   if name == "lqr":
     from twsbr_mj.controllers.lqr import LQRController
-    return LQRController(params, Ts=Ts, u_limit=u_limit)
+    return LQRController(params, Ts=Ts, u_limit=u_limit, continuous=lqr_design == "continuous",
+                         weights=lqr_weights or "paper")
+  if name == "lqt":
+    from twsbr_mj.controllers.lq_tracker import LQTracker
+    return LQTracker(params, Ts=Ts, u_limit=u_limit, weights=lqr_weights or "paper")
   from twsbr_mj.controllers.mpc import MPCController
-  return MPCController(params, Ts=Ts, u_limit=u_limit)
+  mpc = dict(mpc or {})
+  if mpc.get("formulation") == "prestabilised":
+    mpc.setdefault("p", 30)   # the horizon that sees the braking distance (README "MPC")
+    mpc.setdefault("m", mpc["p"])
+  return MPCController(params, Ts=Ts, u_limit=u_limit, **mpc)
 
 
 def folder_option(option: str, value: str) -> str:
@@ -206,3 +295,98 @@ def output_dir(option: str, path: str | Path) -> Path:
                      f"{e.strerror or e}") from None
   return path
 
+
+
+# --- sensing: what the controller sees (twsbr_mj.sensing, twsbr_mj.estimators) ---
+
+ESTIMATORS = ("kf", "complementary", "none")                     # twsbr_mj.estimators.ESTIMATORS
+
+
+def _sensing_profile(name: str, value: str) -> str:
+  """A built-in profile name or a profile file, checked while parsing (the
+  profile module is light: no NumPy)."""
+  from twsbr_mj.sensing.profile import load
+  try:
+    load(value)
+  except InputError as e:
+    raise UsageError(f"{name}: {e}") from None
+  return value
+
+
+def _delay(name: str, value: float) -> float:
+  return validators.non_negative(name, value, unit="seconds", error=UsageError)
+
+
+def _seed(name: str, value: int) -> int:
+  return validators.positive_int(name, value, minimum=0, error=UsageError)
+
+
+def add_sensing_arguments(p: argparse.ArgumentParser) -> None:
+  """``--sensing``, ``--estimator``, ``--delay`` and ``--seed``."""
+  p.add_argument("--sensing", default="ideal", action=Checked, check=_sensing_profile,
+                 metavar="{ideal,nxt,FILE.toml}",
+                 help="what the robot measures: ideal (the exact state, default), nxt (the "
+                      "NXTway-GS's encoders and gyro) or a profile file")
+  add_choice(p, "--estimator", ESTIMATORS, default=None,
+             help="the state estimator with sensors (default kf with sensors, none without)")
+  p.add_argument("--delay", type=float, default=0.0, action=Checked, check=_delay,
+                 help="computation/actuation delay [s], a multiple of the physics step, at most "
+                      "Ts (default 0)")
+  p.add_argument("--seed", type=int, default=0, action=Checked, check=_seed,
+                 help="seed of the sensor noise (default 0)")
+
+
+def loop_from_args(args, params: RobotParams) -> dict[str, Any]:
+  """The sensing keyword arguments of :func:`twsbr_mj.sim.run` (``sensing``,
+  ``estimator``, ``delay``, ``seed``) from :func:`add_sensing_arguments`' options."""
+  from twsbr_mj import estimators
+  from twsbr_mj.sensing.profile import load
+  try:
+    profile = load(args.sensing)
+  except InputError as e:
+    raise UsageError(f"--sensing: {e}") from None
+  name = args.estimator or ("none" if profile.ideal else "kf")
+  try:
+    estimator = estimators.make(name, params, profile)
+  except InputError as e:
+    raise UsageError(f"--estimator {name}: {e}") from None
+  if estimator is None and not profile.ideal:
+    raise UsageError(f"--estimator none: sensing profile {profile.name!r} measures, it does not "
+                     f"give the state; choose kf or complementary")
+  return {"sensing": profile, "estimator": estimator, "delay": args.delay, "seed": args.seed}
+
+
+# --- live streaming (twsbr run --live) ---------------------------------------------
+
+DEFAULT_LIVE_PORT = 8765   # the Foxglove WebSocket default (twsbr_mj.log.live.DEFAULT_PORT)
+
+
+def _speed(name: str, value: float) -> float:
+  return validators.positive(name, value, error=UsageError)
+
+
+def _port(name: str, value: int) -> int:
+  port = validators.positive_int(name, value, minimum=0, error=UsageError)
+  if port > 65535:
+    raise UsageError(f"{name} must be at most 65535, got {value!r}")
+  return port
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+  """``--live``, ``--realtime`` / ``--speed X`` and ``--port N``."""
+  p.add_argument("--live", action="store_true",
+                 help="stream the run to Foxglove (Open connection -> Foxglove WebSocket, "
+                      "ws://127.0.0.1:PORT) while it goes; with --log, also write the log")
+  pace = p.add_mutually_exclusive_group()
+  pace.add_argument("--realtime", action="store_true",
+                    help="with --live: pace the run to real time (default: as fast as it goes)")
+  pace.add_argument("--speed", type=float, default=None, action=Checked, check=_speed,
+                    metavar="X", help="with --live: pace the run to X times real time")
+  p.add_argument("--port", type=int, default=DEFAULT_LIVE_PORT, action=Checked, check=_port,
+                 help=f"with --live: the WebSocket port (default {DEFAULT_LIVE_PORT}; 0: any "
+                      f"free port)")
+
+
+def live_speed(args) -> float | None:
+  """Simulated seconds per wall-clock second for --live (None: unpaced)."""
+  return 1.0 if args.realtime else args.speed

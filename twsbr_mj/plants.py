@@ -38,6 +38,10 @@ class Block:
     body_contact: (N,) True where the body touches the floor.
     error: None, or a one-line message if the integration broke down (NaN,
       a MuJoCo warning, quoted); the block is then cut at the last good step.
+    sensors: (N, S) true values of the sensors chosen with ``use_sensors``
+      (None when none are), row j at the state *before* step j (MuJoCo's
+      sensordata of that step: row 0 is the block's start state); the
+      state after the last step is read with ``plant.sense()``.
   """
 
   x: np.ndarray
@@ -45,6 +49,14 @@ class Block:
   qpos: np.ndarray | None
   body_contact: np.ndarray
   error: str | None = None
+  sensors: np.ndarray | None = None
+
+
+# sensordata of MuJoCo's sensors (models/twsbr.xml) for each measurement name
+# of twsbr_mj.sensing.profile: (sensor name, component)
+MUJOCO_SENSORS = {"encoder_l": ("encoder_l", 0), "encoder_r": ("encoder_r", 0),
+                  "gyro": ("gyro", 1), "accel_x": ("accelerometer", 0),
+                  "accel_z": ("accelerometer", 2)}
 
 
 class MuJoCoPlant:
@@ -79,6 +91,38 @@ class MuJoCoPlant:
     self._said: list[str] = []  # MuJoCo's warning messages not yet reported
     self._counts = np.zeros_like(self.data.warning.number)  # counters at the last report
     self._warnings = 0
+    self._sensor_cols: np.ndarray | None = None
+
+  def use_sensors(self, names) -> None:
+    """Report the true values of these measurements (names of
+    :data:`MUJOCO_SENSORS`) in every block's ``sensors`` and in :meth:`sense`;
+    () or None: none (the default)."""
+    if not names:
+      self._sensor_cols = None
+      return
+    cols = []
+    for name in names:
+      sensor, comp = MUJOCO_SENSORS[name]
+      cols.append(int(self.model.sensor(sensor).adr[0]) + comp)
+    self._sensor_cols = np.array(cols)
+    self._sense_acc = any(MUJOCO_SENSORS[n][0] == "accelerometer" for n in names)
+
+  def sense(self) -> np.ndarray:
+    """True values of the chosen sensors at the current state (S,), from
+    MuJoCo's sensors: the position and velocity stages and their sensors
+    (encoders, gyro), or a whole mj_forward when an accelerometer is read."""
+    m, d = self.model, self.data
+    with MujocoWarnings() as mj:
+      if self._sense_acc:
+        mujoco.mj_forward(m, d)
+      else:
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_sensorPos(m, d)
+        mujoco.mj_fwdVelocity(m, d)
+        mujoco.mj_sensorVel(m, d)
+    if mj.messages:
+      self._said = self._said + mj.messages
+    return self.data.sensordata[self._sensor_cols].copy()
 
   def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None:
     with MujocoWarnings() as mj:
@@ -178,8 +222,11 @@ class MuJoCoPlant:
       self._state0[:] = rows[-1]
       self._phi = float(x[-1, 4])
     mujoco.mj_setState(m, d, self._state0, self._spec)
+    sens = None
+    if self._sensor_cols is not None:
+      sens = sensors[0][:x.shape[0], self._sensor_cols]
     return Block(x=x, pos=self.robot.positions(qpos), qpos=qpos.copy(), body_contact=contact,
-                 error=error)
+                 error=error, sensors=sens)
 
 
 # The analytic plant refuses to integrate from a state beyond MuJoCo's
@@ -211,6 +258,22 @@ class AnalyticPlant:
     self.v_supply = params.v_supply
     self.rtol, self.atol = rtol, atol
     self.z = np.zeros(8)
+    self._sensors = False
+
+  def use_sensors(self, names) -> None:
+    """Report the true encoder and gyro values in every block and in
+    :meth:`sense` (:func:`twsbr_mj.sensing.models.analytic_sensors`); the
+    analytic model has no accelerometer."""
+    names = tuple(names or ())
+    if names and names != ("encoder_l", "encoder_r", "gyro"):
+      from twsbr_mj.errors import InputError
+      raise InputError(f"the analytic plant measures encoder_l, encoder_r and gyro only, not "
+                       f"{', '.join(n for n in names if n.startswith('accel'))} (use --plant mujoco)")
+    self._sensors = bool(names)
+
+  def sense(self) -> np.ndarray:
+    from twsbr_mj.sensing.models import analytic_sensors
+    return analytic_sensors(self.params, self.z[None, :6])[0]
 
   def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None:
     self.z = np.concatenate([np.asarray(x0, dtype=float), position])
@@ -270,8 +333,14 @@ class AnalyticPlant:
         break
       out[a:b] = sol.y.T
       z = sol.y[:, -1]
+    sens = None
+    if self._sensors:
+      from twsbr_mj.sensing.models import analytic_sensors
+      # the state before each step
+      before = np.vstack([self.z[None, :6], out[:, :6]])[:out.shape[0]]
+      sens = analytic_sensors(self.params, before)
     if error is None:
       self.z = z.copy()
     x = out[:, :6]
     return Block(x=x, pos=out[:, 6:8].copy(), qpos=None,
-                 body_contact=np.abs(x[:, 1]) >= np.pi / 2, error=error)
+                 body_contact=np.abs(x[:, 1]) >= np.pi / 2, error=error, sensors=sens)

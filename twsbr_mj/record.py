@@ -160,6 +160,14 @@ COLUMNS: tuple[Column, ...] = (
     Column("compute_time", CONTROL, "f8", "wall time of the whole controller call [s]", unit="s"),
     Column("solve_time", CONTROL, "f8", "wall time inside the numerical solver [s]", unit="s"),
     Column("iterations", CONTROL, "i4", "solver iterations", unit="-"),
+    # --- sensing (absent with ideal sensing: twsbr_mj.sensing) ---
+    Column("yc", CONTROL, "f8", "the sensor readings at the call instant: the sensing profile's "
+           "measurements encoder_l, encoder_r [rad], gyro [rad/s] (, accel_x, accel_z [m/s^2]); "
+           "absent with ideal sensing", unit="rad, rad/s, m/s^2", viewer="packed",
+           viewer_name="measurements", width_setting="n_meas", initial=_NAN),
+    Column("bias_c", CONTROL, "f8", "the estimator's gyro offset estimate at the call [rad/s]; "
+           "absent without an estimator", unit="rad/s", viewer="packed",
+           viewer_name="gyro_offset_estimate", width_setting="n_bias", initial=_NAN),
 )
 
 COLUMN = {c.name: c for c in COLUMNS}
@@ -216,7 +224,12 @@ class RunSettings:
   the fall limit; v_supply [V]; wheel_radius R [m]; nq MuJoCo qpos width (0
   for the analytic plant); plant "mujoco"/"analytic"; scenario (its
   ``as_dict()``); controller {"name", "class", "settings"}; u_limit [V] the
-  controller's own limit (None if it has none); metrics the metric options.
+  controller's own limit (None if it has none); metrics the metric options;
+  sensing {"profile": the sensing profile's as_dict(), "estimator": its
+  settings ({"estimator": "none"} without), "delay" [s], "seed": the noise
+  seed (None with ideal sensing)}, {} for a record from before sensing
+  existed; n_meas the width of the measurements column ``yc`` (0: absent),
+  n_bias that of the offset estimate ``bias_c`` (0 or 1).
   """
 
   dt: float
@@ -233,6 +246,9 @@ class RunSettings:
   controller: Mapping[str, Any]
   u_limit: float | None
   metrics: MetricOptions
+  sensing: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+  n_meas: int = 0
+  n_bias: int = 0
 
   @property
   def scenario_name(self) -> str:
@@ -253,7 +269,8 @@ class RunSettings:
 
     if not isinstance(d, Mapping):
       raise InputError(f"settings must be a mapping, got {type(d).__name__}")
-    missing = [f.name for f in dataclasses.fields(cls) if f.name not in d]
+    missing = [f.name for f in dataclasses.fields(cls) if f.name not in d
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     if missing:
       raise InputError(f"settings lack {', '.join(missing)}")
 
@@ -273,6 +290,7 @@ class RunSettings:
     if unknown:
       raise InputError(f"settings.metrics: unknown field {sorted(unknown)[0]!r}")
     scenario, controller = mapping("scenario"), mapping("controller")
+    sensing = mapping("sensing") if "sensing" in d else {}
     text("scenario.name", scenario.get("name", ""))
     text("controller.name", controller.get("name", ""))
     return cls(
@@ -288,7 +306,10 @@ class RunSettings:
         u_limit=v.optional_positive("settings.u_limit", d["u_limit"]),
         metrics=MetricOptions(
             u_limit=v.optional_positive("settings.metrics.u_limit", metrics.get("u_limit")),
-            lead=v.non_negative("settings.metrics.lead", metrics.get("lead", 0.0))))
+            lead=v.non_negative("settings.metrics.lead", metrics.get("lead", 0.0))),
+        sensing=sensing,
+        n_meas=v.positive_int("settings.n_meas", d.get("n_meas", 0), minimum=0),
+        n_bias=v.positive_int("settings.n_bias", d.get("n_bias", 0), minimum=0))
 
 
 MAX_ROWS = 2**53  # past this a row index is no longer exact in a float (and no run is this long)

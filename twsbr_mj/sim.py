@@ -28,6 +28,7 @@ from twsbr_mj.record import (CONTROL, PHYSICS, EpisodeStatus, MetricOptions, Per
                              RunSettings, bytes_per_row, control_rows, physics_rows)
 # the fall limit lives with the scenarios (an initial state must be inside it)
 from twsbr_mj.scenarios import DEFAULT_PSI_LIMIT, Scenario
+from twsbr_mj.sensing import loop as sensing_loop
 
 # the record of one run lives in memory; a run that would need more is refused
 DEFAULT_MAX_MEMORY = 4 * 2**30  # bytes
@@ -89,13 +90,14 @@ def _controller_record(controller) -> dict:
 
 def run_settings(robot: RobotModel, controller, scenario: Scenario, *, plant,
                  psi_limit: float = DEFAULT_PSI_LIMIT,
-                 metrics: MetricOptions | None = None) -> RunSettings:
+                 metrics: MetricOptions | None = None, sensing=None, estimator=None,
+                 delay: float = 0.0, seed: int | None = None) -> RunSettings:
   """The :class:`RunSettings` a run of ``controller`` on ``scenario`` will have.
 
   Validates what the run is given (Ts a multiple of dt, psi_limit, a
   duration of at least one physics step, an initial pitch inside the fall
-  limit). ``metrics`` default: the controller's own ``u_limit`` and a lead
-  of preview * Ts.
+  limit, the sensing loop: :func:`twsbr_mj.sensing.loop.plan`). ``metrics``
+  default: the controller's own ``u_limit`` and a lead of preview * Ts.
   """
   psi_limit = validators.in_range("psi_limit", psi_limit, 0.0, np.pi, lo_open=True, unit="rad")
   dt = float(plant.dt)
@@ -115,11 +117,14 @@ def run_settings(robot: RobotModel, controller, scenario: Scenario, *, plant,
   if metrics is None:
     metrics = MetricOptions(u_limit=u_limit, lead=preview * Ts)
   nq = int(robot.model.nq) if isinstance(plant, MuJoCoPlant) else 0
+  loop = sensing_loop.plan(sensing, estimator, delay=delay, seed=seed, dt=dt, Ts=Ts,
+                           n_steps=n_steps)
   return RunSettings(dt=dt, Ts=Ts, n_steps=n_steps, duration=duration, preview=preview,
                      psi_limit=psi_limit, v_supply=float(plant.v_supply),
                      wheel_radius=float(robot.params.R), nq=nq, plant=plant.kind,
                      scenario=scenario.as_dict(), controller=_controller_record(controller),
-                     u_limit=u_limit, metrics=metrics)
+                     u_limit=u_limit, metrics=metrics, sensing=loop.settings(),
+                     n_meas=loop.n_meas, n_bias=loop.n_bias)
 
 
 def check_size(settings: RunSettings, *, max_memory: float = DEFAULT_MAX_MEMORY) -> int:
@@ -168,7 +173,8 @@ def _call(controller, tk: float, xk: np.ndarray, rk: np.ndarray):
 def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
         psi_limit: float = DEFAULT_PSI_LIMIT, observers: Sequence[Observer] = (),
         stop=None, metrics: MetricOptions | None = None,
-        max_memory: float = DEFAULT_MAX_MEMORY) -> RunRecord:
+        max_memory: float = DEFAULT_MAX_MEMORY, sensing=None, estimator=None,
+        delay: float = 0.0, seed: int | None = None) -> RunRecord:
   """Run ``controller`` on ``scenario`` and return its :class:`RunRecord`.
 
   Args:
@@ -183,10 +189,20 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     metrics: the record's metric options (default: see :func:`run_settings`).
     max_memory: [bytes] a run whose record would need more is refused
       before any work (:class:`RunSizeError`).
+    sensing: a :class:`~twsbr_mj.sensing.profile.SensingProfile` (default
+      ideal: the controller sees the exact state); with sensors, the plant's
+      sensors are sampled at its rate, read through its models and given
+      to ``estimator`` (:mod:`twsbr_mj.estimators`), whose estimate the
+      controller sees (:mod:`twsbr_mj.sensing.loop` gives the timing).
+    estimator: required with sensors, refused without.
+    delay: [s] computation/actuation delay, a multiple of dt in [0, Ts]:
+      the input computed at t_k is applied from t_k + delay.
+    seed: the sensor noise's seed (default 0; recorded in the settings).
   """
   plant = plant if plant is not None else MuJoCoPlant(robot)
   settings = run_settings(robot, controller, scenario, plant=plant, psi_limit=psi_limit,
-                          metrics=metrics)
+                          metrics=metrics, sensing=sensing, estimator=estimator, delay=delay,
+                          seed=seed)
   check_size(settings, max_memory=max_memory)
   dt, Ts, nstep, R = settings.dt, settings.Ts, settings.n_steps, settings.wheel_radius
   preview, psi_limit = settings.preview, settings.psi_limit
@@ -208,8 +224,23 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
   offset = scenario.voltage_offset(t[:-1], dt)
   has_offset = bool(np.any(offset))
 
+  loop = sensing_loop.plan(sensing, estimator, delay=delay, seed=seed, dt=dt, Ts=Ts,
+                           n_steps=nstep)
+  sensed, n_delay = loop.sensed, loop.n_delay
   controller.reset()
   plant.reset(scenario.x0)
+  if sensed:
+    from twsbr_mj.sensing.models import SensorSuite
+    suite = SensorSuite(loop.profile, seed=loop.seed)
+    plant.use_sensors(loop.profile.measurements)
+    estimator.reset(scenario.x0)
+    ns = loop.n_sample
+    # the mean over each sample interval of a period's per-step inputs, as one product
+    interval_mean = np.kron(np.eye(nstep // ns), np.full((1, ns), 1.0 / ns))
+    yc, bias_c = b["yc"], b["bias_c"]
+    y_last = suite.read(plant.sense()[None])[0]   # the sample at t = 0 (recorded)
+    y_block = u_samples = None
+  u_prev = np.zeros(2)   # what the motors hold before the first (delayed) input
   x[0] = plant.state()
   pos[0] = 0.0
   if qpos is not None:
@@ -230,6 +261,22 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     i0 = k * nstep
     m = min(nstep, n_phys - 1 - i0)   # the duration may cut the last period short
     xk = x[i0]
+    if sensed:
+      yc[k] = y_last
+      if k > 0:
+        try:
+          xk, einfo = estimator.update(y_block, u_samples)
+          xk = np.asarray(xk, dtype=float)
+          bias_c[k] = einfo.bias
+        except Exception as e:  # a broken estimator ends the run like a broken controller
+          status, message, end = EpisodeStatus.CONTROLLER_ERROR, f"estimator raised {e!r}", i0
+          break
+        if xk.shape != (6,) or not bool(np.isfinite(xk).all()):
+          status, end = EpisodeStatus.CONTROLLER_ERROR, i0
+          message = f"estimator returned x_hat = {xk!r}; expected 6 finite numbers"
+          break
+      else:
+        xk = scenario.x0   # the prior: where the robot was placed
     xc[k] = xk
     rk = ref_ctrl[k:k + preview + 1]
     t_start = perf()
@@ -244,10 +291,22 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     iters[k] = info.iterations
     sat[k] = info.saturated
     u_ctrl = u_full[:m]
-    u_ctrl[:] = uk
+    if n_delay:
+      u_ctrl[:n_delay] = u_prev
+      u_ctrl[n_delay:] = uk
+      u_prev = uk
+    else:
+      u_ctrl[:] = uk
+    # the estimator gets the inputs the robot knows it applied (no disturbance),
+    # averaged over each sample interval
+    known = sensed and k + 1 < n_ctrl and m == nstep
+    if known and has_offset:
+      u_samples = interval_mean @ u_ctrl.clip(-v_supply, v_supply)
     if has_offset:
       u_ctrl += offset[i0:i0 + m]
     u_ctrl.clip(-v_supply, v_supply, out=u_ctrl)  # the method: half np.clip's overhead
+    if known and not has_offset:
+      u_samples = interval_mean @ u_ctrl
     u_applied[k] = u_ctrl[0]
     u[i0:i0 + m] = u_ctrl
     block = plant.advance(u_ctrl, force[i0:i0 + m] if has_force else None)
@@ -268,6 +327,13 @@ def run(robot: RobotModel, controller, scenario: Scenario, *, plant=None,
     elif block.error is not None:
       status, end = EpisodeStatus.DIVERGED, i0 + nb
       message = f"diverged at t = {t[end]:.3f} s: {block.error}"
+    elif sensed and k + 1 < n_ctrl and nb == nstep:
+      # the period's samples: every ns-th step, the last at the next control instant
+      true = np.empty((nstep // ns, loop.n_meas))
+      true[:-1] = block.sensors[ns::ns]
+      true[-1] = plant.sense()
+      y_block = suite.read(true)
+      y_last = y_block[-1]
     # the last row's input is set at the end; the rows before it are final now
     rec.n_phys = last + 1
     if observers:

@@ -1,14 +1,18 @@
-"""The paper's MPC, called once per control period (protocol in :mod:`.base`).
+"""The MPC, called once per control period (protocol in :mod:`.base`).
 
 The MPC is split into rooms with one job each:
 
 * :mod:`.mpc_settings`: :class:`MPCSettings`, every option validated once,
   and the paper's defaults;
-* :mod:`.mpc_formulation`: Wang's velocity form condensed into one QP whose
-  data are linear in w = [x, x_prev, r(k+1..k+p), u_prev, 1] (model, cost and
-  constraints are written out there); NumPy only;
-* :mod:`.qp`: turning that QP into its minimiser each period (OSQP stage,
-  exact active-set stage, closed form, the order they are tried in);
+* :mod:`.mpc_prediction`: the two formulations' predictions, affine in
+  w = [x, x_prev, r(k+1..k+p), u_prev, 1] and the decision variables: the
+  paper's velocity form (the moves are decided) and the prestabilised dual
+  mode form (perturbations of the velocity form's LQR are decided);
+  :mod:`.dare` solves that LQR on the controllable subspace;
+* :mod:`.mpc_formulation`: cost and constraints condensed into one QP whose
+  data are linear in w, and the conditioning guard; NumPy only;
+* :mod:`.qp`: turning that QP into its minimiser each period (DAQP or OSQP
+  stages, the closed form, the exact soft pitch bound);
 * this module: :class:`MPCController`, which keeps the memory the velocity
   form needs (:class:`MPCState`), fills w, applies the first move within
   the hard bounds and falls back on the previous plan when the solve fails.
@@ -17,16 +21,13 @@ How each period's QP is solved (built once; per period one matrix-vector
 product gives its gradient and bounds):
 
 * no constraint: the minimiser is linear in w and applied in closed form
-  (``solver="auto"``; the same QP solved exactly); ``solver="osqp"`` forces
-  OSQP anyway;
-* input/move bounds: OSQP, warm-started, in preconditioned variables;
-* a pitch bound: the soft QP's minimiser has eps = 0 exactly when the
-  hard-bounded QP (eps fixed at 0) is feasible and the sum of its pitch
-  multipliers is at most the linear weight. So each period first solves the
-  hard QP, which OSQP handles well, and only if that fails or the multiplier
-  test fails solves the soft QP exactly by the active-set stage (the soft
-  QP's large linear weight slows ADMM down). Either way the result is the
-  soft QP's minimiser.
+  (``solver="auto"``; the same QP solved exactly); a named backend solves it
+  anyway;
+* input/move bounds: one solve by the backend (DAQP by default), warm-started;
+* a pitch bound: the hard-bounded QP first; if it is infeasible the soft QP,
+  whose slack is certified to be the least achievable violation
+  (:class:`~twsbr_mj.controllers.qp.ExactSoftSolver`). Either way the result
+  is the exact soft QP's minimiser.
 
 The velocity form needs x(k-1) and u(k-1): the controller remembers the state
 and input of its previous call; on its first call after ``reset()`` it takes
@@ -44,26 +45,27 @@ import numpy as np
 
 from twsbr_mj import analytic
 from twsbr_mj.controllers.base import DEFAULT_TS, ControlInfo
-from twsbr_mj.controllers.mpc_formulation import (PSI_ROW, CondensedQP, augmented_model,
-                                                  build_condensed_qp, check_conditioning,
-                                                  prediction_matrices, soft_feasible_point)
+from twsbr_mj.controllers.mpc_formulation import (PSI_ROW, CondensedQP, build_condensed_qp,
+                                                  check_conditioning)
+from twsbr_mj.controllers.mpc_prediction import (augmented_model, prediction_matrices,
+                                                 prestabilised_prediction, velocity_prediction)
 from twsbr_mj.controllers.mpc_settings import (DEFAULT_INACCURATE_TOL, DEFAULT_M, DEFAULT_P,
                                                DEFAULT_QY, DEFAULT_R_DU, DEFAULT_SOFT_WEIGHTS,
                                                MPCSettings)
-from twsbr_mj.controllers.qp import (DEFAULT_OSQP_SETTINGS, ActiveSetStage, ClosedForm,
-                                     ExactPenaltyCheck, QPStage, StagedSolver)
+from twsbr_mj.controllers.qp import (DEFAULT_BACKEND, DEFAULT_OSQP_SETTINGS, ClosedForm,
+                                     DirectSolver, ExactSoftSolver, make_stage)
 from twsbr_mj.errors import InputError
 from twsbr_mj.params import RobotParams
 
 __all__ = [
     "DEFAULT_TS", "DEFAULT_P", "DEFAULT_M", "DEFAULT_QY", "DEFAULT_R_DU", "DEFAULT_SOFT_WEIGHTS",
     "DEFAULT_INACCURATE_TOL", "DEFAULT_OSQP_SETTINGS", "PSI_ROW", "PSI_TOL", "CondensedQP",
-    "augmented_model", "prediction_matrices", "build_condensed_qp", "QPStage", "ActiveSetStage",
-    "MPCSettings", "MPCState", "MPCStep", "MPCController",
+    "augmented_model", "prediction_matrices", "build_condensed_qp", "MPCSettings", "MPCState",
+    "MPCStep", "MPCController",
 ]
 
 # a hard-stage solution is accepted if its predicted pitch exceeds the bound
-# by at most this fraction of the bound (else the exact stage solves)
+# by at most this fraction of the bound (else the soft QP is solved)
 PSI_TOL = 1e-3
 
 
@@ -81,10 +83,11 @@ class MPCState(NamedTuple):
     x_prev: (6,) the state at the previous call, or None before the first
       call (then x(k-1) = x(k): dx_m = 0).
     u_prev: (2,) the input applied at the previous call [V] (0 before it).
-    plan: (m, 2) the last accepted moves dU [V per period], or None if no
-      solve has been accepted yet.
-    next_move: the row of ``plan`` applied if this period's solve fails
-      (past the plan the input is held).
+    plan: (m, 2) the last accepted decision variables v: the moves dU [V per
+      period] of the velocity form, the perturbations c of the prestabilised
+      one; or None if no solve has been accepted yet.
+    next_move: the row of ``plan`` that stands first if this period's solve
+      fails (the plan is followed, shifted, from there).
   """
 
   x_prev: np.ndarray | None = None
@@ -99,10 +102,10 @@ class MPCStep(NamedTuple):
   Attributes:
     u: (2,) the input to apply [V], within the hard bounds.
     info: the :class:`ControlInfo` the controller reports.
-    plan: (m, 2) the moves being followed [V per period]: this solve's, or
+    plan: (m, 2) the decision variables being followed: this solve's, or
       the previous plan on a failure (None if there is none).
-    z: the minimiser of the controller's QP, [dU (2m), eps (1, with a pitch
-      bound)] (nz,), or None when the solve failed. In closed form z = dU;
+    z: the minimiser of the controller's QP, [v (2m), eps (1, with a pitch
+      bound)] (nz,), or None when the solve failed. In closed form z = v;
       when the hard stage gave the result eps = 0. ``plan`` is a view of it.
     stage: index of the solver stage that gave z (None in closed form or on
       failure), counted in ``MPCController.stage_counts``.
@@ -118,7 +121,7 @@ class MPCStep(NamedTuple):
 
 
 class MPCController:
-  """The paper's MPC (module docstring), called once per control period.
+  """The MPC (module docstring), called once per control period.
 
   Args:
     params: robot parameters the prediction model is built from.
@@ -127,21 +130,20 @@ class MPCController:
     model: (Ad (6, 6), Bd (6, 2)) prediction model instead of the one
       discretised from ``params`` (e.g. a deliberately mismatched model).
     precondition, osqp_extension: measurement knobs of the OSQP stages
-      (:class:`~twsbr_mj.controllers.qp.QPStage`); not settings of the MPC.
-    **options: fields of :class:`MPCSettings` (Ts, p, m, Qy, R_du, R_u,
-      u_target, u_limit, du_limit, psi_limit, soft_weights, solver,
-      osqp_settings, inaccurate_tol).
+      (:class:`~twsbr_mj.controllers.qp.OSQPStage`); not settings of the MPC.
+    **options: fields of :class:`MPCSettings`.
 
   Attributes:
     config: the :class:`MPCSettings` (``settings()`` is its record for the log).
     Ad (6, 6), Bd (6, 2), C (3, 6): the prediction model.
+    prediction: the :class:`~twsbr_mj.controllers.mpc_prediction.Prediction`.
     qp: the :class:`CondensedQP` the controller solves (soft pitch bound if any).
+    condition: the condition number of its Hessian (the guard's figure).
     closed_form: True if that QP is solved in closed form.
     qp_solver: what solves it each period (:mod:`~twsbr_mj.controllers.qp`:
-      ``ClosedForm`` or a ``StagedSolver`` whose ``stages`` are OSQP stages
-      and, with a pitch bound, the exact active-set stage).
+      ``ClosedForm``, ``DirectSolver`` or ``ExactSoftSolver``).
     stage_counts: per solver stage, the periods it gave the result since
-      ``reset()`` ([] in closed form; with a pitch bound [OSQP, exact]).
+      ``reset()`` ([] in closed form; with a pitch bound [hard, soft]).
   """
 
   def __init__(self, params: RobotParams | None = None, *, config: MPCSettings | None = None,
@@ -156,39 +158,48 @@ class MPCController:
     self.config = cfg = config
     self.params = params if params is not None else RobotParams()
     self.Ad, self.Bd, self.C = Ad, Bd, C = _prediction_model(self.params, cfg.Ts, model)
-    opts = dict(p=cfg.p, m=cfg.m, Qy=np.array(cfg.Qy), R_du=np.array(cfg.R_du),
-                R_u=np.array(cfg.R_u), u_target=np.array(cfg.u_target), u_limit=cfg.u_limit,
-                du_limit=cfg.du_limit, psi_limit=cfg.psi_limit, soft_weights=cfg.soft_weights)
-    self.qp = build_condensed_qp(Ad, Bd, C, soft=True, **opts)
-    check_conditioning(self.qp, p=cfg.p, Ts=cfg.Ts)
+    Qy, R_du = np.array(cfg.Qy), np.array(cfg.R_du)
+    if cfg.formulation == "prestabilised":
+      self.prediction = prestabilised_prediction(Ad, Bd, C, p=cfg.p, m=cfg.m, Qy=Qy, R_du=R_du,
+                                                 terminal_cost=cfg.terminal_cost)
+    else:
+      self.prediction = velocity_prediction(Ad, Bd, C, p=cfg.p, m=cfg.m)
+    build = functools.partial(
+        build_condensed_qp, self.prediction, Qy=Qy, R_du=R_du, R_u=np.array(cfg.R_u),
+        u_target=np.array(cfg.u_target), u_limit=cfg.u_limit, du_limit=cfg.du_limit,
+        psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights)
+    self.qp = build(soft=True)
+    self.condition = check_conditioning(self.qp, p=cfg.p, m=cfg.m, Ts=cfg.Ts,
+                                        limit=cfg.max_condition)
     self.closed_form = cfg.solver == "auto" and self.qp.A.shape[0] == 0
-    self.qp_solver = self._make_solver(Ad, Bd, C, opts, precondition=precondition,
+    self.backend = DEFAULT_BACKEND if cfg.solver == "auto" else cfg.solver
+    self.qp_solver = self._make_solver(build, precondition=precondition,
                                        extension=osqp_extension)
     lay = self.qp.layout
     self._ix, self._ixp, self._ir, self._iup = lay.x, lay.x_prev, lay.ref, lay.u_prev
     self._w = np.zeros(lay.nw)  # scratch for w: all but the trailing 1 is rewritten each solve
     self._w[lay.one] = 1.0
-    self._ndu = self.qp.ndu
+    self._nv = self.qp.nv
+    self._M0, self._Mv = self.qp.M0, self.qp.Mv
+    # the applied move is the first decision (velocity form) or the feedback plus it
+    self._feedback = self.qp.formulation == "prestabilised"
     self._ref_shape = (cfg.p + 1, analytic.NY)
     self.reset()
 
-  def _make_solver(self, Ad, Bd, C, opts, *, precondition: bool, extension: bool):
+  def _make_solver(self, build, *, precondition: bool, extension: bool):
     cfg = self.config
     if self.closed_form:
       return ClosedForm(self.qp)
-    settings = dict(cfg.osqp_settings)
-    stage = functools.partial(QPStage, settings=settings, precondition=precondition,
-                              extension=extension)
+    stage = functools.partial(make_stage, self.backend, daqp=cfg.daqp_settings,
+                              osqp=cfg.osqp_settings, inaccurate_tol=cfg.inaccurate_tol,
+                              precondition=precondition, extension=extension)
     if cfg.psi_limit is None:
-      return StagedSolver([stage(self.qp)], nz=self.qp.nz, inaccurate_tol=cfg.inaccurate_tol)
-    # the hard-bounded QP first, the exact soft stage if its answer is not the soft QP's
-    hard = build_condensed_qp(Ad, Bd, C, soft=False, **opts)
-    check = ExactPenaltyCheck(hard, hard.rows["psi"], linear_weight=cfg.soft_weights[0],
-                              tol=PSI_TOL * cfg.psi_limit)
-    start = functools.partial(soft_feasible_point, self.qp, u_limit=cfg.u_limit,
-                              psi_limit=cfg.psi_limit)
-    return StagedSolver([stage(hard), ActiveSetStage(self.qp, start)], nz=self.qp.nz,
-                        inaccurate_tol=cfg.inaccurate_tol, check_first=check)
+      return DirectSolver(stage(self.qp))
+    hard = build(soft=False)
+    rows = hard.rows["psi"]
+    return ExactSoftSolver(stage(hard, relax_rows=rows), stage(self.qp), psi_rows=rows,
+                           tol=PSI_TOL * cfg.predicted_psi_limit,
+                           linear_weight=cfg.soft_weights[0])
 
   # --- the protocol and its record ---------------------------------------------------
 
@@ -230,18 +241,32 @@ class MPCController:
       parts.append(f"|du|<={cfg.du_limit:g} V")
     if cfg.psi_limit is not None:
       parts.append(f"|psi|<={cfg.psi_limit:g} rad")
-    horizon = "" if (cfg.p, cfg.m) == (DEFAULT_P, DEFAULT_M) else f" p={cfg.p} m={cfg.m}"
+      if cfg.psi_backoff:
+        parts[-1] += f" ({cfg.psi_backoff:.0%} back-off)"
+    if cfg.formulation == "prestabilised":
+      horizon = f" pre-stabilised N={cfg.p}" + ("" if cfg.m == cfg.p else f" m={cfg.m}")
+      if not cfg.terminal_cost:
+        horizon += " no terminal cost"
+    else:
+      horizon = "" if (cfg.p, cfg.m) == (DEFAULT_P, DEFAULT_M) else f" p={cfg.p} m={cfg.m}"
     return f"MPC{horizon}" + (f", {', '.join(parts)}" if parts else "")
 
   def settings(self) -> dict:
     """The log's record: :meth:`MPCSettings.as_dict` (``MPCSettings(**its
-    fields)`` rebuilds the config), ``type`` and ``solved_by``: "closed form",
-    "osqp" or, with a pitch bound, "osqp + active set"."""
+    fields)`` rebuilds the config), ``type``, ``solved_by`` ("closed form",
+    "daqp" or "osqp", with a pitch bound "... + exact soft bound") and
+    ``hessian_condition`` (the conditioning guard's figure)."""
     if self.closed_form:
       how = "closed form"
     else:
-      how = "osqp" if self.config.psi_limit is None else "osqp + active set"
-    return {"type": "mpc", **self.config.as_dict(), "solved_by": how}
+      how = self.backend + ("" if self.config.psi_limit is None else " + exact soft bound")
+    return {"type": "mpc", **self.config.as_dict(), "solved_by": how,
+            "hessian_condition": self.condition}
+
+  @property
+  def penalty_escalations(self) -> int:
+    """Times since ``reset()`` the soft bound's penalty was raised to stay exact."""
+    return getattr(self.qp_solver, "escalations", 0)
 
   def reset(self) -> None:
     self._state = MPCState()
@@ -281,14 +306,22 @@ class MPCController:
     res = self.qp_solver.solve(w)
     z = res.z
     if z is not None:
-      plan = z[:self._ndu].reshape(cfg.m, analytic.NU)
-      du = plan[0]
+      plan = z[:self._nv].reshape(cfg.m, analytic.NU)
+      du = np.dot(self._M0, w) + np.dot(self._Mv, z[:self._nv]) if self._feedback else plan[0]
       next_move = 1
     else:
-      # apply the previous plan's move due now; once it is used up, hold u
+      # follow the previous plan from the row due now (velocity form: its
+      # move, u held once it is used up; prestabilised: the feedback plus
+      # its perturbation, the bare feedback after it)
       plan, j = state.plan, state.next_move
       next_move = j + 1
-      du = plan[j] if plan is not None and j < cfg.m else _NO_INPUT
+      if self._feedback:
+        v = np.zeros(self._nv)
+        if plan is not None and j < cfg.m:
+          v[:self._nv - j * analytic.NU] = plan[j:].ravel()
+        du = np.dot(self._M0, w) + np.dot(self._Mv, v)
+      else:
+        du = plan[j] if plan is not None and j < cfg.m else _NO_INPUT
     # applied input: u(k-1) + du within the hard bounds
     saturated = False
     lim = cfg.du_limit

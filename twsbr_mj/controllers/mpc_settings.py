@@ -19,6 +19,8 @@ import numpy as np
 from twsbr_mj import analytic, validators
 from twsbr_mj.controllers import qp
 from twsbr_mj.controllers.base import DEFAULT_TS, check_weight
+from twsbr_mj.controllers.mpc_formulation import MAX_CONDITION
+from twsbr_mj.controllers.mpc_prediction import FORMULATIONS
 from twsbr_mj.errors import InputError
 
 # The paper's settings (SEED_NOTES.md; also the MATLAB MPC Toolbox defaults);
@@ -27,15 +29,15 @@ DEFAULT_P = 10
 DEFAULT_M = 2
 DEFAULT_QY = 1.0
 DEFAULT_R_DU = 0.1
-# Exact penalty of the pitch slack: linear and quadratic weight. The linear
-# weight must exceed the sum of the pitch rows' multipliers for the bound to
-# hold whenever it can (measured: up to 7e3 on a 20 rad pulse); the quadratic
-# one is MATLAB's default ECR weight, 1e5 x the largest weight.
+# Penalty of the pitch slack: linear and quadratic weight. The linear weight
+# is where the exact-penalty solver starts (qp.ExactSoftSolver raises it
+# where a period shows it too small); the quadratic one is MATLAB's default
+# ECR weight, 1e5 x the largest weight.
 DEFAULT_SOFT_WEIGHTS = (1e5, 1e5)
 # a "solved inaccurate" result is used (status INACCURATE) if its primal and
 # dual residuals are below this; beyond it the period counts as FAILED.
 DEFAULT_INACCURATE_TOL = 1e-3
-SOLVERS = ("auto", "osqp")
+SOLVERS = ("auto",) + qp.BACKENDS
 
 Matrix = tuple[tuple[float, ...], ...]
 
@@ -47,7 +49,13 @@ class MPCSettings:
   Attributes (as given -> as stored):
     Ts: control period [s] (paper 0.1).
     p: prediction horizon [periods] (paper 10); also the reference preview.
-    m: control horizon [periods] (paper 2), 1 <= m <= p.
+    m: control horizon [periods] (paper 2), 1 <= m <= p: the number of moves
+      (velocity form) or of perturbations c (prestabilised form) optimised.
+    formulation: "velocity" (the paper's: the moves du are the decision
+      variables) or "prestabilised" (du = -K x_a + c, c optimised; well
+      conditioned at any horizon; :mod:`.mpc_prediction`).
+    terminal_cost: prestabilised form only: add the LQR's cost-to-go at the
+      end of the horizon (True) or not.
     Qy: output weight on y = [theta, psi, phi]: scalar, (3,) or (3, 3) ->
       (3, 3) nested tuple; symmetric positive semi-definite.
     R_du: input-move weight: scalar, (2,) or (2, 2) -> (2, 2); positive definite.
@@ -57,11 +65,18 @@ class MPCSettings:
     du_limit: hard bound |du| <= du_limit [V per period] (None: none).
     psi_limit: soft bound |psi| <= psi_limit [rad] at the predicted
       instants (None: none).
+    psi_backoff: fraction 0 <= b < 1 by which the predicted pitch bound is
+      tightened, psi_limit (1 - b), so that the pitch also stays within
+      psi_limit between the control instants and under model mismatch.
     soft_weights: (linear >= 0, quadratic > 0) penalty of the pitch slack.
-    solver: "auto" (closed form when there is no constraint, else OSQP) or
-      "osqp" (always OSQP).
-    osqp_settings: overrides of :data:`~twsbr_mj.controllers.qp.DEFAULT_OSQP_SETTINGS`
-      -> the complete settings, read-only.
+    solver: "auto" (closed form when there is no constraint, else
+      :data:`~twsbr_mj.controllers.qp.DEFAULT_BACKEND`), "daqp" or "osqp"
+      (that backend even without constraints).
+    osqp_settings, daqp_settings: overrides of the backend's defaults
+      (:data:`~twsbr_mj.controllers.qp.DEFAULT_OSQP_SETTINGS`,
+      ``DEFAULT_DAQP_SETTINGS``) -> the complete settings, read-only.
+    max_condition: the conditioning guard: a QP whose Hessian's condition
+      number exceeds this is refused (InputError naming the number).
     inaccurate_tol: largest primal/dual residual of a "solved inaccurate"
       result that is still applied (status INACCURATE).
 
@@ -78,10 +93,15 @@ class MPCSettings:
   u_limit: float | None = None
   du_limit: float | None = None
   psi_limit: float | None = None
+  psi_backoff: float = 0.0
   soft_weights: tuple[float, float] = DEFAULT_SOFT_WEIGHTS
+  formulation: str = "velocity"
+  terminal_cost: bool = True
   solver: str = "auto"
   osqp_settings: Mapping | None = None
+  daqp_settings: Mapping | None = None
   inaccurate_tol: float = DEFAULT_INACCURATE_TOL
+  max_condition: float = MAX_CONDITION
 
   def __post_init__(self):
     def put(name, value):  # frozen: the normalised value replaces the given one
@@ -101,12 +121,26 @@ class MPCSettings:
     put("du_limit", validators.optional_positive("du_limit", self.du_limit,
                                                  unit="V per period"))
     put("psi_limit", validators.optional_positive("psi_limit", self.psi_limit, unit="rad"))
+    backoff = validators.non_negative("psi_backoff", self.psi_backoff)
+    if backoff >= 1:
+      raise InputError(f"psi_backoff must be a fraction in [0, 1), got {self.psi_backoff!r}")
+    put("psi_backoff", backoff)
+    put("formulation", validators.choice("formulation", self.formulation, FORMULATIONS))
+    if not isinstance(self.terminal_cost, bool):
+      raise InputError(f"terminal_cost must be true or false, got {self.terminal_cost!r}")
     lin, quad = _pair("soft_weights", self.soft_weights)
     put("soft_weights", (validators.non_negative("soft_weights[0] (linear)", lin),
                          validators.positive("soft_weights[1] (quadratic)", quad)))
     put("solver", validators.choice("solver", self.solver, SOLVERS))
     put("osqp_settings", types.MappingProxyType(qp.osqp_settings(self.osqp_settings)))
+    put("daqp_settings", types.MappingProxyType(qp.daqp_settings(self.daqp_settings)))
     put("inaccurate_tol", validators.positive("inaccurate_tol", self.inaccurate_tol))
+    put("max_condition", validators.positive("max_condition", self.max_condition))
+
+  @property
+  def predicted_psi_limit(self) -> float | None:
+    """The pitch bound the prediction keeps [rad]: psi_limit (1 - psi_backoff)."""
+    return None if self.psi_limit is None else self.psi_limit * (1.0 - self.psi_backoff)
 
   def as_dict(self) -> dict:
     """Every field as plain JSON types (lists, dicts, floats, None)."""

@@ -4,33 +4,34 @@ shape: P, A constant; q, l, u linear in the parameter vector w.
 
 Two levels, each with ``setup()`` (forget warm starts) and ``solve(w)``:
 
-* stages solve one QP and keep the answer: ``solve(w)`` returns an OSQP
-  status code, then ``z`` (nz,) and ``info`` (iterations, residuals, time):
+* stages solve one QP with one backend and keep the answer: ``solve(w,
+  relax=0)`` returns an :class:`Outcome`, then ``z`` (nz,), ``iterations``
+  and ``run_time`` [s] describe it:
 
-  - :class:`QPStage`: OSQP, warm-started, only the vectors q, l, u updated
-    each period, in preconditioned variables;
-  - :class:`ActiveSetStage`: the same QP solved exactly by a dense primal
-    active-set method (for the soft pitch-bounded QP, where ADMM is slow);
+  - :class:`DAQPStage`: DAQP (Arnström, Bemporad & Axehill, "A dual
+    active-set solver for embedded quadratic programming using recursive
+    LDL' updates", IEEE TAC 2022), exact, warm-started from the previous
+    active set;
+  - :class:`OSQPStage`: OSQP (ADMM), warm-started, in preconditioned
+    variables;
 
 * solvers give the controller one answer, ``solve(w) -> QPResult``:
 
-  - :class:`ClosedForm`: a QP without constraint rows, z = K w;
-  - :class:`StagedSolver`: stages tried in order, the first acceptable
-    answer taken (:func:`accepted` maps solver statuses to
-    :class:`ControlStatus`), the first optionally certified by an
-    :class:`ExactPenaltyCheck` (the hard-bounded QP standing in for the soft one).
+  - :class:`ClosedForm`: a QP without constraint rows, z = G w;
+  - :class:`DirectSolver`: one stage (input and move bounds);
+  - :class:`ExactSoftSolver`: a soft pitch bound made exact (its docstring).
 
-A different way of solving (another solver, an exact soft bound in one
-stage, a guard on conditioning) is a new stage or solver with these methods;
-the controller (:mod:`twsbr_mj.controllers.mpc`) only calls ``setup()``,
-``solve(w)`` and reads ``n_stages``.
+Which backend is the default was chosen by measurement
+(``python -m benchmarks.mpc_speed``; README "MPC solvers").
 """
 
 from __future__ import annotations
 
+import enum
 import time
-from typing import Callable, Mapping, NamedTuple, Sequence
+from typing import Mapping, NamedTuple
 
+import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -39,24 +40,42 @@ from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.mpc_formulation import INF, CondensedQP, unconstrained_gain
 from twsbr_mj.errors import InputError
 
+BACKENDS = ("daqp", "osqp")
+# the backend of solver="auto" for a constrained QP (benchmarks/mpc_speed.py:
+# exact, and the fastest on every measured formulation and bound)
+DEFAULT_BACKEND = "daqp"
+
 # OSQP settings chosen by measurement (benchmarks/mpc_speed.py): accuracy of
 # the applied input against a tight reference vs time per solve.
 DEFAULT_OSQP_SETTINGS = {
     "eps_abs": 1e-7, "eps_rel": 1e-7, "rho": 3.0, "polishing": False, "scaling": 10,
     "adaptive_rho": True, "max_iter": 4000, "warm_starting": True, "verbose": False,
 }
-# The soft QP (reached only when the hard-bounded one is infeasible or its
-# multipliers exceed the linear weight) has multipliers of the size of the
-# linear weight whenever eps > 0: ADMM needs 1e3-1e5 iterations on it and
-# OSQP sometimes declares it (always feasible) infeasible (measured, README
-# "MPC settings"). It is solved exactly by a dense active-set method instead.
-ACTIVE_SET_MAX_ITER = 200
+# DAQP's feasibility tolerance is absolute, in the rows' own units (V, rad):
+# 1e-9 rad is far below any pitch bound and below the certificate's margin
+# (ExactSoftSolver); the rest are DAQP's defaults.
+DEFAULT_DAQP_SETTINGS = {"primal_tol": 1e-9, "iter_limit": 1000}
 
-SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
-SOLVED_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-# the formulation writes "no bound" as INF and this stage passes it on as is
+# the formulation writes "no bound" as INF; both backends take it as is
 if INF != osqp.constant("OSQP_INFTY"):
   raise ImportError(f"this osqp's OSQP_INFTY is {osqp.constant('OSQP_INFTY')!r}, not {INF!r}")
+
+_OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+_OSQP_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_OSQP_INFEASIBLE = {int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+                    int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)}
+_DAQP_INFEASIBLE = -1
+
+
+class Outcome(enum.IntEnum):
+  """What one stage's solve gave."""
+
+  SOLVED = 0
+  # solved within a looser tolerance (OSQP's "solved inaccurate", residuals
+  # below the controller's inaccurate_tol)
+  INACCURATE = 1
+  INFEASIBLE = 2
+  FAILED = 3
 
 
 def osqp_setting_names() -> list[str]:
@@ -68,72 +87,155 @@ def osqp_setting_names() -> list[str]:
 def osqp_settings(overrides: Mapping | None, *, name: str = "osqp_settings") -> dict:
   """:data:`DEFAULT_OSQP_SETTINGS` updated with ``overrides``; an unknown
   setting name raises InputError (values are OSQP's to check at setup)."""
-  settings = dict(DEFAULT_OSQP_SETTINGS)
+  return _settings(DEFAULT_OSQP_SETTINGS, overrides, osqp_setting_names(), name=name, what="OSQP")
+
+
+def daqp_settings(overrides: Mapping | None, *, name: str = "daqp_settings") -> dict:
+  """:data:`DEFAULT_DAQP_SETTINGS` updated with ``overrides``; an unknown
+  setting name raises InputError."""
+  return _settings(DEFAULT_DAQP_SETTINGS, overrides, list(daqp.Model().settings), name=name,
+                   what="DAQP")
+
+
+def _settings(defaults: Mapping, overrides: Mapping | None, names: list[str], *, name: str,
+              what: str) -> dict:
+  settings = dict(defaults)
   if overrides is None:
     return settings
   if not isinstance(overrides, Mapping):
-    raise InputError(f"{name} must be a mapping of OSQP setting names to values, "
+    raise InputError(f"{name} must be a mapping of {what} setting names to values, "
                      f"got {overrides!r}")
-  unknown = set(overrides) - set(osqp_setting_names())
+  unknown = set(overrides) - set(names)
   if unknown:
-    raise InputError(f"{name}: unknown OSQP setting(s) {', '.join(sorted(map(str, unknown)))}")
+    raise InputError(f"{name}: unknown {what} setting(s) {', '.join(sorted(map(str, unknown)))}")
   settings.update(overrides)
   return settings
 
 
-def accepted(status_val: int, info, inaccurate_tol: float) -> ControlStatus | None:
-  """The controller's status for a stage's result, or None if it is unusable.
+class _Stage:
+  """What both backends share: the data vectors q, l, u = G w, the pitch rows
+  that ``relax`` widens, and the answer of the last solve."""
 
-  "Solved" is OK; "solved inaccurate" is used (INACCURATE) only if both its
-  primal and dual residuals are <= ``inaccurate_tol``; anything else fails.
+  def __init__(self, qp: CondensedQP, *, relax_rows: tuple[int, int] | None):
+    self.qp = qp
+    nz, nc = qp.nz, qp.A.shape[0]
+    self.nz, self.nc = nz, nc
+    self.relax_rows = relax_rows
+    self.z = np.zeros(nz)
+    self.iterations = 0
+    self.run_time = 0.0
+
+  def _vectors(self, Gq: np.ndarray, Gl: np.ndarray, Gu: np.ndarray):
+    """Set up q, l, u = G w in one matrix-vector product. A row whose lower
+    and upper bounds differ only in the constant column (the two-sided
+    input, move and hard pitch rows) is computed once: l = u - width."""
+    nz, nc = self.nz, self.nc
+    paired = np.all(Gl[:, :-1] == Gu[:, :-1], axis=1)
+    self._width = np.where(paired, Gu[:, -1] - Gl[:, -1], 0.0)
+    self._unpaired = np.flatnonzero(~paired)
+    self.G = np.ascontiguousarray(np.vstack([Gq, Gu, Gl[~paired]]))
+    self.vec = np.zeros(self.G.shape[0])
+    self.q, self.u, self._lower = self.vec[:nz], self.vec[nz:nz + nc], self.vec[nz + nc:]
+    self.l = np.zeros(nc)
+
+  def _fill(self, w: np.ndarray, relax: float) -> None:
+    np.dot(self.G, w, out=self.vec)
+    np.subtract(self.u, self._width, out=self.l)
+    if self._unpaired.size:
+      self.l[self._unpaired] = self._lower
+    if relax:
+      a, b = self.relax_rows
+      self.l[a:b] -= relax
+      self.u[a:b] += relax
+
+
+class DAQPStage(_Stage):
+  """One condensed QP on one DAQP workspace (exact dual active-set method).
+
+  The workspace is set up once; each period only q, l, u are updated and the
+  solve starts from the previous period's active set.
+
+  Args:
+    qp: the QP (P positive definite).
+    settings: DAQP settings (:func:`daqp_settings`).
+    relax_rows: row range [a, b) that ``solve(w, relax=r)`` widens by r on
+      both sides (the pitch rows of a hard-bounded QP), or None.
   """
-  if status_val == SOLVED:
-    return ControlStatus.OK
-  if (status_val == SOLVED_INACCURATE and info.prim_res <= inaccurate_tol
-      and info.dual_res <= inaccurate_tol):
-    return ControlStatus.INACCURATE
-  return None
+
+  backend = "daqp"
+  # an exact active-set solution meets every row within primal_tol (1e-9):
+  # no need to check the pitch rows after it
+  exact = True
+
+  def __init__(self, qp: CondensedQP, settings: Mapping, *,
+               relax_rows: tuple[int, int] | None = None):
+    super().__init__(qp, relax_rows=relax_rows)
+    self._vectors(qp.Gq, qp.Gl, qp.Gu)
+    self.H = np.ascontiguousarray(qp.P)
+    self.A = np.ascontiguousarray(qp.A)
+    self.settings = dict(settings)
+    self.setup()
+
+  def setup(self) -> None:
+    self.model = daqp.Model()
+    self.model.settings = self.settings
+    exitflag, _ = self.model.setup(self.H, np.zeros(self.nz), self.A, np.full(self.nc, INF),
+                                   np.full(self.nc, -INF))
+    if exitflag < 0:
+      raise ValueError(f"DAQP could not set up the QP (exit flag {exitflag})")
+
+  def set_linear_weight(self, index: int, weight: float) -> None:
+    """Set q's coefficient of z[index] to ``weight`` (constant column of Gq)."""
+    self.G[index, self.qp.layout.one] = weight
+
+  def solve(self, w: np.ndarray, relax: float = 0.0) -> Outcome:
+    self._fill(w, relax)
+    model = self.model
+    model.update(f=self.q, bupper=self.u, blower=self.l)
+    x, _, flag, info = model.solve()
+    self.iterations = int(info["iterations"])
+    self.run_time = float(info["solve_time"])
+    if flag >= 1:
+      self.z[:] = x
+      return Outcome.SOLVED
+    # a failed solve leaves the workspace in an unknown state: start afresh next time
+    self.setup()
+    return Outcome.INFEASIBLE if flag == _DAQP_INFEASIBLE else Outcome.FAILED
 
 
-class SolverInfo:
-  """The few solver-report fields the controller reads (like OSQP's info)."""
-
-  __slots__ = ("status_val", "iter", "run_time", "prim_res", "dual_res")
-
-  def __init__(self):
-    self.status_val, self.iter, self.run_time, self.prim_res, self.dual_res = 0, 0, 0.0, 0.0, 0.0
-
-
-class QPStage:
+class OSQPStage(_Stage):
   """One condensed QP on one OSQP instance, in preconditioned variables.
 
   OSQP (ADMM) converges slowly on the condensed problem as it stands: the
-  Hessian's condition number is about 5e4 at p = 10, m = 2 (the unstable
-  pitch mode grows 2.1x per period over the horizon). With P = L L' the
-  stage solves for v = L' z, whose Hessian is the identity; the minimiser is
-  the same (z = L'^-1 v) and the answers are more accurate for the same
-  iterations (README "MPC settings"). The constraint rows keep their units
-  (rad, V), so OSQP's absolute tolerance is in those units; rows scaled to
-  unit norm would loosen it by the row norm, up to 1e6 for the last pitch
-  rows of a 20-step horizon (measured: predicted pitch 0.2 rad against a
-  0.01 rad bound, "solved").
+  velocity form's Hessian has a condition number about 5e4 at p = 10,
+  m = 2. With P = L L' the stage solves for v = L' z, whose Hessian is the
+  identity; the minimiser is the same (z = L'^-1 v) and the answers are more
+  accurate for the same iterations (README "MPC settings"). The constraint
+  rows keep their units (rad, V), so OSQP's absolute tolerance is in those
+  units.
 
   Args:
     qp: the QP.
     settings: OSQP settings (all of them, e.g. :func:`osqp_settings`).
+    inaccurate_tol: largest primal/dual residual of a "solved inaccurate"
+      result that is still used (Outcome.INACCURATE).
+    relax_rows: see :class:`DAQPStage`.
     precondition: False solves the condensed QP as it stands (for measurements).
     extension: False drives OSQP through its public ``update()/solve()``
       instead of its extension object (for measurements; same iterates).
-
-  ``solve(w)`` returns the OSQP status code; afterwards ``z`` (nz,) holds the
-  minimiser, ``info`` the solver report, ``l`` and ``u`` (nc,) the bounds
-  posed and ``multipliers(rows)`` the multipliers of the original rows.
   """
 
-  def __init__(self, qp: CondensedQP, settings: Mapping, *, precondition: bool = True,
+  backend = "osqp"
+  # ADMM's "solved" is within relative tolerances, loose where long-horizon
+  # predictions cancel: the pitch rows are checked in radians after it
+  exact = False
+
+  def __init__(self, qp: CondensedQP, settings: Mapping, *, inaccurate_tol: float = 1e-3,
+               relax_rows: tuple[int, int] | None = None, precondition: bool = True,
                extension: bool = True):
-    self.qp = qp
-    nz, nc = qp.nz, qp.A.shape[0]
+    super().__init__(qp, relax_rows=relax_rows)
+    nz = self.nz
+    self.inaccurate_tol = inaccurate_tol
     self.preconditioned = precondition
     self.use_extension = extension
     if precondition:
@@ -141,56 +243,56 @@ class QPStage:
       self.T = np.ascontiguousarray(np.linalg.inv(L.T))  # z = T v
     else:
       self.T = np.eye(nz)
-    Av = qp.A @ self.T  # rows keep their units (class docstring): no row scaling
     Gl, Gu = qp.Gl.copy(), qp.Gu.copy()
     # keep infinite bounds exactly +-OSQP_INFTY
     Gl[qp.Gl[:, -1] <= -INF] = 0.0
     Gl[qp.Gl[:, -1] <= -INF, -1] = -INF
     Gu[qp.Gu[:, -1] >= INF] = 0.0
     Gu[qp.Gu[:, -1] >= INF, -1] = INF
-    self.G = np.ascontiguousarray(np.vstack([self.T.T @ qp.Gq, Gl, Gu]))
-    self.vec = np.zeros(self.G.shape[0])
-    self.q, self.l, self.u = self.vec[:nz], self.vec[nz:nz + nc], self.vec[nz + nc:]
-    self.z = np.zeros(nz)
+    self._Gq = qp.Gq.copy()
+    self._vectors(self.T.T @ qp.Gq, Gl, Gu)
     self.Pv = sp.csc_matrix(np.eye(nz) if precondition else np.triu(qp.P))
-    self.Av = sp.csc_matrix(Av)
+    self.Av = sp.csc_matrix(qp.A @ self.T)
     self.settings = dict(settings)
     self.setup()
 
   def setup(self) -> None:
     """(Re)create the OSQP instance: forgets warm starts and adapted rho."""
     self.osqp = osqp.OSQP()
-    self.osqp.setup(self.Pv, np.zeros(self.qp.nz), self.Av, np.full(self.l.size, -INF),
-                    np.full(self.u.size, INF), **self.settings)
+    self.osqp.setup(self.Pv, np.zeros(self.nz), self.Av, np.full(self.nc, -INF),
+                    np.full(self.nc, INF), **self.settings)
     # The wrapper's update()/solve() cost more than the solve itself on this
     # tiny QP (they copy, clamp and build a namespace); its extension object
     # takes the same vectors directly. The public API stays the fallback.
     ext = getattr(self.osqp, "_solver", None) if self.use_extension else None
     self.ext = ext if _fast_api_ok(ext) else None
-    self.info = None
 
-  def solve(self, w: np.ndarray) -> int:
-    np.dot(self.G, w, out=self.vec)
+  def set_linear_weight(self, index: int, weight: float) -> None:
+    """Set q's coefficient of z[index] to ``weight`` (in the preconditioned variables)."""
+    one = self.qp.layout.one
+    self._Gq[index, one] = weight
+    self.G[:self.nz, one] = self.T.T @ self._Gq[:, one]
+
+  def solve(self, w: np.ndarray, relax: float = 0.0) -> Outcome:
+    self._fill(w, relax)
     ext = self.ext
     if ext is not None:
       ext.update_data_vec(q=self.q, l=self.l, u=self.u)
       ext.solve()
-      self.info = info = ext.info
-      self._sol = ext.solution
-      v = self._sol.x
+      info, v = ext.info, ext.solution.x
     else:
       self.osqp.update(q=self.q, l=self.l, u=self.u)
       res = self.osqp.solve(raise_error=False)
-      self.info = info = res.info
-      self._sol = res
-      v = res.x
-    np.dot(self.T, v, out=self.z)
-    return int(info.status_val)
-
-  def multipliers(self, rows: tuple[int, int]) -> np.ndarray:
-    """Multipliers of rows [a, b) of the original constraints (last solve)."""
-    a, b = rows
-    return np.asarray(self._sol.y)[a:b]
+      info, v = res.info, res.x
+    self.iterations = int(info.iter)
+    self.run_time = float(info.run_time)
+    status = int(info.status_val)
+    if status == _OSQP_SOLVED or (status == _OSQP_INACCURATE
+                                  and info.prim_res <= self.inaccurate_tol
+                                  and info.dual_res <= self.inaccurate_tol):
+      np.dot(self.T, v, out=self.z)
+      return Outcome.SOLVED if status == _OSQP_SOLVED else Outcome.INACCURATE
+    return Outcome.INFEASIBLE if status in _OSQP_INFEASIBLE else Outcome.FAILED
 
 
 def _fast_api_ok(ext) -> bool:
@@ -198,104 +300,12 @@ def _fast_api_ok(ext) -> bool:
                                                            "solution"))
 
 
-class ActiveSetStage:
-  """A condensed QP solved exactly by a dense primal active-set method.
-
-  For the soft QP only: it is always feasible and a feasible start is known
-  (``start(w) -> z0`` (nz,)). Works in the preconditioned variables of
-  :class:`QPStage` (identity Hessian, unit constraint rows), where each
-  iteration is one small least-squares solve; Nocedal & Wright, "Numerical
-  Optimization", algorithm 16.3. The result satisfies the KKT conditions to
-  rounding, or the status is a failure (iteration cap, or an infeasible start).
-  """
-
-  def __init__(self, qp: CondensedQP, start: Callable[[np.ndarray], np.ndarray]):
-    self.qp = qp
-    self.start = start
-    L = np.linalg.cholesky(qp.P)
-    self.T = np.linalg.inv(L.T)        # z = T v
-    self.Tinv = L.T.copy()             # v = L' z
-    Av = qp.A @ self.T
-    nrm = np.linalg.norm(Av, axis=1)
-    nrm[nrm == 0] = 1.0
-    # one-sided rows C v <= d: upper bounds, then negated lower bounds
-    fin_u = qp.Gu[:, -1] < INF
-    fin_l = qp.Gl[:, -1] > -INF
-    self.C = np.vstack([(Av / nrm[:, None])[fin_u], -(Av / nrm[:, None])[fin_l]])
-    self.Gd = np.vstack([(qp.Gu / nrm[:, None])[fin_u], -(qp.Gl / nrm[:, None])[fin_l]])
-    self.Gg = self.T.T @ qp.Gq
-    self.z = np.zeros(qp.nz)
-    self.info = SolverInfo()
-
-  def setup(self) -> None:
-    pass  # no state between solves
-
-  def solve(self, w: np.ndarray) -> int:
-    t0 = time.perf_counter()
-    C, d, g = self.C, self.Gd @ w, self.Gg @ w
-    v = self.Tinv @ self.start(w)
-    tol = 1e-10 * (1.0 + np.abs(d).max())
-    work: list[int] = [int(i) for i in np.flatnonzero(C @ v >= d - tol)]
-    work = _independent_rows(C, work)
-    info = self.info
-    info.status_val = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
-    it = 0
-    n = v.size
-    for it in range(1, ACTIVE_SET_MAX_ITER + 1):
-      grad = v + g
-      # null-space step: with an identity Hessian the step is minus the
-      # gradient projected onto the working set's null space (orthonormal
-      # basis from a QR factorisation, robust to nearly dependent rows)
-      k = len(work)
-      if k:
-        Q, R = np.linalg.qr(C[work].T, mode="complete")
-        Z = Q[:, k:]
-        step = -Z @ (Z.T @ grad)
-        lam = -np.linalg.lstsq(R[:k], Q[:, :k].T @ grad, rcond=None)[0]
-      else:
-        Q = None
-        step = -grad
-        lam = np.zeros(0)
-      scale = 1.0 + np.abs(v).max() + np.abs(grad).max()
-      if np.abs(step).max() <= 1e-11 * scale:
-        if lam.size == 0 or lam.min() >= -1e-10 * (1.0 + np.abs(lam).max()):
-          info.status_val = SOLVED
-          break
-        work.pop(int(np.argmin(lam)))
-        continue
-      Cs = C @ step
-      slack = d - C @ v
-      alpha, block = 1.0, -1
-      cand = np.flatnonzero(Cs > 1e-12 * np.abs(step).max())
-      if cand.size:
-        cand = cand[~np.isin(cand, work)]
-        if cand.size:
-          ratios = np.maximum(slack[cand], 0.0) / Cs[cand]
-          j = int(np.argmin(ratios))
-          if ratios[j] < 1.0:
-            alpha, block = float(ratios[j]), int(cand[j])
-      v = v + alpha * step
-      if block >= 0 and k < n:
-        work.append(block)
-    np.dot(self.T, v, out=self.z)
-    viol = C @ v - d
-    info.iter = it
-    info.prim_res = float(max(0.0, viol.max())) if viol.size else 0.0
-    if info.prim_res > 1e-8 * (1.0 + np.abs(d).max()):  # an infeasible start (hard rows)
-      info.status_val = int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE)
-    info.dual_res = 0.0
-    info.run_time = time.perf_counter() - t0
-    return info.status_val
-
-
-def _independent_rows(C: np.ndarray, rows: list[int]) -> list[int]:
-  """A linearly independent subset of ``rows`` of C (greedy, in order)."""
-  keep: list[int] = []
-  for i in rows:
-    trial = keep + [i]
-    if np.linalg.matrix_rank(C[trial], tol=1e-9) == len(trial):
-      keep = trial
-  return keep
+def make_stage(backend: str, qp: CondensedQP, *, daqp: Mapping, osqp: Mapping,
+               inaccurate_tol: float, relax_rows=None, **osqp_knobs):
+  """A stage of ``backend`` ("daqp" or "osqp") for ``qp``."""
+  if backend == "daqp":
+    return DAQPStage(qp, daqp, relax_rows=relax_rows)
+  return OSQPStage(qp, osqp, inaccurate_tol=inaccurate_tol, relax_rows=relax_rows, **osqp_knobs)
 
 
 # --- from stages to one answer ---------------------------------------------------
@@ -306,7 +316,7 @@ class QPResult(NamedTuple):
   z: the minimiser (nz,) of the QP the controller poses, or None when no
   stage gave an acceptable one (then ``status`` is FAILED); stage: the
   index of the stage that gave it (None in closed form or on failure);
-  iterations and solve_time [s]: summed over the stages tried.
+  iterations and solve_time [s]: summed over the solves made.
   """
 
   z: np.ndarray | None
@@ -316,10 +326,14 @@ class QPResult(NamedTuple):
   solve_time: float
 
 
+_STATUS = {Outcome.SOLVED: ControlStatus.OK, Outcome.INACCURATE: ControlStatus.INACCURATE}
+
+
 class ClosedForm:
-  """A QP without constraint rows: its minimiser z = K w, exactly."""
+  """A QP without constraint rows: its minimiser z = G w, exactly."""
 
   n_stages = 0
+  backend = "closed form"
 
   def __init__(self, qp: CondensedQP):
     self.K = unconstrained_gain(qp)
@@ -331,72 +345,109 @@ class ClosedForm:
     return QPResult(np.dot(self.K, w), ControlStatus.OK, None, 0, 0.0)
 
 
-class ExactPenaltyCheck:
-  """Is the hard-bounded QP's minimiser also the soft QP's?
+class DirectSolver:
+  """One stage, one solve per period (input and move bounds, no pitch bound)."""
 
-  With a slack eps >= 0 on the rows ``rows`` penalised by
-  rho_lin eps + rho_quad eps^2, the soft QP's minimiser has eps = 0 exactly
-  when the hard QP (eps fixed at 0) is feasible and the sum of the magnitudes
-  of those rows' multipliers is at most rho_lin (then eps's own multiplier is
-  non-negative and the soft QP's KKT conditions hold). "Solved" must also
-  mean the rows hold within ``tol`` in their own units (rad): OSQP's relative
-  tolerance is loose where long-horizon predictions cancel.
+  n_stages = 1
+
+  def __init__(self, stage):
+    self.stages = (stage,)
+    self.backend = stage.backend
+
+  def setup(self) -> None:
+    self.stages[0].setup()
+
+  def solve(self, w: np.ndarray) -> QPResult:
+    stage = self.stages[0]
+    out = stage.solve(w)
+    status = _STATUS.get(out)
+    z = stage.z.copy() if status is not None else None
+    return QPResult(z, status if status is not None else ControlStatus.FAILED,
+                    0 if status is not None else None, stage.iterations, stage.run_time)
+
+
+class ExactSoftSolver:
+  """A soft pitch bound that is exact at every horizon.
+
+  The soft QP (slack eps >= 0 on every pitch row, penalty rho_lin eps +
+  rho_quad eps^2) is exact when its minimiser is the hard-bounded QP's
+  whenever that one is feasible, and otherwise has the least achievable
+  violation. A fixed rho_lin does that only while it exceeds the pitch rows'
+  multipliers, which grow with the horizon (measured: 1.45e5 at N = 30,
+  1.7e5 at N = 60). So each period:
+
+  1. the hard QP (eps = 0). If it is solved and its pitch rows hold within
+     ``tol`` [rad], that is the soft QP's minimiser for any large enough
+     penalty: done (eps = 0);
+  2. otherwise the soft QP, and its eps is certified: the hard QP with the
+     bound widened by eps (1 - CERTIFY_MARGIN) must be infeasible, i.e. no
+     smaller violation exists. If it is feasible the penalty was too small:
+     rho_lin grows tenfold (kept for later periods: the problem has shown
+     the size of its multipliers) and the soft QP is solved again, up to
+     MAX_ESCALATIONS times; an uncertified answer is applied as INACCURATE.
+
+  Stage indices: 0 the hard QP, 1 the soft QP (``stage_counts``).
   """
 
-  def __init__(self, hard: CondensedQP, rows: tuple[int, int], *, linear_weight: float,
-               tol: float):
-    self.rows = rows
-    self.A = np.ascontiguousarray(hard.A[slice(*rows)])
-    self.linear_weight = linear_weight
+  n_stages = 2
+  CERTIFY_MARGIN = 1e-3
+  MAX_ESCALATIONS = 6
+
+  def __init__(self, hard, soft, *, psi_rows: tuple[int, int], tol: float,
+               linear_weight: float):
+    self.stages = (hard, soft)
+    self.backend = hard.backend
+    a, b = psi_rows
+    self._A = np.ascontiguousarray(hard.qp.A[a:b])
+    self._rows = psi_rows
     self.tol = tol
-
-  def __call__(self, stage: QPStage) -> bool:
-    a, b = self.rows
-    pred = np.dot(self.A, stage.z)
-    return (float(np.abs(stage.multipliers(self.rows)).sum()) <= self.linear_weight
-            and bool(np.all(pred <= stage.u[a:b] + self.tol))
-            and bool(np.all(pred >= stage.l[a:b] - self.tol)))
-
-
-class StagedSolver:
-  """Stages tried in order on the same w; the first acceptable answer wins.
-
-  Args:
-    stages: :class:`QPStage` / :class:`ActiveSetStage` objects; a stage
-      with fewer variables than ``nz`` solves the QP with the trailing
-      variables fixed at 0 (the hard-bounded QP: eps = 0).
-    nz: number of variables of the QP the controller poses.
-    inaccurate_tol: see :func:`accepted`.
-    check_first: an extra test the first stage's answer must pass
-      (:class:`ExactPenaltyCheck`), or None.
-  """
-
-  def __init__(self, stages: Sequence, *, nz: int, inaccurate_tol: float,
-               check_first: Callable[[QPStage], bool] | None = None):
-    self.stages = tuple(stages)
-    self.n_stages = len(self.stages)
-    self.nz = nz
-    self.inaccurate_tol = inaccurate_tol
-    self.check_first = check_first
+    self.slack = soft.nz - 1
+    self.base_weight = linear_weight
+    self.escalations = 0
+    self.setup()
 
   def setup(self) -> None:
     for stage in self.stages:
       stage.setup()
+    self.weight = self.base_weight
+    self.stages[1].set_linear_weight(self.slack, self.weight)
+    self.escalations = 0
+
+  def _rows_hold(self, hard) -> bool:
+    if hard.exact:
+      return True
+    a, b = self._rows
+    pred = np.dot(self._A, hard.z)
+    return bool(np.all(pred <= hard.u[a:b] + self.tol) and np.all(pred >= hard.l[a:b] - self.tol))
 
   def solve(self, w: np.ndarray) -> QPResult:
-    iters = 0
-    solve_time = 0.0
-    for i, stage in enumerate(self.stages):
-      st = stage.solve(w)
-      info = stage.info
-      iters += info.iter
-      solve_time += info.run_time
-      status = accepted(st, info, self.inaccurate_tol)
-      if status is not None and i == 0 and self.check_first is not None \
-          and not self.check_first(stage):
-        status = None
-      if status is not None:
-        z = np.zeros(self.nz)
-        z[:stage.z.size] = stage.z
-        return QPResult(z, status, i, int(iters), solve_time)
-    return QPResult(None, ControlStatus.FAILED, None, int(iters), solve_time)
+    hard, soft = self.stages
+    out = hard.solve(w)
+    iters, spent = hard.iterations, hard.run_time
+    if out in _STATUS and self._rows_hold(hard):
+      z = np.zeros(soft.nz)
+      z[:hard.nz] = hard.z
+      return QPResult(z, _STATUS[out], 0, iters, spent)
+    for _ in range(self.MAX_ESCALATIONS + 1):
+      out = soft.solve(w)
+      iters += soft.iterations
+      spent += soft.run_time
+      if out not in _STATUS:
+        return QPResult(None, ControlStatus.FAILED, None, iters, spent)
+      eps = float(soft.z[self.slack])
+      margin = max(self.CERTIFY_MARGIN * eps, 10 * self.tol)
+      if eps <= margin:
+        return QPResult(soft.z.copy(), _STATUS[out], 1, iters, spent)
+      check = hard.solve(w, relax=eps - margin)
+      iters += hard.iterations
+      spent += hard.run_time
+      if check == Outcome.INFEASIBLE or (check in _STATUS and not self._rows_hold(hard)):
+        return QPResult(soft.z.copy(), _STATUS[out], 1, iters, spent)   # certified
+      if check not in _STATUS:   # the certificate itself failed: the answer stands unproven
+        return QPResult(soft.z.copy(), ControlStatus.INACCURATE, 1, iters, spent)
+      if self.escalations >= self.MAX_ESCALATIONS:
+        break
+      self.escalations += 1
+      self.weight *= 10.0
+      soft.set_linear_weight(self.slack, self.weight)
+    return QPResult(soft.z.copy(), ControlStatus.INACCURATE, 1, iters, spent)

@@ -15,6 +15,9 @@
 * :mod:`twsbr_mj.log.provenance` - versions, git, the writing process;
 * :mod:`twsbr_mj.log.scene` - frames and primitives of the 3D view from the MJCF;
 * :mod:`twsbr_mj.log.layout` - the Foxglove layout (``foxglove_layout.json``);
+* :mod:`twsbr_mj.log.metajson` - standard, exact JSON text of the metadata values;
+* :mod:`twsbr_mj.log.live` - ``twsbr run --live``: the Foxglove SDK's WebSocket
+  server on a logger's channels, and pacing to real time;
 * :mod:`twsbr_mj.log.report` and :mod:`twsbr_mj.log.cli` - ``twsbr report`` and
   ``twsbr recover``.
 

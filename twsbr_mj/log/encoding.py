@@ -2,15 +2,17 @@
 
 The viewer channels ``/state`` and ``/control`` are derived from the run
 record's declaration (:data:`twsbr_mj.record.COLUMNS`); ``/limits`` is
-declared here. They are encoded either as protobuf (default) or as JSON with
-a JSON schema. ``/tf`` uses Foxglove's
-well-known ``foxglove.FrameTransforms`` protobuf schema.
+declared here, ``/metrics`` follows the run's metrics. All are protobuf: a
+double holds NaN and infinities exactly, JSON cannot, and Foxglove Studio
+1.48's JSON-schema parser reads no nullable type (``["number", "null"]``).
+``/tf`` uses Foxglove's well-known ``foxglove.FrameTransforms`` protobuf
+schema.
 
 Protobuf rows are encoded for a whole block at once with NumPy (doubles are
 written as their 8 IEEE bytes, so values round-trip exactly); the writer only
 makes one SDK call per message. A per-message Python encoder (the SDK's typed
-messages, or ``json.dumps``) costs 7-14 us per message, more than a physics
-step: see README "Logging" for the measured figures.
+messages) costs 7-14 us per message, more than a physics step: see
+docs/logging.md for the measured figures.
 
 Nothing here imports the MCAP or Foxglove libraries.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import struct
 from typing import Mapping, Sequence
@@ -41,7 +44,7 @@ _VARINT, _I64, _LEN = 0, 1, 2
 class Field:
   """One field of a scalar message.
 
-  kind: "double", "bool", "int32", "enum" (ControlStatus) or "doubles"
+  kind: "double", "bool", "int32", "int64", "string", "enum" (ControlStatus) or "doubles"
   (a packed repeated double of ``count`` values; ``count`` 0 = variable, given
   at encoding time).
   """
@@ -140,26 +143,86 @@ LIMITS = MessageSpec(
     "twsbr.Limits", "voltage limits, logged with the scene (about once per simulated second)",
     (Field("supply_max", 1, "double", "V", "motor driver limit +v_supply"),
      Field("supply_min", 2, "double", "V", "motor driver limit -v_supply"),
-     Field("controller_max", 3, "double", "V", "controller's own limit (NaN/null if none)"),
-     Field("controller_min", 4, "double", "V", "controller's own lower limit (NaN/null if none)")))
+     Field("controller_max", 3, "double", "V", "controller's own limit (NaN if none)"),
+     Field("controller_min", 4, "double", "V", "controller's own lower limit (NaN if none)"),
+     Field("psi_max", 5, "double", "rad", "the controller's pitch bound +psi_limit (MPC; NaN if none)"),
+     Field("psi_min", 6, "double", "rad", "the controller's pitch bound -psi_limit (NaN if none)"),
+     Field("fall_max", 7, "double", "rad", "the fall limit +psi_limit of the run (it ends there)"),
+     Field("fall_min", 8, "double", "rad", "the fall limit -psi_limit of the run")))
 
 SPECS: tuple[MessageSpec, ...] = (STATE, CONTROL, LIMITS)
 
 METRICS_SCHEMA_NAME = "twsbr.Metrics"
+METRICS_FILE = "twsbr/metrics.proto"
+
+# units of the channels that are not twsbr.* messages (their metadata "units")
+TF_UNITS = {"translation": "m", "rotation": "1 (unit quaternion x, y, z, w)",
+            "timestamp": "s, ns (simulation time)"}
+SCENE_UNITS = {"pose.position": "m", "pose.orientation": "1 (unit quaternion x, y, z, w)",
+               "size": "m", "color": "1 (RGBA in [0, 1])"}
+
+# metric name suffix -> unit; names are the keys of twsbr_mj.metrics.record_metrics
+_METRIC_UNITS = (("_pct", "%"), ("_us", "us"), ("_s", "s"), ("_m", "m"), ("_time", "s"), ("_at", "s"),
+                 ("psi", "rad"), ("psi_ctrl", "rad"), ("theta", "rad"), ("phi", "rad"),
+                 ("_u", "V"), ("_u_cmd", "V"))
+
+
+def metric_unit(name: str, value: object) -> str:
+  """The unit of metric ``name`` (value ``value``): "" for text, "1" for counts
+  and flags, else from the name's suffix (``_s`` seconds, ``_pct`` percent,
+  ``_us`` microseconds, ``psi``/``theta``/``phi`` rad, ``_u`` volts)."""
+  if isinstance(value, str):
+    return ""
+  if isinstance(value, (bool, int, np.bool_, np.integer)):
+    return "1"
+  for suffix, unit in _METRIC_UNITS:
+    if name.endswith(suffix):
+      return unit
+  return "1"
+
+
+def metrics_spec(metrics: Mapping[str, object]) -> MessageSpec:
+  """The ``twsbr.Metrics`` message of a run's metrics (field per metric, in order):
+  text -> string, flags -> bool, counts -> int64, numbers -> double (None -> NaN)."""
+  fields = []
+  for i, (k, v) in enumerate(metrics.items()):
+    v = v.item() if isinstance(v, np.generic) else v
+    if isinstance(v, str):
+      kind = "string"
+    elif isinstance(v, bool):
+      kind = "bool"
+    elif isinstance(v, int):
+      kind = "int64"
+    else:
+      kind = "double"
+    doc = "NaN if none" if v is None else ""
+    fields.append(Field(str(k), i + 1, kind, metric_unit(str(k), v), doc))
+  return MessageSpec(METRICS_SCHEMA_NAME, "final metrics of the run (twsbr_mj.metrics."
+                     "record_metrics); exact values also in the 'metrics' metadata record",
+                     tuple(fields))
+
+
+def channel_units(spec: MessageSpec) -> str:
+  """The channel metadata value "units": JSON text {field: unit}."""
+  return json.dumps(spec.units())
 
 
 # --- schemas -----------------------------------------------------------------
 
-def file_descriptor_set() -> bytes:
-  """A serialised FileDescriptorSet holding every twsbr message (protobuf schema data)."""
-  fd = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PROTO_PACKAGE, syntax="proto3")
-  enum = fd.enum_type.add(name=ENUM_NAME)
-  for member in ControlStatus:
-    enum.value.add(name=f"{member.name}", number=int(member))
+def file_descriptor_set(specs: Sequence[MessageSpec] = SPECS, *,
+                        file: str = PROTO_FILE) -> bytes:
+  """A serialised FileDescriptorSet holding ``specs`` (default: every fixed twsbr
+  message, with the ControlStatus enum; protobuf schema data)."""
+  fd = descriptor_pb2.FileDescriptorProto(name=file, package=PROTO_PACKAGE, syntax="proto3")
   F = descriptor_pb2.FieldDescriptorProto
   types = {"double": F.TYPE_DOUBLE, "doubles": F.TYPE_DOUBLE, "bool": F.TYPE_BOOL,
-           "int32": F.TYPE_INT32, "enum": F.TYPE_ENUM}
-  for spec in SPECS:
+           "int32": F.TYPE_INT32, "int64": F.TYPE_INT64, "string": F.TYPE_STRING,
+           "enum": F.TYPE_ENUM}
+  if any(f.kind == "enum" for spec in specs for f in spec.fields):
+    enum = fd.enum_type.add(name=ENUM_NAME)
+    for member in ControlStatus:
+      enum.value.add(name=f"{member.name}", number=int(member))
+  for spec in specs:
     msg = fd.message_type.add(name=spec.short_name)
     for f in spec.fields:
       fp = msg.field.add(name=f.name, number=f.number, type=types[f.kind],
@@ -172,27 +235,21 @@ def file_descriptor_set() -> bytes:
   return descriptor_pb2.FileDescriptorSet(file=[fd]).SerializeToString()
 
 
-def json_schema(spec: MessageSpec) -> dict:
-  """The JSON schema of ``spec`` (title = schema name, units in the descriptions)."""
-  types = {"double": {"type": ["number", "null"]}, "bool": {"type": "boolean"},
-           "int32": {"type": "integer"}, "enum": {"type": "integer"},
-           "doubles": {"type": "array", "items": {"type": "number"}}}
-  props = {f.name: {**types[f.kind], "description": f"{f.doc} [{f.unit}]"} for f in spec.fields}
-  return {"type": "object", "title": spec.name, "description": spec.doc, "properties": props}
-
-
-def metrics_json_schema(metrics: Mapping[str, object]) -> dict:
-  props = {}
-  for k, v in metrics.items():
-    if isinstance(v, str):
-      props[k] = {"type": "string"}
-    elif isinstance(v, (bool, int)) and not isinstance(v, float):
-      props[k] = {"type": "integer"}
-    else:
-      props[k] = {"type": ["number", "null"], "description": "null = not finite (see metadata)"}
-  return {"type": "object", "title": METRICS_SCHEMA_NAME,
-          "description": "final metrics of the run (twsbr_mj.metrics.record_metrics)",
-          "properties": props}
+def encode_metrics(spec: MessageSpec, metrics: Mapping[str, object]) -> bytes:
+  """The one ``twsbr.Metrics`` message of ``metrics`` (:func:`metrics_spec`):
+  doubles bit for bit (NaN and infinities kept, None as NaN)."""
+  from google.protobuf import descriptor_pool, message_factory
+  fds = descriptor_pb2.FileDescriptorSet.FromString(
+      file_descriptor_set((spec,), file=METRICS_FILE))
+  pool = descriptor_pool.DescriptorPool()
+  pool.Add(fds.file[0])
+  cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(spec.name))
+  msg = cls()
+  for f in spec.fields:
+    v = metrics[f.name]
+    v = v.item() if isinstance(v, np.generic) else v
+    setattr(msg, f.name, math.nan if v is None and f.kind == "double" else v)
+  return msg.SerializeToString()
 
 
 # --- vectorised protobuf -----------------------------------------------------
@@ -418,54 +475,9 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
   return _scatter(n, groups)
 
 
-# --- JSON ----------------------------------------------------------------------
-
-def encode_json(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> list[bytes]:
-  """Encode n rows of ``spec`` as JSON objects; floats in repr precision (lossless),
-  non-finite numbers as null."""
-  names, parts, cols = [], [], []
-  n = None
-  for f in spec.fields:
-    if f.name not in columns:
-      continue
-    col = np.asarray(columns[f.name])
-    n = col.shape[0] if n is None else n
-    if f.kind == "doubles":
-      k = col.shape[1] if col.ndim == 2 else 0
-      if k == 0:
-        continue
-      parts.append(f'"{f.name}":[' + ",".join(["%r"] * k) + "]")
-      cols.extend(col[:, i].astype(float) for i in range(k))
-    elif f.kind == "double":
-      parts.append(f'"{f.name}":%r')
-      cols.append(col.reshape(n).astype(float))
-    elif f.kind == "bool":
-      parts.append(f'"{f.name}":%s')
-      cols.append(np.where(col.reshape(n).astype(bool), "true", "false"))
-    else:
-      parts.append(f'"{f.name}":%d')
-      cols.append(col.reshape(n).astype(np.int64))
-    names.append(f.name)
-  if n is None:
-    raise ValueError(f"no columns given for {spec.name}")
-  template = "{" + ",".join(parts) + "}"
-  floats = [c for c in cols if c.dtype.kind == "f"]
-  finite = np.all(np.isfinite(np.stack(floats, 1)), axis=1) if floats else np.ones(n, bool)
-  rows = list(zip(*[c.tolist() for c in cols]))
-  out = []
-  for i, row in enumerate(rows):
-    if finite[i]:
-      out.append((template % row).encode())
-    else:
-      fixed = tuple((repr(v) if math.isfinite(v) else "null") if isinstance(v, float) else v
-                    for v in row)
-      out.append((template.replace("%r", "%s") % fixed).encode())
-  return out
-
-
-def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray], encoding: str) -> list[bytes]:
+def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray],
+           encoding: str = "protobuf") -> list[bytes]:
+  """n messages of ``spec`` (protobuf, the one encoding of the viewer channels)."""
   if encoding == "protobuf":
     return encode_protobuf(spec, columns)
-  if encoding == "json":
-    return encode_json(spec, columns)
-  raise ValueError(f"scalar encoding must be 'protobuf' or 'json', got {encoding!r}")
+  raise ValueError(f"scalar encoding must be 'protobuf', got {encoding!r}")

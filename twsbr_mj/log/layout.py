@@ -27,17 +27,29 @@ def _series(path: str, label: str, color: str) -> dict:
           "color": color}
 
 
-def _plot(title: str, series: list[dict]) -> dict:
+# the voltage plot's range: the supply lines +-v_supply sit inside it, not on its edge
+VOLTAGE_MARGIN = 1.25
+
+
+def _plot(title: str, series: list[dict], **extra) -> dict:
   return {"foxglovePanelTitle": title, "paths": series, "showXAxisLabels": True,
           "showYAxisLabels": True, "showLegend": True, "legendDisplay": "floating",
           "showPlotValuesInLegend": True, "isSynced": True, "xAxisVal": "timestamp",
-          "sidebarDimension": 240}
+          "sidebarDimension": 240, **extra}
 
 
-def build_layout() -> dict:
+def build_layout(*, v_supply: float | None = None) -> dict:
   """The layout as a dict: a 3D view following the chassis, and plots of
-  psi; theta and its reference; phi and its reference; both voltages with
-  the limits."""
+  psi with the controller's bound (MPC's psi_limit; /limits.fall_* holds the
+  fall limit, left out: it would flatten the plot); theta and its
+  reference; phi and its reference; both voltages with the controller's
+  limit and the supply, the voltage axis fixed to +-VOLTAGE_MARGIN v_supply
+  [V] (default: the default parameters' supply; each log carries the layout
+  of its own run's supply)."""
+  if v_supply is None:
+    from twsbr_mj.params import RobotParams
+    v_supply = RobotParams().v_supply
+  v_range = round(VOLTAGE_MARGIN * float(v_supply), 6)
   c = _COLORS
   config = {
       "3D!robot": {
@@ -57,8 +69,11 @@ def build_layout() -> dict:
                               "rotation": [0, 0, 0], "order": 1}},
           "imageMode": {},
       },
-      "Plot!psi": _plot("pitch psi [rad]", [_series("/state.psi", "psi", c["measured"])]),
-      "Plot!theta": _plot("wheel angle theta [rad]", [
+      "Plot!psi": _plot("pitch psi [rad]", [
+          _series("/state.psi", "psi", c["measured"]),
+          _series("/limits.psi_max", "+psi_limit", c["ctrl_limit"]),
+          _series("/limits.psi_min", "-psi_limit", c["ctrl_limit"])]),
+      "Plot!theta": _plot("wheel angle theta (position R theta) [rad]", [
           _series("/state.theta", "theta", c["measured"]),
           _series("/state.theta_ref", "theta_ref", c["reference"])]),
       "Plot!phi": _plot("yaw phi [rad]", [
@@ -70,7 +85,8 @@ def build_layout() -> dict:
           _series("/limits.supply_max", "+v_supply", c["limit"]),
           _series("/limits.supply_min", "-v_supply", c["limit"]),
           _series("/limits.controller_max", "+u_limit", c["ctrl_limit"]),
-          _series("/limits.controller_min", "-u_limit", c["ctrl_limit"])]),
+          _series("/limits.controller_min", "-u_limit", c["ctrl_limit"])],
+          minYValue=-v_range, maxYValue=v_range),
   }
   tree = {"direction": "row", "splitPercentage": 45, "first": "3D!robot",
           "second": {"direction": "column", "splitPercentage": 50,

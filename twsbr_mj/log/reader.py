@@ -21,12 +21,11 @@ Input that is not a twsbr log raises :class:`LogError` with a one-line message.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import Any
 
-from twsbr_mj.log import blocks
+from twsbr_mj.log import blocks, metajson
 from twsbr_mj.log.scan import (LogError, ScanStats, check_chunk, check_file, iter_records,
                                 parse_attachment)
 from twsbr_mj import validators
@@ -77,13 +76,14 @@ class LogData:
 
 def decode_metadata(records) -> dict[str, dict[str, Any]]:
   """[(name, {key: JSON text})] -> {name: {key: value}} (a value that is not
-  JSON stays text)."""
+  JSON stays text: the plain strings of old logs' "twsbr" record; non-finite
+  floats as :mod:`twsbr_mj.log.metajson` writes them, or old logs' tokens)."""
   out = {}
   for name, m in records:
     vals = {}
     for k, v in m.items():
       try:
-        vals[k] = json.loads(v)
+        vals[k] = metajson.loads(v)
       except (ValueError, TypeError):
         vals[k] = v
     out[name] = vals

@@ -118,7 +118,8 @@ def _writer_of(path: Path) -> str:
   try:
     for rec in iter_records(path, chunks="skip"):
       if isinstance(rec, R.Metadata) and rec.name == "twsbr":
-        pid, host = rec.metadata.get("pid"), rec.metadata.get("host")
+        md = decode_metadata([("twsbr", rec.metadata)])["twsbr"]  # JSON text (plain in old logs)
+        pid, host = md.get("pid"), md.get("host")
         if pid:
           return f"process {pid}" + (f" on {host}" if host else "")
   except LogError:

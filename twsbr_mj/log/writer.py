@@ -25,12 +25,14 @@ topic                   schema (encoding)           rate
 /tf                     foxglove.FrameTransforms    ``tf_rate`` (default 100 Hz)
 /scene                  foxglove.SceneUpdate        start, then with every flush
 /limits                 twsbr.Limits                with /scene
-/metrics                twsbr.Metrics (JSON)        once, at the end
+/metrics                twsbr.Metrics               once, at the end
 ======================  ==========================  ==================================
 
-``/state`` and ``/control`` are protobuf by default (``scalar_encoding="json"``
-gives JSON with JSON schemas; its per-message encoding costs more than a
-physics step). Their fields come from the record's declaration
+Every channel is protobuf (a double keeps NaN and infinities; JSON cannot,
+and Foxglove Studio 1.48 reads no nullable JSON-schema type), and every
+channel has a ``units`` metadata entry. Metadata values are standard JSON
+text (:mod:`twsbr_mj.log.metajson`). ``/state`` and ``/control`` fields come
+from the record's declaration
 (:data:`twsbr_mj.record.COLUMNS`). The 3D view does not need every 0.5 ms, so
 ``/tf`` is logged at ``tf_rate`` (each message costs one SDK call, ~1 us).
 
@@ -47,7 +49,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import json
 import os
 import time
 from pathlib import Path
@@ -62,10 +63,9 @@ from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTra
                                Vector3)
 
 from twsbr_mj import record, validators
-from twsbr_mj.jsonio import dumps, dumps_exact
-from twsbr_mj.log import blocks
+from twsbr_mj.log import blocks, metajson
 from twsbr_mj.log import encoding as enc
-from twsbr_mj.log.layout import LAYOUT_FILE, layout_text
+from twsbr_mj.log.layout import LAYOUT_FILE, build_layout, render
 from twsbr_mj.log.lifecycle import PART_SUFFIX, LogWriteError, PartFile, part_path
 from twsbr_mj.log.provenance import provenance
 from twsbr_mj.log.scene import SceneModel, qpos_from_state
@@ -73,7 +73,7 @@ from twsbr_mj.log.scene import SceneModel, qpos_from_state
 PROFILE = "twsbr"
 TOPICS = {"tf": "/tf", "scene": "/scene", "state": "/state", "control": "/control",
           "limits": "/limits", "metrics": "/metrics"}
-ENCODINGS = ("protobuf", "json")
+ENCODINGS = ("protobuf",)
 COMPRESSIONS = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
 DEFAULT_TF_RATE = 100.0  # Hz
 # the /state viewer channel's default rate: the exact record holds every physics
@@ -95,8 +95,8 @@ def _each(log, messages, times) -> None:
 
 
 def _strings(d: Mapping[str, Any]) -> dict[str, str]:
-  """A metadata record's map: every value as exact JSON text."""
-  return {str(k): dumps_exact(v) for k, v in d.items()}
+  """A metadata record's map: every value as exact, standard JSON text."""
+  return {str(k): metajson.dumps(v) for k, v in d.items()}
 
 
 def _nearest_decimation(hz: float, dt: float) -> int:
@@ -120,11 +120,33 @@ def _decimation(rate, dt: float, Ts: float) -> int:
   return int(m)
 
 
+class _NoFile:
+  """The MCAP writer of a logger without a file (it only feeds its context's
+  other sinks, e.g. the live WebSocket server of :mod:`twsbr_mj.log.live`)."""
+
+  def write_metadata(self, *args, **kwargs) -> None:
+    pass
+
+  def attach(self, *args, **kwargs) -> None:
+    pass
+
+  def flush(self) -> None:
+    pass
+
+  def close(self) -> None:
+    pass
+
+
 class McapLogger:
   """Writes one run to an MCAP file that Foxglove opens (3D robot, plots).
 
+  Its channels live in its own foxglove context (:attr:`context`): another
+  sink on that context (the live server, :mod:`twsbr_mj.log.live`) receives
+  the very messages the file holds.
+
   Args:
-    path: final file name, normally NAME.mcap (written as NAME.mcap.part).
+    path: final file name, normally NAME.mcap (written as NAME.mcap.part);
+      None: no file, the viewer channels only (for live streaming).
     robot: the :class:`twsbr_mj.mjmodel.RobotModel` being simulated.
     rate: rows of the ``/state`` viewer channel: "viewer" (default:
       DEFAULT_VIEWER_RATE, 500 Hz, as the nearest whole number of physics
@@ -132,21 +154,28 @@ class McapLogger:
       physics rate. The exact record is always stored whole, every step.
     tf_rate: [Hz] rate of the ``/tf`` frames of the 3D view (at most the
       physics rate; the nearest whole number of physics steps).
-    scalar_encoding: "protobuf" (default) or "json".
+    scalar_encoding: "protobuf", the only one (the JSON encoding of earlier
+      versions could not hold NaN and Foxglove 1.48 could not read it).
     flush_every: simulated seconds between flushes (and scene re-logs).
     seed: recorded in the metadata (the runs are deterministic; None if unused).
     extra: more metadata (str -> JSON-able), recorded as the "extra" record.
     compression: chunk compression: "lz4" (default), "zstd" or None.
     force: replace an existing NAME.mcap (refused otherwise, at once).
+    context: the foxglove.Context for the channels (default: a new one, so
+      runs in one process never mix); the live server passes its own.
   """
 
-  def __init__(self, path: str | os.PathLike, *, robot, rate: str | float = "viewer",
+  def __init__(self, path: str | os.PathLike | None, *, robot, rate: str | float = "viewer",
                tf_rate: float = DEFAULT_TF_RATE, scalar_encoding: str = "protobuf",
                flush_every: float = 1.0, seed: int | None = None,
                extra: Mapping[str, Any] | None = None, compression: str | None = "lz4",
-               force: bool = False):
-    if not isinstance(path, (str, os.PathLike)) or not str(path):
+               force: bool = False, context=None):
+    if path is not None and (not isinstance(path, (str, os.PathLike)) or not str(path)):
       raise LogWriteError(f"log path must be a file name, got {path!r}")
+    if scalar_encoding == "json":
+      raise validators.InputError("scalar_encoding = 'json' is no longer offered (JSON has no NaN "
+                                  "and Foxglove 1.48 cannot read nullable JSON schemas): use "
+                                  "'protobuf'")
     self.encoding = validators.choice("scalar_encoding", scalar_encoding, ENCODINGS)
     self.flush_every = validators.seconds("flush_every", flush_every)
     self.tf_rate = validators.positive("tf_rate", tf_rate, unit="Hz")
@@ -166,10 +195,20 @@ class McapLogger:
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
     self._last_flush_t = 0.0
     self.metrics: dict | None = None
+    # called with each channel opened after the start (/metrics), before its
+    # message: a live server lets its clients subscribe (twsbr_mj.log.live)
+    self.on_new_channel = None
+    self.written: Path | None = None
 
+    self._ctx = context if context is not None else foxglove.Context()
+    if path is None:
+      self._file = None
+      self.path = self.part = None
+      self._writer = _NoFile()
+      self._open_channels()
+      return
     self._file = PartFile(path, force=force)
     self.path, self.part = self._file.path, self._file.part
-    self._ctx = foxglove.Context()   # one context per run: runs in one process never mix
     opts = MCAPWriteOptions(compression=COMPRESSIONS[compression], profile=PROFILE,
                             chunk_size=4 * 2**20, compression_threads=0)
     try:
@@ -180,23 +219,29 @@ class McapLogger:
       raise LogWriteError(f"cannot write log {str(self.part)!r}: {e}") from None
     self._open_channels()
 
+  @property
+  def context(self):
+    """The foxglove.Context of this run's channels."""
+    return self._ctx
+
   # --- setup ------------------------------------------------------------------
   def _open_channels(self) -> None:
     ctx = self._ctx
     fds = enc.file_descriptor_set()
     self._ch: dict[str, Any] = {}
-    self._ch["tf"] = foxglove.Channel(TOPICS["tf"], schema=FrameTransforms.get_schema(),
-                                      message_encoding="protobuf", context=ctx)
-    self._ch["scene"] = SceneUpdateChannel(TOPICS["scene"], context=ctx)
+    self._ch["tf"] = foxglove.Channel(
+        TOPICS["tf"], schema=FrameTransforms.get_schema(), message_encoding="protobuf",
+        context=ctx, metadata={"units": metajson.dumps(enc.TF_UNITS),
+                               "description": "world -> chassis -> wheel_l / wheel_r"})
+    self._ch["scene"] = SceneUpdateChannel(
+        TOPICS["scene"], context=ctx,
+        metadata={"units": metajson.dumps(enc.SCENE_UNITS),
+                  "description": "robot and floor primitives, frame-locked"})
     for key, spec in (("state", enc.STATE), ("control", enc.CONTROL), ("limits", enc.LIMITS)):
-      meta = {"units": json.dumps(spec.units()), "description": spec.doc}
-      if self.encoding == "protobuf":
-        schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
-        self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
-                                         context=ctx, metadata=meta)
-      else:
-        self._ch[key] = foxglove.Channel(TOPICS[key], schema=enc.json_schema(spec), context=ctx,
-                                         metadata=meta)
+      meta = {"units": enc.channel_units(spec), "description": spec.doc}
+      schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
+      self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
+                                       context=ctx, metadata=meta)
     # channel.base.log(bytes, log_time) is the SDK's raw entry point (the typed
     # wrapper adds ~0.4 us of Python per message)
     self._log = {k: getattr(c, "base", c).log for k, c in self._ch.items() if k != "scene"}
@@ -216,7 +261,7 @@ class McapLogger:
   def _write_static_records(self) -> None:
     w = self._writer
     cfg = self.config()
-    w.write_metadata("twsbr", provenance())
+    w.write_metadata("twsbr", _strings(provenance()))
     w.write_metadata("settings", _strings(cfg["settings"]))
     w.write_metadata("params", _strings(cfg["params"]))
     w.write_metadata("options", _strings(cfg["options"]))
@@ -226,8 +271,9 @@ class McapLogger:
     now = time.time_ns()
     for name, media, data in (("robot.xml", "application/xml", self.robot.xml.encode()),
                               ("config.json", "application/json",
-                               (dumps_exact(cfg, indent=2) + "\n").encode()),
-                              (LAYOUT_FILE, "application/json", layout_text().encode())):
+                               (metajson.dumps(cfg, indent=2) + "\n").encode()),
+                              (LAYOUT_FILE, "application/json",
+                               render(build_layout(v_supply=self._rec.settings.v_supply)).encode())):
       w.attach(log_time=0, create_time=now, name=name, media_type=media, data=data)
 
   # --- the Observer protocol -----------------------------------------------------
@@ -258,10 +304,15 @@ class McapLogger:
     self._flush()
     m = self.metrics = rec.metrics()
     t_end = int(_ns(rec.end_time))
-    ch = foxglove.Channel(TOPICS["metrics"], schema=enc.metrics_json_schema(m), context=self._ctx,
-                          metadata={"description": "final metrics; exact values in the 'metrics' "
-                                                   "metadata record"})
-    ch.log(dumps(m).encode(), log_time=t_end)  # non-finite -> null; exact values in metadata
+    spec = enc.metrics_spec(m)
+    schema = foxglove.Schema(name=spec.name, encoding="protobuf",
+                             data=enc.file_descriptor_set((spec,), file=enc.METRICS_FILE))
+    ch = foxglove.Channel(TOPICS["metrics"], schema=schema, message_encoding="protobuf",
+                          context=self._ctx,
+                          metadata={"units": enc.channel_units(spec), "description": spec.doc})
+    if self.on_new_channel is not None:
+      self.on_new_channel(ch)
+    ch.log(enc.encode_metrics(spec, m), log_time=t_end)
     self._writer.write_metadata("metrics", _strings(m))
     self._writer.write_metadata("episode", _strings({
         "status": rec.status.value, "message": rec.message, "end_time": rec.end_time,
@@ -291,10 +342,15 @@ class McapLogger:
     self._ch["scene"].log(SceneUpdate(entities=entities), log_time=int(t_ns))
     s = self._rec.settings
     c = np.nan if s.u_limit is None else float(s.u_limit)
+    p = (s.controller.get("settings") or {}).get("psi_limit")
+    p = np.nan if not isinstance(p, (int, float)) or isinstance(p, bool) else float(p)
     lim = enc.encode(enc.LIMITS, {"supply_max": np.array([s.v_supply]),
                                   "supply_min": np.array([-s.v_supply]),
                                   "controller_max": np.array([c]),
-                                  "controller_min": np.array([-c])}, self.encoding)
+                                  "controller_min": np.array([-c]),
+                                  "psi_max": np.array([p]), "psi_min": np.array([-p]),
+                                  "fall_max": np.array([s.psi_limit]),
+                                  "fall_min": np.array([-s.psi_limit])}, self.encoding)
     self._log["limits"](lim[0], int(t_ns))
 
   def _flush(self) -> None:
@@ -308,22 +364,24 @@ class McapLogger:
     a, b = self._done[record.PHYSICS], self._final[record.PHYSICS]
     if b > a:
       self._write_physics_viewer(rec, a, b)
-      self._writer.attach(log_time=int(_ns(a * rec.settings.dt)), create_time=now,
-                          name=blocks.block_name(record.PHYSICS, a), media_type=blocks.MEDIA_TYPE,
-                          data=blocks.encode(rec, record.PHYSICS, a, b,
-                                             schema=self._schemas[record.PHYSICS]))
+      self._attach_block(rec, record.PHYSICS, a, b, a * rec.settings.dt, now)
       self._done[record.PHYSICS] = b
     a, b = self._done[record.CONTROL], self._final[record.CONTROL]
     if b > a:
       msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)),
                         self.encoding)
       _each(self._log["control"], msgs, _ns(rec.buffers["tc"][a:b]).tolist())
-      self._writer.attach(log_time=int(_ns(a * rec.settings.Ts)), create_time=now,
-                          name=blocks.block_name(record.CONTROL, a), media_type=blocks.MEDIA_TYPE,
-                          data=blocks.encode(rec, record.CONTROL, a, b,
-                                             schema=self._schemas[record.CONTROL]))
+      self._attach_block(rec, record.CONTROL, a, b, a * rec.settings.Ts, now)
       self._done[record.CONTROL] = b
     self._writer.flush()
+
+  def _attach_block(self, rec, rate: str, a: int, b: int, t: float, now: int) -> None:
+    """Rows a..b of ``rate`` as an exact Arrow block attachment (none without a file)."""
+    if self._file is None:
+      return
+    self._writer.attach(log_time=int(_ns(t)), create_time=now, name=blocks.block_name(rate, a),
+                        media_type=blocks.MEDIA_TYPE,
+                        data=blocks.encode(rec, rate, a, b, schema=self._schemas[rate]))
 
   def _write_physics_viewer(self, rec: record.RunRecord, a: int, b: int) -> None:
     m = self._decimation
@@ -358,9 +416,11 @@ class McapLogger:
         self._flush()
       finally:
         self._writer.close()
-      self.written = self._file.commit() if self._finished else self.part
+      if self._file is not None:
+        self.written = self._file.commit() if self._finished else self.part
     finally:
-      self._file.release()
+      if self._file is not None:
+        self._file.release()
     return self.written
 
   def __enter__(self) -> "McapLogger":

@@ -1,0 +1,253 @@
+"""End to end in a real Foxglove app: Foxglove Studio 1.48 (npm
+@foxglove/studio-base 1.48.0, the last open-source build, pinned in
+tests/viewer/package-lock.json), headless in Debian's Chromium, driven by
+tests/viewer/drive.mjs (Playwright).
+
+Logs written here by the CLI (`twsbr run --log` with the MPC, `twsbr bench
+paper`) are opened through the app's own open-file flow, the layout is
+imported through its Layouts -> Import layout, and the app must show: no
+problem in its Problems list; data points in every series of every plot (the
+app's own "Download plot data as CSV"); the robot in the 3D panel (chassis
+pixels, by the chassis colour from the compiled MJCF, at two times with
+different poses). A live run (`twsbr run --live`) is watched through the
+app's Foxglove WebSocket data source. The logs of the previous format
+(tests/data, with the three defects of issue 13) must make the same checks
+fail. Screenshots and CSVs: out/viewer/ (or $TWSBR_VIEWER_OUT).
+
+Needs Node, Debian's chromium and `npm ci` in tests/viewer (`.ci/run` does
+it); skipped otherwise (`make test` says so).
+"""
+
+import colorsys
+import csv
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+VIEWER = ROOT / "tests" / "viewer"
+OUT = Path(os.environ.get("TWSBR_VIEWER_OUT") or ROOT / "out" / "viewer")
+CHROMIUM = os.environ.get("TWSBR_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+APP = VIEWER / "node_modules" / "@foxglove" / "studio-base" / "assets" / "index.js"
+MPC_TIMES = (0.5, 11.0)     # [s] yaw 0 and 0.5 rad on 'pulse' (the 3D poses differ)
+PAPER_LOG = "case2_mpc_u_psi_mujoco.mcap"   # the MPC with input and pitch limits
+PAPER_TIMES = (0.5, 3.8)    # [s] on case 2 the yaw has turned by ~0.5 rad at 3.8 s
+
+
+def _missing() -> str:
+  if shutil.which("node") is None:
+    return "node not found"
+  if not Path(CHROMIUM).exists():
+    return f"chromium not found ({CHROMIUM})"
+  if not APP.exists():
+    return "tests/viewer/node_modules missing (run `npm ci` in tests/viewer)"
+  return ""
+
+
+pytestmark = pytest.mark.skipif(bool(_missing()), reason=f"viewer test skipped: {_missing()}")
+
+
+def _twsbr(*args) -> list[str]:
+  return [sys.executable, "-m", "twsbr_mj.cli", *args]
+
+
+@pytest.fixture(scope="module")
+def viewer():
+  """Writes the logs (while the app loads: the driver waits for each file),
+  runs the driver once for every case; its JSON report."""
+  if OUT.exists():
+    shutil.rmtree(OUT)
+  files = OUT / "files"
+  files.mkdir(parents=True)
+  for name in ("log_v1_tilt.mcap", "log_v1_tilt_json.mcap"):
+    shutil.copy(ROOT / "tests" / "data" / name, files / name)
+  shutil.copy(ROOT / "twsbr_mj" / "log" / "foxglove_layout.json", files / "layout.json")
+  jobs = [subprocess.Popen(_twsbr("run", "--controller", "mpc", "--scenario", "pulse", "--log",
+                                  str(files / "mpc.mcap")), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True),
+          subprocess.Popen(_twsbr("bench", "paper", "--plants", "mujoco", "--no-figures",
+                                  "--out", str(OUT / "paper")), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)]
+  outputs = []
+
+  def finish_jobs():
+    for j in jobs:
+      outputs.append((j.wait(timeout=600), j.stdout.read()))
+    if (OUT / "paper" / PAPER_LOG).exists():   # in place at once, when complete
+      shutil.copy(OUT / "paper" / PAPER_LOG, files / "paper.part")
+      os.replace(files / "paper.part", files / "paper.mcap")
+
+  waiter = threading.Thread(target=finish_jobs, daemon=True)
+  waiter.start()
+  cases = [
+      {"name": "v1", "file": "log_v1_tilt.mcap", "times": [], "plots": False},
+      {"name": "v1json", "file": "log_v1_tilt_json.mcap", "times": []},
+      {"name": "mpc", "file": "mpc.mcap", "times": list(MPC_TIMES)},
+      {"name": "paper", "file": "paper.mcap", "times": list(PAPER_TIMES)},
+      {"name": "live", "spawn": _twsbr("run", "--controller", "mpc", "--scenario", "pulse",
+                                       "--live", "--port", "0", "--speed", "0.4", "--log",
+                                       str(files / "live.mcap")),
+       "wait": 3, "times": [None, None], "between": 2.0},
+  ]
+  cfg = {"files": str(files), "layout": "layout.json", "out": str(OUT), "chromium": CHROMIUM,
+         "cases": cases}
+  (OUT / "config.json").write_text(json.dumps(cfg, indent=1))
+  res = subprocess.run(["node", str(VIEWER / "drive.mjs"), str(OUT / "config.json")],
+                       capture_output=True, text=True, timeout=600, cwd=VIEWER)
+  (OUT / "driver.log").write_text(res.stderr)
+  waiter.join(timeout=600)
+  for code, out in outputs:
+    assert code == 0, out
+  assert res.returncode == 0, res.stderr[-3000:]
+  report = json.loads(res.stdout)
+  (OUT / "report.json").write_text(json.dumps(report, indent=1))
+  print(f"viewer: {report['app']} in Chromium {report['chromium']}, {report['seconds']:.0f} s")
+  assert not [e for e in report["errors"] if not e.startswith("pageerror")], report["errors"]
+  return {c["name"]: c for c in report["cases"]}, files
+
+
+def _layout() -> dict:
+  return json.loads((ROOT / "twsbr_mj" / "log" / "foxglove_layout.json").read_text())
+
+
+def _csv_series(path) -> dict[str, list[float]]:
+  out: dict[str, list[float]] = {}
+  with open(path, newline="") as f:
+    for row in csv.DictReader(f):
+      if row["elapsed time"] in ("NaN", ""):
+        continue   # the app's break between two loaded blocks, no data point
+      # the app writes a NaN value as an empty field
+      out.setdefault(row["topic"], []).append(float(row["value"] or "nan"))
+  return out
+
+
+def _plotted(case) -> dict[str, dict[str, list[float]]]:
+  """panel id -> series label -> the values the app plots."""
+  return {pid: _csv_series(path) for pid, path in case["plots"].items()}
+
+
+def _file_counts(path) -> dict[str, int]:
+  """Messages per topic, from mcap's reader (not ours)."""
+  from mcap.reader import make_reader
+  with open(path, "rb") as f:
+    s = make_reader(f).get_summary()
+  return {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items()}
+
+
+def _chassis_mask(png) -> np.ndarray:
+  """Pixels of the chassis colour (hue of the MJCF's chassis rgba, shaded)."""
+  from PIL import Image
+  from twsbr_mj.log.scene import SceneModel
+  from twsbr_mj.mjmodel import RobotModel
+  rgba = next(p.color for p in SceneModel(RobotModel()).primitives if p.name == "chassis")
+  hue = colorsys.rgb_to_hsv(*rgba[:3])[0]
+  img = np.asarray(Image.open(png).convert("RGB"), dtype=float) / 255.0
+  mx, mn = img.max(axis=2), img.min(axis=2)
+  sat = np.where(mx > 0, (mx - mn) / np.maximum(mx, 1e-9), 0.0)
+  r, g, b = img[..., 0], img[..., 1], img[..., 2]
+  d = np.maximum(mx - mn, 1e-9)
+  h = np.where(mx == r, ((g - b) / d) % 6, np.where(mx == g, (b - r) / d + 2, (r - g) / d + 4)) / 6
+  dh = np.minimum(np.abs(h - hue), 1 - np.abs(h - hue))
+  return (dh < 0.05) & (sat > 0.5) & (mx > 0.3)
+
+
+def _check_file_case(case, path, *, nan_series=()):
+  assert case["problems"] == [], case["problems"]
+  strict = case["strict"]
+  assert strict["badJson"] == [] and strict["noUnits"] == [], strict
+  assert strict["metadataValues"] > 50
+  counts = _file_counts(path)
+  shown = {t: int(v.replace(",", "")) for t, v in case["topics"].items()}
+  assert shown == counts   # every channel, every message, as the app lists them
+  plotted = _plotted(case)
+  layout = _layout()
+  for pid, cfg in layout["configById"].items():
+    if not pid.startswith("Plot!"):
+      continue
+    for series in cfg["paths"]:
+      values = plotted[pid].get(series["label"], [])
+      if series["label"] in nan_series:   # the run has no such limit: NaN, no point drawn
+        assert all(math.isnan(v) for v in values), series["label"]
+        continue
+      assert values, f"{pid}: {series['label']} ({series['value']}) has no data point"
+      assert all(math.isfinite(v) for v in values), series["label"]
+  masks = [_chassis_mask(s["panel"]) for s in case["shots"]]
+  assert len(masks) == 2
+  for s, m in zip(case["shots"], masks):
+    assert m.mean() > 0.005, f"no robot in {s['panel']} ({m.mean():.4f} of the pixels)"
+  inter, union = (masks[0] & masks[1]).sum(), (masks[0] | masks[1]).sum()
+  assert inter / union < 0.95, f"the two poses look the same (IoU {inter / union:.3f})"
+
+
+def test_mpc_run_log_in_the_app(viewer):
+  cases, files = viewer
+  from twsbr_mj.log.reader import read_record
+  s = read_record(files / "mpc.mcap").settings
+  no_limit = set()
+  if s.u_limit is None:
+    no_limit |= {"+u_limit", "-u_limit"}
+  if (s.controller.get("settings") or {}).get("psi_limit") is None:
+    no_limit |= {"+psi_limit", "-psi_limit"}
+  _check_file_case(cases["mpc"], files / "mpc.mcap", nan_series=no_limit)
+
+
+def test_bench_paper_log_in_the_app(viewer):
+  cases, files = viewer
+  from twsbr_mj.log.reader import read_record
+  rec = read_record(files / "paper.mcap")   # the two times show two different yaws
+  phi = np.interp(PAPER_TIMES, rec.t, rec.x[:, 4])
+  assert abs(phi[1] - phi[0]) > 0.2, phi
+  _check_file_case(cases["paper"], files / "paper.mcap")   # input and pitch limits: all finite
+
+
+def test_voltage_plot_shows_the_supply_inside_its_range(viewer):
+  cfg = _layout()["configById"]["Plot!voltage"]
+  from twsbr_mj.params import RobotParams
+  v = RobotParams().v_supply
+  assert cfg["minYValue"] < -v and cfg["maxYValue"] > v
+  cases, _ = viewer
+  supply = _plotted(cases["paper"])["Plot!voltage"]["+v_supply"]
+  assert set(supply) == {v}
+
+
+def test_logs_with_the_old_defects_fail_the_same_checks(viewer):
+  """The previous format (tests/data): the app drops /metrics (type arrays in
+  its JSON schema), the JSON viewer channels give empty plots, and JSON.parse
+  refuses the NaN tokens of the metadata; no units on /tf, /scene, /metrics."""
+  cases, _ = viewer
+  v1, v1json = cases["v1"], cases["v1json"]
+  assert any("/metrics" in p and "Unsupported type" in p for p in v1["problems"]), v1["problems"]
+  assert "/metrics" not in v1["topics"]
+  assert any(b.startswith("metadata metrics.") for b in v1["strict"]["badJson"]), v1["strict"]
+  assert {"/tf", "/scene", "/metrics"} <= set(v1["strict"]["noUnits"])
+  assert any("/state" in p and "Unsupported type" in p for p in v1json["problems"])
+  assert "/state" not in v1json["topics"]
+  plotted = _plotted(v1json)
+  assert not plotted["Plot!psi"].get("psi"), "JSON /state was plotted"
+  for case in (v1, v1json):   # the checks the new logs pass refuse these
+    with pytest.raises(AssertionError):
+      _check_file_case(case, None)
+
+
+def test_live_run_through_the_websocket_source(viewer):
+  cases, files = viewer
+  live = cases["live"]
+  assert live["child"]["code"] == 0, live["child"]["stderr"]
+  assert live["problems"] == [], live["problems"]
+  for topic in ("/state", "/control", "/tf", "/scene", "/limits"):
+    assert topic in live["topics"], live["topics"]
+  plotted = _plotted(live)
+  for pid in ("Plot!psi", "Plot!theta", "Plot!phi", "Plot!voltage"):
+    first = _layout()["configById"][pid]["paths"][0]["label"]
+    assert len(plotted[pid].get(first, [])) > 10, (pid, first)
+  masks = [_chassis_mask(s["panel"]) for s in live["shots"]]
+  assert all(m.mean() > 0.005 for m in masks), [m.mean() for m in masks]
+  assert (files / "live.mcap").exists()   # --live --log also wrote the log

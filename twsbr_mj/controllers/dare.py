@@ -1,0 +1,98 @@
+"""The discrete algebraic Riccati equation on a model's controllable subspace.
+
+Wang's velocity form (x_a = [dx_m; y], 3 outputs, 2 inputs) has more outputs
+than inputs, and its augmented model has an uncontrollable mode at exactly 1:
+a left eigenvector v with v' A = v' and v' B = 0 (for this robot
+v' x_a = y_psi - 0.506 dpsi - 0.069 d(theta') - 0.145 d(psi'), a quantity no
+input sequence changes). The DARE on the full model then has no stabilising
+solution (scipy's ``solve_discrete_are`` and python-control's ``dlqr`` both
+fail on it), although every controllable direction can be regulated.
+
+:func:`controllable_dare` splits the state space into the controllable
+subspace (an orthonormal basis of the range of the controllability matrix)
+and its complement, solves the DARE on the controllable part and lifts the
+solution back: K = Kc Tc', P = Tc Pc Tc'. P is the optimal cost-to-go for
+every initial state in the controllable subspace; the uncontrollable
+direction carries no weight (it is not regulated and costs nothing the input
+could change).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.linalg
+
+from twsbr_mj.controllers.base import DesignError
+
+# singular values of the controllability matrix below this fraction of the
+# largest are taken as zero (the uncontrollable mode of the velocity form sits
+# at 1e-16 of it; the smallest controllable one of the robot near 1e-3)
+RANK_TOL = 1e-10
+
+
+@dataclasses.dataclass(frozen=True)
+class DARESolution:
+  """The LQR of x(k+1) = A x + B u with cost sum x'Qx + u'Ru on its controllable part.
+
+  Attributes:
+    P: (n, n) cost-to-go x' P x from a state in the controllable subspace.
+    K: (nu, n) optimal feedback u = -K x (zero on the uncontrollable directions).
+    basis: (n, nc) orthonormal basis Tc of the controllable subspace.
+    n_uncontrollable: n - nc.
+    radius: spectral radius of the closed loop on the controllable subspace
+      (< 1: the feedback stabilises every controllable mode).
+  """
+
+  P: np.ndarray
+  K: np.ndarray
+  basis: np.ndarray
+  n_uncontrollable: int
+  radius: float
+
+
+def controllable_basis(A: np.ndarray, B: np.ndarray, *, tol: float = RANK_TOL) -> np.ndarray:
+  """An orthonormal basis (n, nc) of the controllable subspace of (A, B).
+
+  The range of [B, A B, ..., A^(n-1) B], each block normalised so that an
+  unstable A does not drown the early blocks, by SVD with relative
+  threshold ``tol``.
+  """
+  n = A.shape[0]
+  blocks, blk = [], B
+  for _ in range(n):
+    scale = np.linalg.norm(blk)
+    blocks.append(blk / scale if scale > 0 else blk)
+    blk = A @ blk
+  U, s, _ = np.linalg.svd(np.hstack(blocks))
+  rank = int(np.sum(s > tol * s[0])) if s.size and s[0] > 0 else 0
+  return U[:, :rank]
+
+
+def controllable_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> DARESolution:
+  """Solve the DARE of (A, B, Q, R) on the controllable subspace (module docstring).
+
+  A (n, n), B (n, nu), Q (n, n) symmetric PSD, R (nu, nu) positive definite.
+  Raises :class:`DesignError` if the restricted problem has no stabilising
+  solution (an unobservable, unstable controllable mode).
+  """
+  Tc = controllable_basis(A, B)
+  nc = Tc.shape[1]
+  if nc == 0:
+    raise DesignError("the model has no controllable direction: no LQR can be designed")
+  Ac, Bc, Qc = Tc.T @ A @ Tc, Tc.T @ B, Tc.T @ Q @ Tc
+  Qc = (Qc + Qc.T) / 2
+  try:
+    Pc = scipy.linalg.solve_discrete_are(Ac, Bc, Qc, R)
+  except (np.linalg.LinAlgError, ValueError) as e:
+    raise DesignError(f"the Riccati equation on the controllable subspace has no stabilising "
+                      f"solution ({e})") from None
+  Pc = (Pc + Pc.T) / 2
+  Kc = np.linalg.solve(R + Bc.T @ Pc @ Bc, Bc.T @ Pc @ Ac)
+  radius = float(np.abs(np.linalg.eigvals(Ac - Bc @ Kc)).max())
+  if not np.isfinite(radius) or radius >= 1.0:
+    raise DesignError(f"the Riccati solution on the controllable subspace does not stabilise "
+                      f"it (closed-loop spectral radius {radius:.4g})")
+  return DARESolution(P=Tc @ Pc @ Tc.T, K=Kc @ Tc.T, basis=Tc,
+                      n_uncontrollable=A.shape[0] - nc, radius=radius)

@@ -1,0 +1,211 @@
+"""Sensing profiles as data: which sensors the controller's estimator reads, how well.
+
+A profile is a :class:`SensingProfile`; the built-ins are TOML files next to
+this module (``ideal.toml``, ``nxt.toml``), listed by :data:`BUILTIN`, and a
+file of your own with the same schema loads with :func:`load` (validated, the
+error names the field). Schema (SI units; angles in rad)::
+
+    name = "my_sensors"
+    description = "free text"
+    rate = 250.0              # Hz: every sensor is sampled at this rate
+
+    [encoder]                 # both wheel encoders: wheel angle relative to the body [rad]
+    resolution = 0.0174533    # quantisation step (one count) [rad]; 0: none
+    noise = 0.0               # white noise, standard deviation per sample [rad]
+    bias = 0.0                # constant offset [rad]
+    bias_std = 0.0            # spread of a random initial offset drawn per run [rad]
+    bias_walk = 0.0           # offset random walk [rad/sqrt(s)]
+    range = inf               # saturation, the reading is clipped to +-range [rad]
+
+    [gyro]                    # single-axis rate gyro about the axle: pitch rate [rad/s]
+    ...                       # the same fields, in rad/s (bias_walk in rad/s/sqrt(s))
+
+    [accelerometer]           # optional: body-frame x (forward) and z specific force [m/s^2]
+    ...
+
+A profile without ``[encoder]`` and ``[gyro]`` is *ideal*: there are no
+sensors and the controller is handed the exact state (today's behaviour,
+:data:`IDEAL`). A profile with sensors needs both (the estimators read the
+encoders and the gyro; the accelerometer, where present, is recorded beside
+them). Every channel of a sensor gets the same model (:mod:`twsbr_mj.sensing.models`):
+``reading = clip(q(true + offset + white noise), -range, range)`` with ``q``
+rounding to the nearest multiple of ``resolution`` and ``offset = bias +
+bias_std * N(0, 1) + random walk``.
+
+This module imports no NumPy: the command line validates ``--sensing`` with it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+from twsbr_mj import validators
+from twsbr_mj.errors import InputError
+from twsbr_mj.params import read_toml
+
+
+class SensingError(InputError):
+  """A sensing profile is invalid; the message names the field and the value."""
+
+
+SENSORS = ("encoder", "gyro", "accelerometer")
+UNITS = {"encoder": "rad", "gyro": "rad/s", "accelerometer": "m/s^2"}
+CHANNEL_FIELDS = ("resolution", "noise", "bias", "bias_std", "bias_walk", "range")
+TOP_FIELDS = ("name", "description", "rate") + SENSORS
+# the measurement vector of a profile with sensors, in this order (MEASUREMENTS
+# plus ACCELEROMETER_MEASUREMENTS where the profile has an accelerometer)
+MEASUREMENTS = ("encoder_l", "encoder_r", "gyro")
+ACCELEROMETER_MEASUREMENTS = ("accel_x", "accel_z")
+_DIR = Path(__file__).resolve().parent
+
+
+@dataclasses.dataclass(frozen=True)
+class Channel:
+  """The model of one sensor (every one of its channels); units of the sensor.
+
+  resolution: quantisation step (0: none); noise: white-noise standard
+  deviation per sample; bias: constant offset; bias_std: standard deviation
+  of a random initial offset drawn per run; bias_walk: random-walk intensity
+  [unit/sqrt(s)]; range: saturation (inf: none).
+  """
+
+  resolution: float = 0.0
+  noise: float = 0.0
+  bias: float = 0.0
+  bias_std: float = 0.0
+  bias_walk: float = 0.0
+  range: float = math.inf
+
+  def __post_init__(self):
+    for name in ("resolution", "noise", "bias_std", "bias_walk"):
+      validators.non_negative(name, getattr(self, name), error=SensingError)
+    validators.finite("bias", self.bias, error=SensingError)
+    v = validators._as_float(self.range)
+    if v is None or not v > 0 or math.isnan(v):
+      raise SensingError(f"range must be a positive number (inf: no saturation), got "
+                         f"{validators.show(self.range)}")
+
+  @property
+  def variance(self) -> float:
+    """Per-sample variance of the reading's error about the true value plus
+    its offset: white noise plus uniform quantisation (step^2/12)."""
+    return self.noise ** 2 + self.resolution ** 2 / 12.0
+
+  def as_dict(self) -> dict[str, float]:
+    return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensingProfile:
+  """What the robot measures: a sample rate and a model per sensor.
+
+  rate [Hz] (None for an ideal profile); encoder, gyro, accelerometer a
+  :class:`Channel` or None (absent).
+  """
+
+  name: str
+  description: str = ""
+  rate: float | None = None
+  encoder: Channel | None = None
+  gyro: Channel | None = None
+  accelerometer: Channel | None = None
+
+  def __post_init__(self):
+    if not isinstance(self.name, str) or not self.name:
+      raise SensingError(f"sensing profile name must be a non-empty string, got {self.name!r}")
+    if not isinstance(self.description, str):
+      raise SensingError(f"description must be a string, got {validators.show(self.description)}")
+    has = [s for s in SENSORS if getattr(self, s) is not None]
+    if has:
+      for s in ("encoder", "gyro"):
+        if getattr(self, s) is None:
+          raise SensingError(f"sensing profile {self.name!r}: missing table [{s}] (a profile "
+                             f"with sensors needs the encoders and the gyro)")
+      if self.rate is None:
+        raise SensingError(f"sensing profile {self.name!r}: missing field 'rate' (Hz)")
+      validators.positive("rate", self.rate, unit="Hz", error=SensingError)
+    elif self.rate is not None:
+      validators.positive("rate", self.rate, unit="Hz", error=SensingError)
+
+  @property
+  def ideal(self) -> bool:
+    """No sensors: the controller sees the exact state."""
+    return self.encoder is None
+
+  @property
+  def measurements(self) -> tuple[str, ...]:
+    """Names of the measurement vector's entries (() for an ideal profile)."""
+    if self.ideal:
+      return ()
+    return MEASUREMENTS + (ACCELEROMETER_MEASUREMENTS if self.accelerometer is not None else ())
+
+  def channels(self) -> tuple[Channel, ...]:
+    """The model of each entry of the measurement vector."""
+    out = []
+    for name in self.measurements:
+      sensor = "encoder" if name.startswith("encoder") else (
+          "gyro" if name == "gyro" else "accelerometer")
+      out.append(getattr(self, sensor))
+    return tuple(out)
+
+  def as_dict(self) -> dict[str, Any]:
+    """The TOML schema as a plain dict (for run settings and logs)."""
+    out: dict[str, Any] = {"name": self.name, "description": self.description}
+    if self.rate is not None:
+      out["rate"] = self.rate
+    for s in SENSORS:
+      ch = getattr(self, s)
+      if ch is not None:
+        out[s] = ch.as_dict()
+    return out
+
+
+def _channel(where: str, table: Any) -> Channel:
+  if not isinstance(table, Mapping):
+    raise SensingError(f"{where} must be a table ([{where}]), got {validators.show(table)}")
+  for key in table:
+    if key not in CHANNEL_FIELDS:
+      raise SensingError(f"{where}: unknown field {key!r}; allowed: {', '.join(CHANNEL_FIELDS)}")
+  try:
+    return Channel(**dict(table))
+  except SensingError as e:
+    raise SensingError(f"{where}.{e}") from None
+
+
+def from_dict(data: Mapping[str, Any], *, default_name: str = "sensing") -> SensingProfile:
+  """Build and validate a profile from the TOML schema (module docstring)."""
+  if not isinstance(data, Mapping):
+    raise SensingError(f"sensing profile must be a table, got {validators.show(data)}")
+  for key in data:
+    if key not in TOP_FIELDS:
+      raise SensingError(f"sensing profile: unknown field {key!r}; allowed: {', '.join(TOP_FIELDS)}")
+  rate = data.get("rate")
+  if rate is not None:
+    rate = validators.positive("rate", rate, unit="Hz", error=SensingError)
+  sensors = {s: _channel(s, data[s]) for s in SENSORS if s in data}
+  return SensingProfile(name=data.get("name", default_name), description=data.get("description", ""),
+                        rate=rate, **sensors)
+
+
+BUILTIN = ("ideal", "nxt")
+
+
+def load(name_or_path: str | Path) -> SensingProfile:
+  """A built-in profile by name (any case), or a profile TOML file by path."""
+  key = str(name_or_path)
+  if key.strip().lower() in BUILTIN:
+    key = key.strip().lower()
+    data = read_toml(_DIR / f"{key}.toml", f"built-in sensing profile {key!r}", SensingError)
+    return from_dict(data, default_name=key)
+  path = Path(key)
+  if path.suffix != ".toml" and not path.exists():
+    raise SensingError(f"unknown sensing profile {key!r}; built-in: {', '.join(BUILTIN)}; "
+                       "or give a path to a .toml file")
+  data = read_toml(path, f"sensing file {key!r}", SensingError)
+  return from_dict(data, default_name=path.stem)
+
+
+IDEAL = SensingProfile(name="ideal", description="the exact state: no sensors, no noise")
