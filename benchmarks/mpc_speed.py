@@ -185,26 +185,13 @@ def _exact_soft_z(c, w: np.ndarray, how: str) -> np.ndarray:
   feasible (eps = 0), else the soft QP's with the weight the controller's
   certificate settled on."""
   if c.psi_limit is not None:
-    hard = _hard_qp(c)
+    hard = c.hard_qp
     try:
       z = _exact_z(hard, w, how)
       return np.concatenate([z, [0.0]])
     except _Infeasible:
       pass
   return _exact_z(_qp_as_solved(c), w, how)
-
-
-def _hard_qp(c):
-  """The controller's QP with the pitch bound hard (built once per controller)."""
-  from twsbr_mj.controllers.mpc_formulation import build_condensed_qp
-  hard = getattr(c, "_bench_hard_qp", None)
-  if hard is None:
-    cfg = c.config
-    hard = c._bench_hard_qp = build_condensed_qp(
-        c.prediction, Qy=np.array(cfg.Qy), R_du=np.array(cfg.R_du), R_u=np.array(cfg.R_u),
-        u_target=np.array(cfg.u_target), u_limit=cfg.u_limit, du_limit=cfg.du_limit,
-        psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights, soft=False)
-  return hard
 
 
 def _accuracy(robot, kw, ep, refs, how) -> dict:

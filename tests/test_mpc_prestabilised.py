@@ -27,7 +27,6 @@ from twsbr_mj import analytic, bench, sim
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.dare import controllable_basis, controllable_dare
 from twsbr_mj.controllers.mpc import MPCController, MPCState
-from twsbr_mj.controllers.mpc_formulation import build_condensed_qp
 from twsbr_mj.controllers.mpc_prediction import augmented_model
 from twsbr_mj.errors import InputError
 from twsbr_mj.params import RobotParams
@@ -166,15 +165,6 @@ def test_guard_refuses_ill_conditioned_velocity_horizons_with_the_number_and_rem
 
 # --- the exact soft bound ------------------------------------------------------------------
 
-def _hard_qp(c):
-  cfg = c.config
-  return build_condensed_qp(c.prediction, Qy=np.array(cfg.Qy), R_du=np.array(cfg.R_du),
-                            R_u=np.array(cfg.R_u), u_target=np.array(cfg.u_target),
-                            u_limit=cfg.u_limit, du_limit=cfg.du_limit,
-                            psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights,
-                            soft=False)
-
-
 def _least_violation(hard, w, rows) -> float:
   """min eps s.t. the hard rows with the pitch rows widened by eps (HiGHS LP)."""
   a, b = rows
@@ -229,7 +219,7 @@ def test_soft_bound_is_exact_at_every_horizon(N):
   kw = dict(p=N, m=N, formulation="prestabilised", u_limit=5.0, psi_limit=0.01)
   c = MPCController(P, **kw)
   ref_solver = MPCController(P, solver="osqp", osqp_settings=TIGHT_OSQP, **kw)
-  hard = _hard_qp(c)
+  hard = c.hard_qp
   rows = hard.rows["psi"]
   n_feasible = n_infeasible = 0
   for x_prev, x, u_prev, ref in _case2_states(kw, n=16 if N == 60 else 24):
@@ -302,7 +292,7 @@ def test_prestabilised_fallback_is_the_feedback_plus_the_shifted_plan():
 def test_backoff_tightens_the_predicted_bound_only():
   c = MPCController(P, u_limit=5.0, psi_limit=0.01, psi_backoff=0.05)
   assert c.psi_limit == 0.01 and c.config.predicted_psi_limit == pytest.approx(0.0095)
-  hard = _hard_qp(c)
+  hard = c.hard_qp
   a, _ = hard.rows["psi"]
   # the constant column of the upper pitch rows is the predicted bound
   assert hard.Gu[a, -1] == pytest.approx(0.0095)

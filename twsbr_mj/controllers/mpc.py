@@ -138,6 +138,7 @@ class MPCController:
     Ad (6, 6), Bd (6, 2), C (3, 6): the prediction model.
     prediction: the :class:`~twsbr_mj.controllers.mpc_prediction.Prediction`.
     qp: the :class:`CondensedQP` the controller solves (soft pitch bound if any).
+    hard_qp: the same QP with the pitch bound hard (None without a pitch bound).
     condition: the condition number of its Hessian (the guard's figure).
     closed_form: True if that QP is solved in closed form.
     qp_solver: what solves it each period (:mod:`~twsbr_mj.controllers.qp`:
@@ -169,11 +170,13 @@ class MPCController:
         u_target=np.array(cfg.u_target), u_limit=cfg.u_limit, du_limit=cfg.du_limit,
         psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights)
     self.qp = build(soft=True)
+    # the same QP with the pitch bound hard: the exact soft bound's first stage
+    self.hard_qp = build(soft=False) if cfg.psi_limit is not None else None
     self.condition = check_conditioning(self.qp, p=cfg.p, m=cfg.m, Ts=cfg.Ts,
                                         limit=cfg.max_condition)
     self.closed_form = cfg.solver == "auto" and self.qp.A.shape[0] == 0
     self.backend = DEFAULT_BACKEND if cfg.solver == "auto" else cfg.solver
-    self.qp_solver = self._make_solver(build, precondition=precondition,
+    self.qp_solver = self._make_solver(precondition=precondition,
                                        extension=osqp_extension)
     lay = self.qp.layout
     self._ix, self._ixp, self._ir, self._iup = lay.x, lay.x_prev, lay.ref, lay.u_prev
@@ -186,7 +189,7 @@ class MPCController:
     self._ref_shape = (cfg.p + 1, analytic.NY)
     self.reset()
 
-  def _make_solver(self, build, *, precondition: bool, extension: bool):
+  def _make_solver(self, *, precondition: bool, extension: bool):
     cfg = self.config
     if self.closed_form:
       return ClosedForm(self.qp)
@@ -195,7 +198,7 @@ class MPCController:
                               precondition=precondition, extension=extension)
     if cfg.psi_limit is None:
       return DirectSolver(stage(self.qp))
-    hard = build(soft=False)
+    hard = self.hard_qp
     rows = hard.rows["psi"]
     return ExactSoftSolver(stage(hard, relax_rows=rows), stage(self.qp), psi_rows=rows,
                            tol=PSI_TOL * cfg.predicted_psi_limit,
