@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 OUT    ?= out
 
-.PHONY: setup install test test-viewer viewer-check paper bench clean
+.PHONY: setup install test test-viewer viewer-check paper bench campaign clean
 
 $(BIN)/twsbr: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,10 @@ test-viewer: install viewer-check
 
 paper: install
 	$(BIN)/twsbr bench paper --out $(OUT)/paper
+
+# the robustness campaign on a local Dask cluster (README "Campaigns"); rerun to resume
+campaign: install
+	$(BIN)/twsbr campaign robustness --out $(OUT)/campaign/robustness
 
 bench: install
 	$(BIN)/pip install --quiet ".[bench]"

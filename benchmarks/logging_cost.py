@@ -14,10 +14,22 @@ all of them alike:
 * the same with zstd chunks (smaller files, slower);
 * ``/state`` at the control rate (the record still whole);
 * logged and streamed live (``twsbr run --live --log``, unpaced): the same
-  logger feeding the Foxglove SDK's WebSocket server as well, flushed every
-  0.25 s, with no client, and with one client (a ``websockets`` client in
-  this process's other thread, subscribed to every channel, as Foxglove
-  would be).
+  logger feeding the Foxglove SDK's WebSocket server as well
+  (:meth:`~twsbr_mj.log.live.LiveServer.follow`: the file's flushes every
+  simulated second, viewer messages also sent every 0.25 s of wall time while
+  a client is subscribed), with no client, and with one client (a
+  ``websockets`` client in another process, subscribed to every channel, as
+  Foxglove would be);
+* the same as streaming was first built ("before"): the logger flushed every
+  0.25 s simulated (four times the blocks, chunk closes and ``/scene``
+  messages) and the stream carrying the log's 500 Hz ``/state``, no client
+  and 1 client, for the comparison side by side (the bug of that version
+  that held every run with a client 1 s at its end, a method compared to a
+  channel id, is fixed in both).
+
+The stream's ``/state`` is at 100 Hz (``LIVE_STATE_RATE``): "streamed"
+counts the messages the client got, which is "messages" less the four in five
+``/state`` messages the stream leaves out.
 
 A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
@@ -61,6 +73,10 @@ CASES = {  # name -> McapLogger options (None: not logged); the first logged one
     "record + /state at control rate": {"rate": "control"},
     "record + /state 500 Hz + live server (no client)": {"live": 0},
     "record + /state 500 Hz + live server, 1 client": {"live": 1},
+    "before: live, flushed every 0.25 s (no client)": {"live": 0, "flush_every": 0.25,
+                                                       "stream_rate": None},
+    "before: live, flushed every 0.25 s, 1 client": {"live": 1, "flush_every": 0.25,
+                                                     "stream_rate": None},
 }
 
 
@@ -73,6 +89,8 @@ async def main(url):
       if isinstance(frame, str):
         msg = json.loads(frame)
         if msg["op"] == "advertise":
+          if n:   # a late channel: see tests/test_live.py (the SDK's advertise race)
+            await asyncio.sleep(0.05)
           subs = [{"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(msg["channels"])]
           n += len(subs)
           await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
@@ -111,6 +129,10 @@ def _timed(fn) -> tuple[float, float]:
   return time.perf_counter() - w0 - excluded, time.thread_time() - c0
 
 
+def _row(rows: list[dict], case_ends: str) -> dict:
+  return next(r for r in rows if r["case"].endswith(case_ends))
+
+
 def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   ctrl = LQRController(robot.params, Ts=TS)
@@ -132,10 +154,11 @@ def run(*, smoke: bool) -> dict:
       counter[0] += 1
       path = tmp / f"{counter[0]}.mcap"
       if "live" in opts:
-        from twsbr_mj.log.live import LIVE_FLUSH_EVERY, LiveServer
+        from twsbr_mj.log.live import LIVE_STATE_RATE, LiveServer
         with LiveServer(port=0) as live:
-          with live.follow(McapLogger(path, robot=robot, context=live.context,
-                                      flush_every=LIVE_FLUSH_EVERY)) as logger:
+          more = {k: v for k, v in opts.items() if k not in ("live", "stream_rate")}
+          more.update(live.logger_options(state_rate=opts.get("stream_rate", LIVE_STATE_RATE)))
+          with live.follow(McapLogger(path, robot=robot, **more)) as logger:
             t0 = time.perf_counter()
             client = _Client(live.url) if opts["live"] else None   # sees the channels
             if client is not None and not (client.wait_subscribed()
@@ -211,14 +234,26 @@ def run(*, smoke: bool) -> dict:
             f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
             f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}; /state at every "
             f"step as well: {rows[2]['ratio']:.2f} (paired {rows[2]['ratio_paired']:.2f})"
+            + f"; live, 1 client: {_row(rows, 'live server, 1 client')['ratio']:.2f} (before: "
+            f"{_row(rows, '0.25 s, 1 client')['ratio']:.2f}); no client: "
+            f"{_row(rows, 'live server (no client)')['ratio']:.2f} (before: "
+            f"{_row(rows, '0.25 s (no client)')['ratio']:.2f})"
             + (f"; load {load}" if load else ""))
   return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
           "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
           "ratio_min": main_row["ratio_min"], "ratio_paired": main_row["ratio_paired"],
           "ratio_state_every_step": rows[2]["ratio"],
-          "ratio_live_client": next(r["ratio"] for r in rows if r["case"].endswith("1 client")),
-          "ratio_paired_live_client": next(r["ratio_paired"] for r in rows
-                                           if r["case"].endswith("1 client")),
+          "ratio_live": _row(rows, "live server (no client)")["ratio"],
+          "ratio_live_client": _row(rows, "live server, 1 client")["ratio"],
+          "ratio_paired_live_client": _row(rows, "live server, 1 client")["ratio_paired"],
+          "ratio_before_live": _row(rows, "0.25 s (no client)")["ratio"],
+          "ratio_before_live_client": _row(rows, "0.25 s, 1 client")["ratio"],
+          # the run's own thread (CPU): what a busy machine's other jobs do not blur
+          "ratio_cpu_live": _row(rows, "live server (no client)")["ratio_cpu"],
+          "ratio_cpu_live_client": _row(rows, "live server, 1 client")["ratio_cpu"],
+          "ratio_cpu_before_live": _row(rows, "0.25 s (no client)")["ratio_cpu"],
+          "ratio_cpu_before_live_client": _row(rows, "0.25 s, 1 client")["ratio_cpu"],
+          "live_meets_target": bool(_row(rows, "live server, 1 client")["ratio"] <= TARGET_RATIO),
           "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
 
 

@@ -1,7 +1,9 @@
 """Live streaming (twsbr_mj.log.live, `twsbr run --live`): a WebSocket client
 written here from the Foxglove WebSocket protocol (foxglove.sdk.v1 / foxglove.websocket.v1, with
 the `websockets` library, not the SDK) subscribes to every channel and must
-receive exactly the messages the log file holds (read with mcap's reader)."""
+receive exactly the messages the log file holds (read with mcap's reader),
+except /state, of which the stream carries the messages stamped at multiples
+of 1/LIVE_STATE_RATE (10 ms)."""
 
 import asyncio
 import json
@@ -12,15 +14,20 @@ import sys
 import threading
 import time
 
+import numpy as np
+
 import pytest
 from mcap.reader import make_reader
 
 from twsbr_mj import scenarios, sim
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.log.live import LiveServer, Pacer, PortInUse
+from twsbr_mj.log.live import LIVE_STATE_RATE, LiveServer, Pacer, PortInUse
 from twsbr_mj.log.writer import McapLogger
 
 websockets = pytest.importorskip("websockets")
+# [s] the server waits this long at most for the test's client (a thread of this
+# process, behind on its queue) to subscribe to /metrics; it returns once it has
+CLIENT_WAIT = 30.0
 
 
 class Client(threading.Thread):
@@ -57,6 +64,11 @@ class Client(threading.Thread):
         if isinstance(frame, str):
           msg = json.loads(frame)
           if msg["op"] == "advertise":
+            if sub_topic:   # a late channel (/metrics): foxglove-sdk 0.30 sends its
+              # advertisement before it can take subscriptions to it and refuses one
+              # that comes at once ("unknown channel"); a client over a network is
+              # never that fast, this thread of the run's process can be
+              await asyncio.sleep(0.05)
             subs = []
             for ch in msg["channels"]:
               self.channels[ch["id"]] = ch
@@ -77,6 +89,12 @@ class Client(threading.Thread):
           return
 
 
+def _every_10ms(messages):
+  """The messages stamped at a multiple of 10 ms (the stream's /state at 100 Hz)."""
+  assert LIVE_STATE_RATE == 100.0
+  return [(t, m) for t, m in messages if t % 10_000_000 == 0]
+
+
 def _file_messages(path):
   out = {}
   with open(path, "rb") as f:
@@ -87,8 +105,8 @@ def _file_messages(path):
 
 def test_a_client_receives_exactly_what_the_log_holds(robot, tmp_path):
   path = tmp_path / "live.mcap"
-  with LiveServer(port=0) as live:
-    logger = live.follow(McapLogger(path, robot=robot, context=live.context))
+  with LiveServer(port=0, new_channel_wait=CLIENT_WAIT) as live:
+    logger = live.follow(McapLogger(path, robot=robot, **live.logger_options()))   # as the CLI
     client = Client(live.url)
     client.start()
     assert client.subscribed.wait(20) and live.wait_for_subscribers(5, timeout=20)
@@ -101,10 +119,13 @@ def test_a_client_receives_exactly_what_the_log_holds(robot, tmp_path):
   got, want = client.messages, _file_messages(path)
   assert set(want) == {"/tf", "/scene", "/state", "/control", "/limits", "/metrics"}
   assert set(got) == set(want)
+  want["/state"] = _every_10ms(want["/state"])
+  assert len(want["/state"]) == 2.0 * 100 + 1
   for topic in want:
     assert len(got[topic]) == len(want[topic]), topic
     assert got[topic] == want[topic], topic   # same stamps, same bytes, same order
   names = {ch["topic"]: (ch["schemaName"], ch["encoding"]) for ch in client.channels.values()}
+  assert len(names) == len(client.channels) == 6   # one /state: the stream's
   assert names["/state"] == ("twsbr.State", "protobuf")
   assert names["/metrics"] == ("twsbr.Metrics", "protobuf")
 
@@ -115,8 +136,8 @@ def test_without_a_file_the_stream_is_the_same(robot, tmp_path):
   logged = McapLogger(tmp_path / "ref.mcap", robot=robot)
   sim.run(robot, LQRController(robot.params, Ts=0.1), sc, observers=[logged])
   logged.close()
-  with LiveServer(port=0) as live:
-    logger = live.follow(McapLogger(None, robot=robot, context=live.context))
+  with LiveServer(port=0, new_channel_wait=CLIENT_WAIT) as live:
+    logger = live.follow(McapLogger(None, robot=robot, **live.logger_options()))
     client = Client(live.url)
     client.start()
     assert client.subscribed.wait(20) and live.wait_for_subscribers(5, timeout=20)
@@ -124,6 +145,7 @@ def test_without_a_file_the_stream_is_the_same(robot, tmp_path):
     assert logger.close() is None
     assert client.done.wait(30)
   want = _file_messages(tmp_path / "ref.mcap")
+  want["/state"] = _every_10ms(want["/state"])
   for topic in ("/state", "/tf", "/limits"):   # deterministic runs: the same bytes
     assert client.messages[topic] == want[topic], topic
   # /control holds the controller's measured compute times: the same stamps
@@ -199,3 +221,69 @@ def test_ctrl_c_ends_a_live_run_cleanly(tmp_path):
   from twsbr_mj.log.reader import read_log
   data = read_log(tmp_path / "r.mcap")
   assert data.record.status.value == "interrupted" and data.record.end_time < 16.0
+
+
+def test_streaming_leaves_the_file_as_a_file_alone(robot, tmp_path):
+  """The stream's sends between flushes (forced here at every period) and its
+  own /state channel change neither the file's messages nor its blocks: per
+  topic the same stamps and bytes as a log written without a server
+  (/control: the same stamps, its compute times are measured); the client
+  gets what its file holds (/state: at 100 Hz)."""
+  sc = scenarios.load("pulse").with_changes(duration=2.0)
+  alone = McapLogger(tmp_path / "alone.mcap", robot=robot)
+  sim.run(robot, LQRController(robot.params, Ts=0.1), sc, observers=[alone])
+  alone.close()
+  pushes = []
+  with LiveServer(port=0, new_channel_wait=CLIENT_WAIT) as live:
+    logger = live.follow(McapLogger(tmp_path / "live.mcap", robot=robot,
+                                    **live.logger_options()), stream_every=1e-9)
+    push = logger._push
+    logger._push = lambda: (pushes.append(1), push())
+    client = Client(live.url)
+    client.start()
+    assert client.subscribed.wait(20) and live.wait_for_subscribers(5, timeout=20)
+    sim.run(robot, LQRController(robot.params, Ts=0.1), sc, observers=[logger])
+    logger.close()
+    assert client.done.wait(30)
+  assert len(pushes) > 10   # the stream went out between the flushes (2 s: 2 flushes)
+  want, streamed = _file_messages(tmp_path / "alone.mcap"), _file_messages(tmp_path / "live.mcap")
+  assert set(want) == set(streamed)
+  for topic in want:
+    if topic == "/control":
+      assert [t for t, _ in streamed[topic]] == [t for t, _ in want[topic]]
+    elif topic != "/metrics":   # /metrics: compute-time figures
+      assert streamed[topic] == want[topic], topic
+  streamed["/state"] = _every_10ms(streamed["/state"])
+  for topic in streamed:
+    assert client.messages[topic] == streamed[topic], topic
+  from twsbr_mj.log.reader import read_log
+  a, b = read_log(tmp_path / "alone.mcap").record, read_log(tmp_path / "live.mcap").record
+  np.testing.assert_array_equal(a.x, b.x)
+  assert [n for n in _attachment_names(tmp_path / "alone.mcap")] == \
+      [n for n in _attachment_names(tmp_path / "live.mcap")]
+
+
+def test_a_paced_run_reaches_the_viewer_before_the_first_flush(robot, tmp_path):
+  """Paced at real time, the file's first flush is after 1 s of wall time (one
+  simulated second); the client has /state messages before it (the sends
+  every LIVE_STREAM_EVERY of wall time), all of rows already final."""
+  sc = scenarios.load("tilt").with_changes(duration=1.5)
+  seen_at_flush = []
+  with LiveServer(port=0, new_channel_wait=CLIENT_WAIT) as live:
+    logger = live.follow(McapLogger(None, robot=robot, **live.logger_options()))
+    flush = logger._flush
+    logger._flush = lambda: (seen_at_flush.append(len(client.messages.get("/state", []))),
+                             flush())
+    client = Client(live.url)
+    client.start()
+    assert client.subscribed.wait(20) and live.wait_for_subscribers(5, timeout=20)
+    sim.run(robot, LQRController(robot.params, Ts=0.1), sc, observers=[logger, Pacer(1.0)])
+    logger.close()
+    assert client.done.wait(30)
+  assert seen_at_flush[0] > 0, seen_at_flush
+  assert len(client.messages["/state"]) == round(1.5 * 100) + 1
+
+
+def _attachment_names(path):
+  with open(path, "rb") as f:
+    return [a.name for a in make_reader(f).iter_attachments()]

@@ -9,8 +9,10 @@ imported through its Layouts -> Import layout, and the app must show: no
 problem in its Problems list; data points in every series of every plot (the
 app's own "Download plot data as CSV"); the robot in the 3D panel (chassis
 pixels, by the chassis colour from the compiled MJCF, at two times with
-different poses). A live run (`twsbr run --live`) is watched through the
-app's Foxglove WebSocket data source. The logs of the previous format
+different poses). A `twsbr run --sensing nxt --log` log is opened with the
+sensing layout (true vs estimated states): the same checks, without a 3D
+panel. A live run (`twsbr run --live`) is watched through the app's Foxglove
+WebSocket data source: read while it serves, then ended with Ctrl-C (SIGINT). The logs of the previous format
 (tests/data, with the three defects of issue 13) must make the same checks
 fail. Screenshots and CSVs: out/viewer/ (or $TWSBR_VIEWER_OUT).
 
@@ -27,6 +29,7 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +43,10 @@ APP = VIEWER / "node_modules" / "@foxglove" / "studio-base" / "assets" / "index.
 MPC_TIMES = (0.5, 11.0)     # [s] yaw 0 and 0.5 rad on 'pulse' (the 3D poses differ)
 PAPER_LOG = "case2_mpc_u_psi_mujoco.mcap"   # the MPC with input and pitch limits
 PAPER_TIMES = (0.5, 3.8)    # [s] on case 2 the yaw has turned by ~0.5 rad at 3.8 s
+LAYOUTS = {"main": "foxglove_layout.json", "sensing": "foxglove_layout_sensing.json"}
+# the topics the main layout's panels show (the app subscribes to those only;
+# /control and /metrics are listed, with no count)
+LIVE_TOPICS = ["/state", "/tf", "/scene", "/limits"]
 
 
 def _missing() -> str:
@@ -69,9 +76,13 @@ def viewer():
   files.mkdir(parents=True)
   for name in ("log_v1_tilt.mcap", "log_v1_tilt_json.mcap"):
     shutil.copy(ROOT / "tests" / "data" / name, files / name)
-  shutil.copy(ROOT / "twsbr_mj" / "log" / "foxglove_layout.json", files / "layout.json")
+  for key, name in LAYOUTS.items():
+    shutil.copy(ROOT / "twsbr_mj" / "log" / name, files / f"layout_{key}.json")
   jobs = [subprocess.Popen(_twsbr("run", "--controller", "mpc", "--scenario", "pulse", "--log",
                                   str(files / "mpc.mcap")), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True),
+          subprocess.Popen(_twsbr("run", "--sensing", "nxt", "--scenario", "pulse", "--log",
+                                  str(files / "sensing.mcap")), stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True),
           subprocess.Popen(_twsbr("bench", "paper", "--plants", "mujoco", "--no-figures",
                                   "--out", str(OUT / "paper")), stdout=subprocess.PIPE,
@@ -92,16 +103,21 @@ def viewer():
       {"name": "v1json", "file": "log_v1_tilt_json.mcap", "times": []},
       {"name": "mpc", "file": "mpc.mcap", "times": list(MPC_TIMES)},
       {"name": "paper", "file": "paper.mcap", "times": list(PAPER_TIMES)},
+      # paced to a tenth of real time (160 s: the driver needs 20-75 s, on a
+      # busy machine): it reads the run while it serves, then ends it with Ctrl-C
       {"name": "live", "spawn": _twsbr("run", "--controller", "mpc", "--scenario", "pulse",
-                                       "--live", "--port", "0", "--speed", "0.4", "--log",
+                                       "--live", "--port", "0", "--speed", "0.1", "--log",
                                        str(files / "live.mcap")),
-       "wait": 3, "times": [None, None], "between": 2.0},
+       "topics": LIVE_TOPICS, "interrupt": True, "times": [None, None], "between": 2.0},
+      {"name": "sensing", "file": "sensing.mcap", "layout": "layout_sensing.json"},
   ]
-  cfg = {"files": str(files), "layout": "layout.json", "out": str(OUT), "chromium": CHROMIUM,
-         "cases": cases}
+  cfg = {"files": str(files), "layout": "layout_main.json", "out": str(OUT),
+         "chromium": CHROMIUM, "cases": cases}
   (OUT / "config.json").write_text(json.dumps(cfg, indent=1))
+  t0 = time.perf_counter()
   res = subprocess.run(["node", str(VIEWER / "drive.mjs"), str(OUT / "config.json")],
                        capture_output=True, text=True, timeout=600, cwd=VIEWER)
+  driver_s = time.perf_counter() - t0
   (OUT / "driver.log").write_text(res.stderr)
   waiter.join(timeout=600)
   for code, out in outputs:
@@ -109,13 +125,14 @@ def viewer():
   assert res.returncode == 0, res.stderr[-3000:]
   report = json.loads(res.stdout)
   (OUT / "report.json").write_text(json.dumps(report, indent=1))
-  print(f"viewer: {report['app']} in Chromium {report['chromium']}, {report['seconds']:.0f} s")
+  print(f"viewer: {report['app']} in Chromium {report['chromium']}, {report['seconds']:.0f} s "
+        f"(driver process {driver_s:.0f} s)")
   assert not [e for e in report["errors"] if not e.startswith("pageerror")], report["errors"]
   return {c["name"]: c for c in report["cases"]}, files
 
 
-def _layout() -> dict:
-  return json.loads((ROOT / "twsbr_mj" / "log" / "foxglove_layout.json").read_text())
+def _layout(key: str = "main") -> dict:
+  return json.loads((ROOT / "twsbr_mj" / "log" / LAYOUTS[key]).read_text())
 
 
 def _csv_series(path) -> dict[str, list[float]]:
@@ -159,7 +176,7 @@ def _chassis_mask(png) -> np.ndarray:
   return (dh < 0.05) & (sat > 0.5) & (mx > 0.3)
 
 
-def _check_file_case(case, path, *, nan_series=()):
+def _check_file_case(case, path, *, nan_series=(), layout="main"):
   assert case["problems"] == [], case["problems"]
   strict = case["strict"]
   assert strict["badJson"] == [] and strict["noUnits"] == [], strict
@@ -168,7 +185,7 @@ def _check_file_case(case, path, *, nan_series=()):
   shown = {t: int(v.replace(",", "")) for t, v in case["topics"].items()}
   assert shown == counts   # every channel, every message, as the app lists them
   plotted = _plotted(case)
-  layout = _layout()
+  layout = _layout(layout)
   for pid, cfg in layout["configById"].items():
     if not pid.startswith("Plot!"):
       continue
@@ -179,6 +196,9 @@ def _check_file_case(case, path, *, nan_series=()):
         continue
       assert values, f"{pid}: {series['label']} ({series['value']}) has no data point"
       assert all(math.isfinite(v) for v in values), series["label"]
+  if "3D!robot" not in layout["configById"]:
+    assert case["shots"] == []
+    return
   masks = [_chassis_mask(s["panel"]) for s in case["shots"]]
   assert len(masks) == 2
   for s, m in zip(case["shots"], masks):
@@ -237,17 +257,34 @@ def test_logs_with_the_old_defects_fail_the_same_checks(viewer):
       _check_file_case(case, None)
 
 
+def test_sensing_log_in_the_sensing_layout(viewer):
+  """`twsbr run --sensing nxt --log` opened with foxglove_layout_sensing.json:
+  true vs estimated pitch, pitch rate (and the gyro), wheel angle, the gyro
+  offset estimate; every series has data."""
+  cases, files = viewer
+  layout = _layout("sensing")
+  plots = {pid for pid in layout["configById"] if pid.startswith("Plot!")}
+  assert plots and set(cases["sensing"]["plots"]) == plots
+  _check_file_case(cases["sensing"], files / "sensing.mcap", layout="sensing")
+
+
 def test_live_run_through_the_websocket_source(viewer):
   cases, files = viewer
   live = cases["live"]
-  assert live["child"]["code"] == 0, live["child"]["stderr"]
+  # read while the run served, then Ctrl-C: a clean end, the log kept
+  assert live["servingWhenRead"] and live.get("interruptedByDriver"), live
+  assert live["child"]["code"] == 130, live["child"]["stderr"]
+  assert "Traceback" not in live["child"]["stderr"]
   assert live["problems"] == [], live["problems"]
-  for topic in ("/state", "/control", "/tf", "/scene", "/limits"):
-    assert topic in live["topics"], live["topics"]
+  for topic in LIVE_TOPICS:
+    assert int(live["topics"][topic].replace(",", "")) > 0, live["topics"]
+  assert "/control" in live["topics"], live["topics"]
   plotted = _plotted(live)
   for pid in ("Plot!psi", "Plot!theta", "Plot!phi", "Plot!voltage"):
     first = _layout()["configById"][pid]["paths"][0]["label"]
     assert len(plotted[pid].get(first, [])) > 10, (pid, first)
   masks = [_chassis_mask(s["panel"]) for s in live["shots"]]
   assert all(m.mean() > 0.005 for m in masks), [m.mean() for m in masks]
-  assert (files / "live.mcap").exists()   # --live --log also wrote the log
+  from twsbr_mj.log.reader import read_record
+  rec = read_record(files / "live.mcap")   # --live --log also wrote the log
+  assert rec.status.value == "interrupted" and rec.end_time > 1.0

@@ -60,7 +60,7 @@ from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
 from twsbr_mj.params import RobotParams
 from twsbr_mj.record import MetricOptions, RunRecord
-from twsbr_mj.scenarios import Reference, Scenario
+from twsbr_mj.scenarios import BUILTIN, Reference, Scenario, paper_scenario  # noqa: F401 (re-exported)
 from twsbr_mj.tables import format_table
 
 U_LIMIT = 5.0        # V, the paper's input constraint
@@ -82,25 +82,7 @@ def prestabilised_mpc(params, *, N: int = PRESTAB_N, backoff: float = PRESTAB_BA
                        **bounds)
 
 
-def paper_scenario(name: str, *, position: float, yaw: float, description: str = "") -> Scenario:
-  """The paper-style reference: a position pulse (1-9 s) and a yaw pulse (2-10 s), 15 s.
-
-  position [m], yaw [rad]; the pitch reference is 0.
-  """
-  refs = [Reference(signal="position", shape="pulse", amplitude=position, start=1.0, width=8.0)]
-  if yaw:
-    refs.append(Reference(signal="phi", shape="pulse", amplitude=yaw, start=2.0, width=8.0))
-  return Scenario(name=name, duration=15.0, references=tuple(refs), description=description)
-
-
-CASES: dict[str, Scenario] = {
-    "case1": paper_scenario(
-        "paper_case1", position=0.1, yaw=0.5,
-        description="paper case 1: 0.1 m position pulse 1-9 s, 0.5 rad yaw pulse 2-10 s"),
-    "case2": paper_scenario(
-        "paper_case2", position=0.5, yaw=3.0,
-        description="paper case 2: 0.5 m position pulse 1-9 s, 3 rad yaw pulse 2-10 s"),
-}
+CASES: dict[str, Scenario] = {"case1": BUILTIN["paper_case1"], "case2": BUILTIN["paper_case2"]}
 
 # What the paper reports (SEED_NOTES.md), keyed by case and controller key.
 PAPER_FIGURES: dict[str, dict[str, str]] = {

@@ -123,15 +123,14 @@ def _cmd_run(args) -> int:
   if (args.realtime or args.speed is not None or args.port != DEFAULT_LIVE_PORT) and not args.live:
     raise UsageError("--realtime, --speed and --port go with --live")
   if args.live:
-    from twsbr_mj.log.live import LIVE_FLUSH_EVERY, LiveServer, Pacer
+    from twsbr_mj.log.live import LiveServer, Pacer
     live = LiveServer(port=args.port)   # a taken port: one line, exit 2, before any file
   if args.log or live is not None:
     from twsbr_mj.log.writer import McapLogger
     # refuses an existing file without --force: a typo such as --log README.md destroys nothing
     try:
       logger = McapLogger(args.log or None, robot=robot, force=args.force,
-                          **({"context": live.context, "flush_every": LIVE_FLUSH_EVERY}
-                             if live is not None else {}))
+                          **(live.logger_options() if live is not None else {}))
     except BaseException:
       if live is not None:
         live.stop()
@@ -242,6 +241,8 @@ COMMANDS: dict[str, tuple[Callable | str, Callable | str, str]] = {
                  "check the MuJoCo robot against the analytic model (tolerances, plots)"),
     "report": ("twsbr_mj.log.cli:_add_report", "twsbr_mj.log.cli:_cmd_report",
                "recompute the metrics of an MCAP log and write the standard plots"),
+    "campaign": ("twsbr_mj.campaign.cli:add_arguments", "twsbr_mj.campaign.cli:cmd",
+                 "robustness campaigns on Dask: run a spec, report it, replay an episode"),
     "recover": ("twsbr_mj.log.cli:_add_recover", "twsbr_mj.log.cli:_cmd_recover",
                 "turn the .part left by a killed run into a valid MCAP with every complete chunk"),
 }

@@ -247,19 +247,15 @@ def make_controller(name: str, params: RobotParams, *, Ts: float, u_limit: float
     given = ", ".join(field_to_option[k] for k in mpc if k in field_to_option)
     verb = "applies" if len(mpc) == 1 else "apply"
     raise UsageError(f"{given} {verb} to --controller mpc only, not {name}")
+  from twsbr_mj.controllers import catalog
+  options: dict[str, Any] = {"Ts": Ts, "u_limit": u_limit}
   if name == "lqr":
-    from twsbr_mj.controllers.lqr import LQRController
-    return LQRController(params, Ts=Ts, u_limit=u_limit, continuous=lqr_design == "continuous",
-                         weights=lqr_weights or "paper")
-  if name == "lqt":
-    from twsbr_mj.controllers.lq_tracker import LQTracker
-    return LQTracker(params, Ts=Ts, u_limit=u_limit, weights=lqr_weights or "paper")
-  from twsbr_mj.controllers.mpc import MPCController
-  mpc = dict(mpc or {})
-  if mpc.get("formulation") == "prestabilised":
-    mpc.setdefault("p", 30)   # the horizon that sees the braking distance (README "MPC")
-    mpc.setdefault("m", mpc["p"])
-  return MPCController(params, Ts=Ts, u_limit=u_limit, **mpc)
+    options.update(continuous=lqr_design == "continuous", weights=lqr_weights or "paper")
+  elif name == "lqt":
+    options.update(weights=lqr_weights or "paper")
+  else:
+    options.update(mpc or {})
+  return catalog.build(name, params, options)
 
 
 def folder_option(option: str, value: str) -> str:

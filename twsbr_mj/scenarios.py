@@ -336,6 +336,17 @@ def _pulse(signal: str, amplitude: float, start: float, width: float) -> Referen
   return Reference(signal=signal, shape="pulse", amplitude=amplitude, start=start, width=width)
 
 
+def paper_scenario(name: str, *, position: float, yaw: float, description: str = "") -> Scenario:
+  """The paper-style reference: a position pulse (1-9 s) and a yaw pulse (2-10 s), 15 s.
+
+  position [m], yaw [rad]; the pitch reference is 0.
+  """
+  refs = [_pulse("position", position, 1.0, 8.0)]
+  if yaw:
+    refs.append(_pulse("phi", yaw, 2.0, 8.0))
+  return Scenario(name=name, duration=15.0, references=tuple(refs), description=description)
+
+
 BUILTIN: dict[str, Scenario] = {s.name: s for s in (
     Scenario(name="tilt", duration=5.0, initial=(0.0, 0.1, 0.0, 0.0, 0.0, 0.0),
              description="recover from an initial tilt psi0 = 0.1 rad, references at 0"),
@@ -350,4 +361,9 @@ BUILTIN: dict[str, Scenario] = {s.name: s for s in (
     Scenario(name="turn", duration=10.0,
              references=(Reference(signal="phi", shape="step", amplitude=3.0, start=1.0),),
              description="turn on the spot by 3 rad at t = 1 s"),
+    # the seed paper's two cases (twsbr bench paper, the campaigns)
+    paper_scenario("paper_case1", position=0.1, yaw=0.5,
+                   description="paper case 1: 0.1 m position pulse 1-9 s, 0.5 rad yaw pulse 2-10 s"),
+    paper_scenario("paper_case2", position=0.5, yaw=3.0,
+                   description="paper case 2: 0.5 m position pulse 1-9 s, 3 rad yaw pulse 2-10 s"),
 )}

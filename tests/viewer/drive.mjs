@@ -7,13 +7,18 @@
 //          "out": DIR for screenshots and CSVs, "chromium": "/usr/bin/chromium",
 //          "cases": [{"name": "mpc", "file": "NAME.mcap"} | {"name": "live", "ws": "ws://..."}
 //                    | {"name": "live", "spawn": [argv of `twsbr run --live --port 0 ...`]}
-//                    (its "live: ws://..." line on stderr gives the URL),
-//                    with "times": [s, s] (3D screenshots), "plots": true|false]}
+//                    (its "live: ws://..." line on stderr gives the URL; "topics": the
+//                    topics to wait for; "interrupt": true ends it with SIGINT once read,
+//                    if it still runs),
+//                    with "times": [s, s] (3D screenshots), "plots": true|false,
+//                    "layout": "NAME.json" (default: the config's)]}
 // Per case it reports: the Problems list (the app's own per-topic problems),
 // the Topics list (name, schema, message count as the app shows them), for every
 // plot panel of the imported layout the points per series (the app's own
 // "Download plot data as CSV"), and the 3D panel's screenshots at the given times.
-// The assertions are in tests/test_viewer.py.
+// The assertions are in tests/test_viewer.py. The driver waits on what the app
+// shows (a layout's panel titles, the topic counts, the time field, the 3D
+// panel's pixels settling), not on fixed delays, except where noted.
 import { spawn } from "node:child_process";
 import fs from "node:fs";
 import path from "node:path";
@@ -76,6 +81,7 @@ const browser = await chromium.launch({
 });
 let page;
 const relays = [];
+const procs = new Map();   // case report -> its live run (a child process)
 const result = { app: "@foxglove/studio-base 1.48.0", chromium: browser.version(), cases: [], errors: [] };
 try {
   const context = await browser.newContext({ viewport: { width: 1600, height: 1000 }, acceptDownloads: true });
@@ -113,7 +119,20 @@ try {
   };
   const panelOf = (id) => page.locator(`[data-testid="panel-mouseenter-container ${id}"]`);
   const pick = (name) => page.evaluate((u) => window.__twsbrPick.push(u), `/files/${encodeURIComponent(name)}`);
-  let layoutImported = false;
+  let currentLayout = null;
+  const layoutOf = (name) => JSON.parse(fs.readFileSync(path.join(cfg.files, name), "utf8"));
+  // the 3D panel's pixels, until two screenshots in a row are the same (the
+  // seek rendered; at most 4); live (tries 1): as it is, it keeps moving
+  const settledShot = async (file, tries = 4) => {
+    let last = null;
+    for (let i = 0; i < tries; i++) {
+      const buf = await panelOf("3D!robot").screenshot();
+      if (last && buf.equals(last)) break;
+      last = buf;
+      await new Promise((res) => setTimeout(res, 300));
+    }
+    fs.writeFileSync(file, last);
+  };
 
   for (const c of cfg.cases) {
     const r = { name: c.name, problems: null, topics: {}, plots: {}, shots: [] };
@@ -141,7 +160,8 @@ try {
         r.child = { stdout: "", stderr: "", code: null };
         child.stdout.on("data", (d) => { r.child.stdout += d; });
         child.stderr.on("data", (d) => { r.child.stderr += d; });
-        r.exited = new Promise((resolve) => child.on("exit", (code) => { r.child.code = code; resolve(); }));
+        r.exited = new Promise((resolve) => child.on("exit", (code, signal) => { r.child.code = code ?? signal; resolve(); }));
+        procs.set(r, child);
         const t = Date.now();
         while (!/live: (ws:\S+)/.test(r.child.stderr)) {
           if (r.child.code !== null || Date.now() - t > 60000) throw new Error(`live run did not start: ${r.child.stderr}`);
@@ -164,59 +184,85 @@ try {
     await page.waitForFunction((name) => document.body.textContent.includes(name), c.file ?? r.relay, { timeout: 60000 })
       .catch(async (e) => { log("body:", (await page.evaluate(() => document.body.innerText)).slice(0, 600).replace(/\n/g, " | ")); throw e; });
     log(c.name, "opened");
-    if (!layoutImported) {   // once: the app keeps the layout for the next sources
-      await pick(cfg.layout);
+    const layoutName = c.layout ?? cfg.layout;
+    const layout = layoutOf(layoutName);
+    if (currentLayout !== layoutName) {   // the app keeps the layout for the next sources
+      await pick(layoutName);
       await sidebar("layouts");
       await page.locator('[title="Import layout"]').click();
-      await page.getByText("motor voltages [V]").first().waitFor({ timeout: 30000 });
+      // imported = shown: every panel title of that layout is on the page
+      for (const p of Object.values(layout.configById)) {
+        if (p.foxglovePanelTitle) await page.getByText(p.foxglovePanelTitle, { exact: true }).first().waitFor({ timeout: 30000 });
+      }
       await sidebar("connection");
       // the 3D panel's first-use hint covers part of the view
-      await page.getByText("Open settings to configure topics and layers.").locator("..").locator("button").click().catch(() => {});
-      layoutImported = true;
-      log("layout imported");
-    }
-    if (c.ws) {   // live: let messages arrive for the duration asked
-      await page.waitForTimeout(1000 * (c.wait ?? 3));
-    } else {
-      // the topic counts appear once the file is indexed
-      await page.waitForFunction(() => [...document.querySelectorAll('[data-topic-stat="count"]')]
-        .some((el) => /\d/.test(el.textContent)), null, { timeout: 60000 });
-      await page.waitForTimeout(500);
-    }
-    // --- the 3D panel at the asked times (seek with the app's time field)
-    const times = c.times ?? [null];
-    for (const [i, t] of times.entries()) {
-      if (t === null && i > 0) await page.waitForTimeout(1000 * (c.between ?? 1.5));
-      if (t !== null) {
-        await page.getByTestId("PlaybackTime-text").locator("input").click();
-        await page.getByTestId("PlaybackTime-text").locator("input").fill(t.toFixed(3));
-        await page.keyboard.press("Enter");
+      if (layout.configById["3D!robot"]) {
+        await page.getByText("Open settings to configure topics and layers.").locator("..").locator("button").click({ timeout: 5000 }).catch(() => {});
       }
-      await page.mouse.move(5, 995);
-      await page.waitForTimeout(1500);
-      const shown = (await page.getByTestId("PlaybackTime-text").locator("input")
-        .inputValue({ timeout: 2000 }).catch(() => "")).trim();
-      const file = path.join(out, `${c.name}_3d_${t === null ? i : t}.png`);
-      await panelOf("3D!robot").screenshot({ path: file });
-      const whole = path.join(out, `${c.name}_app_${t === null ? i : t}.png`);
-      await page.screenshot({ path: whole });
-      r.shots.push({ time: t, shown, panel: file, app: whole });
+      currentLayout = layoutName;
+      log("layout imported", layoutName);
     }
+    // loaded: a file once indexed shows its topic counts; a live source, counts
+    // of the messages received so far on every topic asked for
+    const want = c.ws ? (c.topics ?? []) : null;
+    await page.waitForFunction((want) => {
+      const counts = Object.fromEntries([...document.querySelectorAll('[data-topic-stat="count"]')]
+        .map((el) => [el.getAttribute("data-topic"), el.textContent.replace(/\D/g, "")]));
+      if (want === null) return Object.values(counts).some((v) => v !== "");
+      return want.every((t) => Number(counts[t] || 0) > 0);
+    }, want, { timeout: 60000 });
+    log(c.name, "data shown");
+    const readTopicsAndProblems = async () => {
+      r.topics = Object.fromEntries(await page.locator("[data-topic-stat=count]").evaluateAll(
+        (els) => els.map((e) => [e.getAttribute("data-topic"), e.textContent.trim()])));
+      await page.getByRole("tab", { name: "Problems" }).click();
+      await page.waitForFunction(() => document.body.innerText.includes("No problems found")
+        || document.querySelector(".MuiListItemText-primary") !== null, null, { timeout: 10000 }).catch(() => {});
+      const none = await page.getByText("No problems found").isVisible();
+      r.problems = none ? [] : await page.locator(".MuiListItemText-primary").allTextContents();
+      await page.screenshot({ path: path.join(out, `${c.name}_problems.png`) });   // what was read
+      await page.getByRole("tab", { name: "Topics" }).click();
+      if (r.child) r.servingWhenRead = r.child.code === null;   // the live run still going
+      log(c.name, "problems:", JSON.stringify(r.problems));
+    };
+    // live: read while the run serves (once it has ended the app reports the
+    // closed connection as a problem, "Connection failed")
+    if (c.ws) await readTopicsAndProblems();
+    // --- the 3D panel at the asked times (seek with the app's time field)
+    const times = layout.configById["3D!robot"] ? (c.times ?? [null]) : [];
+    for (const [i, t] of times.entries()) {
+      if (t === null && i > 0) await page.waitForTimeout(1000 * (c.between ?? 1.5));  // live: time passes
+      let shown = "";
+      if (t !== null) {
+        const input = page.getByTestId("PlaybackTime-text").locator("input");
+        await input.click();
+        await input.fill(t.toFixed(3));
+        await page.keyboard.press("Enter");
+        await page.mouse.move(5, 995);
+        await page.waitForFunction((v) => document.querySelector('[data-testid="PlaybackTime-text"] input')?.value.trim() === v,
+          t.toFixed(3), { timeout: 10000 }).catch(() => {});
+        shown = (await input.inputValue({ timeout: 2000 }).catch(() => "")).trim();
+      } else {
+        await page.mouse.move(5, 995);
+      }
+      const file = path.join(out, `${c.name}_3d_${t === null ? i : t}.png`);
+      await settledShot(file, t === null ? 1 : 4);
+      const shot = { time: t, shown, panel: file };
+      if (i === times.length - 1) {   // the whole app once per case (the README's pictures)
+        shot.app = path.join(out, `${c.name}_app_${t === null ? i : t}.png`);
+        await page.screenshot({ path: shot.app });
+      }
+      r.shots.push(shot);
+    }
+    if (!layout.configById["3D!robot"]) await page.screenshot({ path: path.join(out, `${c.name}_app.png`) });
     log(c.name, "screenshots taken");
-    r.topics = Object.fromEntries(await page.locator("[data-topic-stat=count]").evaluateAll(
-      (els) => els.map((e) => [e.getAttribute("data-topic"), e.textContent.trim()])));
-    await page.getByRole("tab", { name: "Problems" }).click();
-    await page.waitForTimeout(500);
-    const none = await page.getByText("No problems found").isVisible();
-    r.problems = none ? [] : await page.locator(".MuiListItemText-primary").allTextContents();
-    await page.getByRole("tab", { name: "Topics" }).click();
-    log(c.name, "problems:", JSON.stringify(r.problems));
+    if (!c.ws) await readTopicsAndProblems();
 
     // --- every plot's data, as the app exports it (its own CSV download)
     if (c.plots !== false) {
-      await page.waitForTimeout(1500);  // the plots read the preloaded blocks
-      const ids = Object.keys(JSON.parse(fs.readFileSync(path.join(cfg.files, cfg.layout), "utf8")).configById)
-        .filter((id) => id.startsWith("Plot!"));
+      // a fixed delay: the plots read the blocks the app preloads, which it does not show
+      if (!c.ws) await page.waitForTimeout(1000);
+      const ids = Object.keys(layout.configById).filter((id) => id.startsWith("Plot!"));
       for (const id of ids) {
         const panel = panelOf(id);
         await panel.hover();
@@ -231,8 +277,15 @@ try {
       log(c.name, "plots exported");
     }
     if (r.exited) {
-      await Promise.race([r.exited, new Promise((res) => setTimeout(res, 1000 * (c.exitWait ?? 60)))]);
+      if (c.interrupt && r.child.code === null) {
+        r.interruptedByDriver = true;
+        procs.get(r).kill("SIGINT");   // Ctrl-C: the run ends cleanly and keeps its log
+      }
+      let timer;   // cleared: a pending timer would keep this process alive
+      await Promise.race([r.exited, new Promise((res) => { timer = setTimeout(res, 1000 * (c.exitWait ?? 60)); })]);
+      clearTimeout(timer);
       delete r.exited;
+      procs.delete(r);
       log(c.name, "live run exited", r.child.code);
     }
   }
@@ -243,6 +296,8 @@ try {
   await browser.close();
   server.close();
   for (const relay of relays) relay.close();
+  for (const child of procs.values()) child.kill("SIGINT");
 }
 result.seconds = (Date.now() - T0) / 1000;
-process.stdout.write(JSON.stringify(result, null, 1) + "\n");
+// exit once the report is out (nothing else is pending; a stray handle must not hold the test)
+process.stdout.write(JSON.stringify(result, null, 1) + "\n", () => process.exit(0));

@@ -2,15 +2,31 @@
 
 The server is a second sink on the :class:`twsbr_mj.log.writer.McapLogger`'s
 foxglove context, so a client receives the very messages the log file holds
-(the same channels, schemas, bytes and timestamps); without a file the logger
-feeds only the server. ::
+(the same schemas, bytes and timestamps; ``/state`` at 100 Hz, below);
+without a file the logger feeds only the server. ::
 
     with LiveServer(port=8765) as live:                    # refuses a taken port first
-      logger = live.follow(McapLogger("run.mcap", robot=robot, context=live.context))
+      logger = live.follow(McapLogger("run.mcap", robot=robot, **live.logger_options()))
       rec = sim.run(robot, ctrl, sc, observers=[logger, Pacer(1.0)])   # or McapLogger(None, ...)
       logger.close()
 
 In Foxglove: *Open connection* -> *Foxglove WebSocket* -> ``ws://HOST:PORT``.
+
+What streaming costs: nothing of the file's cadence changes (blocks,
+``/scene`` and ``/limits`` every ``flush_every`` simulated seconds, as for a
+file alone). With no client subscribed the server's sink is idle and the run
+costs what logging costs. With a client the logger also sends the viewer
+messages of the rows final so far every ``LIVE_STREAM_EVERY`` wall-clock
+seconds (:meth:`LiveServer.follow`), so a paced run reaches the viewer within
+that; an unpaced run flushes sooner than that anyway. A viewer that connects
+during a run sees the robot from the next ``/scene`` on (one per flush).
+
+What the stream carries (:meth:`LiveServer.logger_options`): every channel of
+the log, the same messages (bytes, stamps), except ``/state``, which is the
+log's ``/state`` messages at multiples of 1/``LIVE_STATE_RATE`` seconds (100
+Hz: a fifth of the default 500 Hz; a plot a person watches needs no more, and
+the server and the client handle a third of the messages). The stream's
+``/state`` is a channel of its own (metadata ``stream``), left out of the file.
 
 :class:`Pacer` holds the run to ``speed`` times real time (simulated seconds
 per wall-clock second) so that a person can watch; without it the run goes as
@@ -28,16 +44,26 @@ from foxglove.websocket import ServerListener
 
 from twsbr_mj import validators
 from twsbr_mj.errors import InputError
+from twsbr_mj.log.writer import STREAM_KEY
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_BACKLOG = 1 << 16   # messages per client (the SDK's default, 1024, is 2 s of /state)
-NEW_CHANNEL_WAIT = 1.0      # [s] at most, for the clients to subscribe to a late channel
-# [s] simulated: the logger's flush interval when streaming (messages go out per
-# flush; 0.25 s keeps the view within a quarter second of the run)
-LIVE_FLUSH_EVERY = 0.25
+# [s] at most, for the subscribed clients to subscribe to a late channel (/metrics)
+# before its one message goes out: its advertisement reaches a client behind
+# the messages queued for it, and a client may not want it at all (Foxglove
+# subscribes to what its panels show). foxglove-sdk 0.30.3 advertises a channel
+# to a client before it records it for that client: a subscription answering
+# within microseconds is refused ("unknown channel"), one over a network is not
+NEW_CHANNEL_WAIT = 1.0
+# [s] wall clock: at most this long between two sends of viewer messages while
+# a client is subscribed (the file's flushes, every simulated second, are not
+# changed; a paced run's view stays within a quarter second of the run)
+LIVE_STREAM_EVERY = 0.25
+LIVE_STATE_RATE = 100.0     # [Hz] the stream's /state (the log keeps its own rate)
 
-__all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_FLUSH_EVERY"]
+__all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_STREAM_EVERY",
+           "LIVE_STATE_RATE"]
 
 
 class PortInUse(InputError):
@@ -61,6 +87,11 @@ class _Subscriptions(ServerListener):
       self.by_client.get(client.id, set()).discard(channel.id)
       self.lock.notify_all()
 
+  def any(self) -> bool:
+    """Whether any client is subscribed to any channel."""
+    with self.lock:
+      return any(self.by_client.values())
+
   def wait(self, predicate, timeout: float) -> bool:
     with self.lock:
       return self.lock.wait_for(lambda: predicate(self.by_client), timeout)
@@ -74,19 +105,24 @@ class LiveServer:
       :class:`PortInUse` (an InputError: one line, exit code 2 from the CLI).
     host: interface to listen on (default 127.0.0.1, this machine only).
     backlog: messages kept per client before the oldest are dropped.
+    new_channel_wait: [s] at most, for the clients to subscribe to a channel
+      opened during the run (/metrics) before its message goes out.
   """
 
   def __init__(self, *, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
-               backlog: int = DEFAULT_BACKLOG):
+               backlog: int = DEFAULT_BACKLOG, new_channel_wait: float = NEW_CHANNEL_WAIT):
     port = validators.positive_int("port", port, minimum=0)
     if port > 65535:
       raise InputError(f"port must be at most 65535, got {port!r}")
     self._subs = _Subscriptions()
+    self.new_channel_wait = validators.seconds("new_channel_wait", new_channel_wait)
     self.context = foxglove.Context()   # the run's channels: give it to the McapLogger
+    self._streamed_topics: set[str] = set()
     try:
       self.server = foxglove.start_server(name="twsbr", host=host, port=port,
                                           context=self.context, server_listener=self._subs,
-                                          message_backlog_size=int(backlog))
+                                          message_backlog_size=int(backlog),
+                                          channel_filter=self._serves)
     except RuntimeError as e:
       if "in use" in str(e).lower():
         raise PortInUse(f"port = {port}: already in use (another twsbr --live or server? "
@@ -96,12 +132,29 @@ class LiveServer:
     self.port = int(self.server.port)
     self._stopped = False
 
-  def follow(self, logger):
+  def _serves(self, channel) -> bool:
+    """The server's channel filter (per client, when it connects or a channel
+    opens): on a topic with a stream-only channel (metadata STREAM_KEY), that
+    one, not the file's."""
+    return STREAM_KEY in channel.metadata or channel.topic not in self._streamed_topics
+
+  def logger_options(self, *, state_rate: float | None = LIVE_STATE_RATE) -> dict:
+    """The McapLogger options of a logger this server streams: its context,
+    and the stream's /state rate [Hz] (None: the log's /state as it is)."""
+    if state_rate is not None:
+      self._streamed_topics.add("/state")   # the logger makes the stream's own
+    return {"context": self.context, "stream_rate": state_rate}
+
+  def follow(self, logger, *, stream_every: float = LIVE_STREAM_EVERY):
     """``logger`` (made with ``context=self.context``) lets the clients
-    subscribe to its late channels before it logs on them. Returns it."""
+    subscribe to its late channels before it logs on them, and while a client
+    is subscribed sends its viewer messages at least every ``stream_every``
+    wall-clock seconds [s]. Returns it."""
     if logger.context is not self.context:
       raise ValueError("the logger must be made with context=LiveServer.context")
     logger.on_new_channel = self._let_clients_subscribe
+    logger.stream_every = validators.positive("stream_every", stream_every, unit="s")
+    logger.has_viewers = self._subs.any
     return logger
 
   @property
@@ -117,8 +170,9 @@ class LiveServer:
   def _let_clients_subscribe(self, channel) -> None:
     """A channel opened during the run (/metrics): give every client that has
     subscriptions a moment to subscribe to it before its one message goes out."""
-    self._subs.wait(lambda by: all(channel.id in chans for chans in by.values() if chans),
-                    NEW_CHANNEL_WAIT)
+    cid = channel.id()   # a method on foxglove.Channel (an attribute on the listener's view)
+    self._subs.wait(lambda by: all(cid in chans for chans in by.values() if chans),
+                    self.new_channel_wait)
 
   def stop(self) -> None:
     if not self._stopped:

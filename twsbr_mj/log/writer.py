@@ -43,12 +43,27 @@ simulated seconds, then written and flushed to the OS: a ``kill -9`` loses at
 most that much (``twsbr recover`` restores the rest). A run that raises leaves
 the ``.part``, closed as valid MCAP. Signals are not the logger's business:
 the caller stops the run (:mod:`twsbr_mj.interrupt`).
+
+Streaming (:mod:`twsbr_mj.log.live`): the file's cadence does not change with
+a live server. Blocks, ``/scene`` and ``/limits`` follow ``flush_every`` as for
+a file alone; with :attr:`McapLogger.stream_every` set and a viewer
+subscribed (:attr:`McapLogger.has_viewers`), the viewer messages of the rows
+final so far are also sent between flushes, at most every ``stream_every``
+wall-clock seconds (a paced run then reaches the viewer within that; an
+unpaced one is flushed sooner anyway). Those are the very messages the file
+holds, with the same stamps; only their interleaving across channels in the
+file follows the pushes. With ``stream_rate`` the stream's ``/state`` is its
+own channel (metadata ``stream``, left out of the file; the live server leaves
+out the file's): every message of the file's ``/state`` at a multiple of
+1/``stream_rate`` seconds, the same bytes and stamps.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
+import logging
 import os
 import time
 from pathlib import Path
@@ -80,6 +95,9 @@ DEFAULT_TF_RATE = 100.0  # Hz
 # step; Foxglove plots each signal at 2 ms (20x the control rate), which costs a
 # quarter of the SDK calls of every step (benchmarks/logging_cost.py)
 DEFAULT_VIEWER_RATE = 500.0  # Hz
+# channel metadata key of a channel for the live stream only (not in the file):
+# the stream's own /state at ``stream_rate`` (twsbr_mj.log.live)
+STREAM_KEY = "stream"
 
 __all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS"]
 
@@ -118,6 +136,19 @@ def _decimation(rate, dt: float, Ts: float) -> int:
     raise validators.InputError(f"log rate = {rate!r} Hz does not divide the physics rate "
                                 f"{1 / dt:g} Hz (dt = {dt!r} s)")
   return int(m)
+
+
+@contextlib.contextmanager
+def _same_topic_allowed():
+  """The SDK warns (Python logging) of a second channel on a topic; the
+  stream's own /state is one on purpose."""
+  log = logging.getLogger("foxglove.context")
+  quiet = lambda r: "already exists in this context" not in r.getMessage()  # noqa: E731
+  log.addFilter(quiet)
+  try:
+    yield
+  finally:
+    log.removeFilter(quiet)
 
 
 class _NoFile:
@@ -163,13 +194,17 @@ class McapLogger:
     force: replace an existing NAME.mcap (refused otherwise, at once).
     context: the foxglove.Context for the channels (default: a new one, so
       runs in one process never mix); the live server passes its own.
+    stream_rate: [Hz] with a live server on ``context``: the rate of the
+      stream's own ``/state`` channel (the file's messages at multiples of its
+      period, every one if it is at least ``rate``); None: the stream carries
+      the file's ``/state`` channel itself.
   """
 
   def __init__(self, path: str | os.PathLike | None, *, robot, rate: str | float = "viewer",
                tf_rate: float = DEFAULT_TF_RATE, scalar_encoding: str = "protobuf",
                flush_every: float = 1.0, seed: int | None = None,
                extra: Mapping[str, Any] | None = None, compression: str | None = "lz4",
-               force: bool = False, context=None):
+               force: bool = False, context=None, stream_rate: float | None = None):
     if path is not None and (not isinstance(path, (str, os.PathLike)) or not str(path)):
       raise LogWriteError(f"log path must be a file name, got {path!r}")
     if scalar_encoding == "json":
@@ -187,13 +222,23 @@ class McapLogger:
     self.extra = dict(extra or {})
     self.dt = float(robot.timestep)
     _decimation(rate, self.dt, self.dt)  # a bad rate fails before any file exists
+    self.stream_rate = (None if stream_rate is None
+                        else validators.positive("stream_rate", stream_rate, unit="Hz"))
     self.scene = SceneModel(robot)
     self._frames = self.scene.frame_pairs
     self._rec: record.RunRecord | None = None
     self._closed = self._finished = False
-    self._done = {record.PHYSICS: 0, record.CONTROL: 0}   # rows written
+    self._done = {record.PHYSICS: 0, record.CONTROL: 0}   # rows written (blocks)
+    self._sent = {record.PHYSICS: 0, record.CONTROL: 0}   # rows sent as viewer messages
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
     self._last_flush_t = 0.0
+    self._scene_due = False      # the next viewer rows start a chunk: /scene first
+    # streaming (set by twsbr_mj.log.live.LiveServer.follow): viewer messages
+    # between flushes, at most every stream_every wall-clock seconds, while
+    # has_viewers() (someone subscribed); None: with the flushes only
+    self.stream_every: float | None = None
+    self.has_viewers = None
+    self._last_push = 0.0
     self.metrics: dict | None = None
     # called with each channel opened after the start (/metrics), before its
     # message: a live server lets its clients subscribe (twsbr_mj.log.live)
@@ -213,7 +258,8 @@ class McapLogger:
                             chunk_size=4 * 2**20, compression_threads=0)
     try:
       self._writer = foxglove.open_mcap(str(self.part), allow_overwrite=True, context=self._ctx,
-                                        writer_options=opts)
+                                        writer_options=opts,
+                                        channel_filter=lambda ch: STREAM_KEY not in ch.metadata)
     except OSError as e:  # the SDK's message does not name the file
       self._file.release()
       raise LogWriteError(f"cannot write log {str(self.part)!r}: {e}") from None
@@ -229,6 +275,18 @@ class McapLogger:
     ctx = self._ctx
     fds = enc.file_descriptor_set()
     self._ch: dict[str, Any] = {}
+    # the stream's own /state (the live server leaves out the file's; the
+    # file, this one); its decimation is known at start()
+    self._stream_state = None
+    self._stream_every = 0
+    if self.stream_rate is not None:
+      meta = {"units": enc.channel_units(enc.STATE), "description": enc.STATE.doc,
+              STREAM_KEY: f"the log's /state at multiples of 1/{self.stream_rate:g} s"}
+      ch = foxglove.Channel(TOPICS["state"], schema=foxglove.Schema(
+          name=enc.STATE.name, encoding="protobuf", data=fds), message_encoding="protobuf",
+          context=ctx, metadata=meta)
+      self._ch["stream_state"] = ch
+      self._stream_state = ch.base.log
     self._ch["tf"] = foxglove.Channel(
         TOPICS["tf"], schema=FrameTransforms.get_schema(), message_encoding="protobuf",
         context=ctx, metadata={"units": metajson.dumps(enc.TF_UNITS),
@@ -240,11 +298,13 @@ class McapLogger:
     for key, spec in (("state", enc.STATE), ("control", enc.CONTROL), ("limits", enc.LIMITS)):
       meta = {"units": enc.channel_units(spec), "description": spec.doc}
       schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
-      self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
-                                       context=ctx, metadata=meta)
+      with _same_topic_allowed():   # /state: the second one with a stream
+        self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
+                                         context=ctx, metadata=meta)
     # channel.base.log(bytes, log_time) is the SDK's raw entry point (the typed
     # wrapper adds ~0.4 us of Python per message)
-    self._log = {k: getattr(c, "base", c).log for k, c in self._ch.items() if k != "scene"}
+    self._log = {k: getattr(c, "base", c).log for k, c in self._ch.items()
+                 if k not in ("scene", "stream_state")}
 
   def log_options(self) -> dict:
     return {"rate": self.rate, "decimation": self._decimation, "tf_decimation": self._tf_decimation,
@@ -285,6 +345,9 @@ class McapLogger:
     self._rec = rec
     s = rec.settings
     self._decimation = _decimation(self.rate, s.dt, s.Ts)
+    if self._stream_state is not None:   # a multiple of the file's decimation
+      m = self._decimation
+      self._stream_every = max(1, round(_nearest_decimation(self.stream_rate, s.dt) / m)) * m
     self._schemas = {rate: blocks.arrow_schema(s, rate) for rate in record.RATES}
     self._tf_decimation = _nearest_decimation(self.tf_rate, s.dt)
     self._write_static_records()
@@ -297,6 +360,10 @@ class McapLogger:
     if t_end - self._last_flush_t + rec.settings.Ts > self.flush_every + 1e-9:
       self._flush()
       self._last_flush_t = t_end
+    elif self.stream_every is not None:
+      now = time.perf_counter()
+      if now - self._last_push >= self.stream_every and self.has_viewers():
+        self._push()
 
   def finish(self, rec: record.RunRecord) -> None:
     self._final[record.PHYSICS] = rec.n_phys
@@ -353,27 +420,48 @@ class McapLogger:
                                   "fall_min": np.array([-s.psi_limit])}, self.encoding)
     self._log["limits"](lim[0], int(t_ns))
 
-  def _flush(self) -> None:
-    """Write the rows that became final since the last flush: viewer messages,
-    then the exact blocks (an attachment also closes the current chunk), then
-    flush to the OS."""
-    rec = self._rec
-    if rec is None:
-      return
-    now = time.time_ns()
-    a, b = self._done[record.PHYSICS], self._final[record.PHYSICS]
+  def _push(self) -> None:
+    """Send the viewer messages of the rows that became final since the last
+    push (no blocks, no flush to the OS): the stream between two flushes."""
+    self._last_push = time.perf_counter()
+    self._push_physics(self._rec)
+    self._push_control(self._rec)
+
+  def _push_physics(self, rec: record.RunRecord) -> None:
+    a, b = self._sent[record.PHYSICS], self._final[record.PHYSICS]
     if b > a:
       self._write_physics_viewer(rec, a, b)
-      self._attach_block(rec, record.PHYSICS, a, b, a * rec.settings.dt, now)
-      self._done[record.PHYSICS] = b
-    a, b = self._done[record.CONTROL], self._final[record.CONTROL]
+      self._sent[record.PHYSICS] = b
+
+  def _push_control(self, rec: record.RunRecord) -> None:
+    a, b = self._sent[record.CONTROL], self._final[record.CONTROL]
     if b > a:
       msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)),
                         self.encoding)
       _each(self._log["control"], msgs, _ns(rec.buffers["tc"][a:b]).tolist())
+      self._sent[record.CONTROL] = b
+
+  def _flush(self) -> None:
+    """Write the rows that became final since the last flush: viewer messages
+    (those not pushed yet), then the exact blocks (an attachment also closes
+    the current chunk), then flush to the OS."""
+    rec = self._rec
+    if rec is None:
+      return
+    now = time.time_ns()
+    self._push_physics(rec)
+    a, b = self._done[record.PHYSICS], self._final[record.PHYSICS]
+    if b > a:
+      self._attach_block(rec, record.PHYSICS, a, b, a * rec.settings.dt, now)
+      self._done[record.PHYSICS] = b
+      self._scene_due = True   # the next chunk starts with the scene (seeking shows the robot)
+    self._push_control(rec)
+    a, b = self._done[record.CONTROL], self._final[record.CONTROL]
+    if b > a:
       self._attach_block(rec, record.CONTROL, a, b, a * rec.settings.Ts, now)
       self._done[record.CONTROL] = b
     self._writer.flush()
+    self._last_push = time.perf_counter()
 
   def _attach_block(self, rec, rate: str, a: int, b: int, t: float, now: int) -> None:
     """Rows a..b of ``rate`` as an exact Arrow block attachment (none without a file)."""
@@ -389,10 +477,15 @@ class McapLogger:
     t_all = rec.buffers["t"]
     ns = _ns(t_all[rows])
     if ns.size:
-      if ns[0] > 0:  # each flushed chunk starts with the scene (seeking shows the robot)
+      if self._scene_due and ns[0] > 0:  # each flushed chunk starts with the scene
         self._log_scene(int(ns[0]))
+        self._scene_due = False
       msgs = enc.encode(enc.STATE, enc.viewer_columns(rec, record.PHYSICS, rows), self.encoding)
       _each(self._log["state"], msgs, ns.tolist())
+      if self._stream_state is not None:   # the stream's /state: a subset, the same bytes
+        idx = np.arange(a, b) if isinstance(rows, slice) else rows
+        sel = np.flatnonzero(idx % self._stream_every == 0)
+        _each(self._stream_state, [msgs[i] for i in sel], ns[sel].tolist())
     q = self._tf_decimation
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:

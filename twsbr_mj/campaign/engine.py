@@ -1,0 +1,236 @@
+"""The campaign driver on Dask distributed.
+
+:func:`run` runs every episode of a spec that has no row yet in the output
+folder, on a ``distributed.LocalCluster`` it starts (processes, one thread
+each: ``--workers N``, default the machine's cores) or on an existing
+cluster (``scheduler="tcp://host:port"``: any Dask deployment). Episodes go
+in batches of consecutive indices, one task each (:func:`.episode.run_batch`;
+the spec travels once per task as plain data); at most ``window`` tasks are
+in flight, so the driver holds a bounded number of futures and rows
+whatever the campaign's size. Rows are written as they arrive
+(:class:`.dataset.RowWriter`).
+
+Workers started by a Dask nanny (LocalCluster, ``dask worker``) get
+OMP/MKL/OPENBLAS_NUM_THREADS=1 from Dask's ``distributed.nanny.pre-spawn-environ``
+before NumPy loads: one core per worker, no BLAS oversubscription.
+
+A worker that dies mid-task (killed, out of memory) loses nothing: the
+scheduler reruns its tasks elsewhere. A task that kills every worker it
+runs on (``distributed.scheduler.allowed-failures``) becomes rows with status
+``error`` naming the failure, and the campaign goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+import warnings
+from pathlib import Path
+from typing import Callable
+
+from twsbr_mj.campaign import dataset
+from twsbr_mj.campaign.episode import blank_row, run_batch, sample_values
+from twsbr_mj.campaign.factors import noise_seed
+from twsbr_mj.campaign.spec import CampaignSpec
+
+DEFAULT_BATCH = 4
+WINDOW_PER_WORKER = 4   # tasks in flight per worker thread: keeps every worker fed
+POLL_SECONDS = 0.5      # how often a stop request is checked while tasks run
+# The local cluster's workers run without Dask's statistical profiler (a stack
+# sample of every task every 10 ms: CPU taken from the episodes on a small
+# machine; benchmarks/campaign_scaling.py measures it). A cluster you start
+# yourself keeps its own configuration.
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
+@dataclasses.dataclass
+class Outcome:
+  """What a campaign run did: ``status`` "complete" or "interrupted"."""
+
+  status: str
+  out: Path
+  episodes: int            # in the campaign
+  ran: int                 # episodes run by this call
+  skipped: int             # episodes that already had a row (resume)
+  falls: int               # among those run now
+  errors: int              # rows with status error/invalid among those run now
+  wall_s: float            # this call, cluster start to last row written
+  episode_s: float         # the summed wall time of the episodes run now
+  workers: int
+  tasks: int
+
+  def as_dict(self) -> dict:
+    d = dataclasses.asdict(self)
+    d["out"] = str(self.out)
+    return d
+
+
+def batches(todo, size: int):
+  """Consecutive runs of the indices ``todo`` (sorted), cut every ``size``
+  (a generator: the driver holds only the tasks in flight)."""
+  cur: list[int] = []
+  for k in todo:
+    k = int(k)
+    if cur and (k != cur[-1] + 1 or len(cur) >= size):
+      yield cur
+      cur = []
+    cur.append(k)
+  if cur:
+    yield cur
+
+
+def _client(workers: int | None, scheduler: str | None):
+  from distributed import Client, LocalCluster
+  if scheduler:
+    return Client(scheduler, timeout="20s"), None
+  n = workers or os.cpu_count() or 1
+  import dask
+  with warnings.catch_warnings(), dask.config.set(LOCAL_WORKER_CONFIG):
+    # the scheduler's HTTP endpoint moves to a free port when 8787 is taken: not our concern
+    warnings.filterwarnings("ignore", message="Port .* is already in use")
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR,
+                           preload=["twsbr_mj.campaign.worker_setup"])
+  return Client(cluster), cluster
+
+
+def _failed_rows(spec: CampaignSpec, episodes, why: str) -> list[dict]:
+  rows = []
+  for k in episodes:
+    sample, cell, entry = spec.locate(k)
+    row = blank_row()
+    row.update(episode=k, sample=sample, cell=cell.index, cell_label=cell.label,
+               controller=entry.key, scenario=cell.scenario.name, sensing=cell.sensing.label,
+               noise_seed=noise_seed(spec.seed, sample), status="error", message=why)
+    for n, v in sample_values(spec, sample, cell).items():
+      row[n.replace(".", "_")] = float(v)
+    rows.append(row)
+  return rows
+
+
+def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
+        scheduler: str | None = None, batch: int | None = None,
+        on_progress: Callable[[int, int, int], None] | None = None,
+        flush_seconds: float = 5.0, stop: Callable[[], bool] | None = None) -> Outcome:
+  """Run ``spec``'s missing episodes into ``out`` and finalise it.
+
+  Args:
+    workers: LocalCluster size (default: the machine's cores); not with
+      ``scheduler``.
+    scheduler: address of an existing Dask scheduler.
+    batch: episodes per task (default the spec's ``batch``, else 4).
+    on_progress: optional ``f(done, total, falls)``, called as rows arrive.
+    flush_seconds: the longest a finished row waits in memory.
+    stop: optional callable; once it returns True (checked as each task
+      ends) no task is submitted, the rows that arrived are written and the
+      run ends "interrupted" (:class:`twsbr_mj.interrupt.StopOnSignal`).
+      A task that fails after that is dropped, not written as an error
+      (Ctrl-C reaches the local workers too): a rerun runs it.
+  """
+  from distributed import wait
+  t0 = time.perf_counter()
+  out = Path(out)
+  dataset.open_folder(out, spec)
+  dataset.clean_temporaries(out)
+  total = spec.n_episodes
+  if dataset.is_complete(out):
+    dataset.finalise(out, spec)   # removes parts a kill during the last removal left
+    return Outcome("complete", out, total, 0, total, 0, 0, time.perf_counter() - t0, 0.0, 0, 0)
+  mask = dataset.done_mask(out, total)
+  skipped = int(mask.sum())
+  writer = dataset.RowWriter(out, spec, flush_seconds=flush_seconds)
+  writer.mark_done(mask)
+  import numpy as np
+  todo = np.flatnonzero(~mask)
+  size = batch or spec.batch or DEFAULT_BATCH
+  n_tasks = 0
+  identity, digest = spec.identity(), spec.digest()
+  ran = falls = errors = 0
+  episode_s = 0.0
+  n_workers = 0
+  status = "complete"
+  client = cluster = None
+  done = skipped
+  if on_progress:
+    on_progress(done, total, falls)
+  try:
+    if todo.size:
+      client, cluster = _client(workers, scheduler)
+      n_workers = max(1, sum(client.nthreads().values()))
+      window = WINDOW_PER_WORKER * n_workers
+      pending = batches(todo, size)
+      owner = {}
+
+      def submit(eps):
+        nonlocal n_tasks
+        n_tasks += 1
+        f = client.submit(run_batch, identity, digest, eps, pure=False,
+                          key=f"twsbr-episodes-{digest}-{eps[0]}-{eps[-1]}")
+        owner[f.key] = eps
+        return f
+
+      inflight = {submit(eps) for eps in _take(pending, window)}
+      while inflight:
+        if stop is not None and stop():
+          status = "interrupted"
+          break
+        try:   # a timeout, so that a stop request is seen while every worker is busy or gone
+          finished, _ = wait(inflight, timeout=POLL_SECONDS, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+          continue
+        for fut in finished:
+          inflight.discard(fut)
+          eps = owner.pop(fut.key)
+          try:
+            rows = fut.result()
+          except Exception as e:  # noqa: BLE001 - a task that killed its workers: rows with the cause
+            rows = ([] if stop is not None and stop()
+                    else _failed_rows(spec, eps, f"task failed: {type(e).__name__}: {e}"))
+          fut.release()
+          taken = writer.add(rows)
+          ran += len(taken)
+          done += len(taken)
+          for r in taken:
+            falls += r["status"] == "fell"
+            errors += r["status"] in ("error", "invalid")
+            episode_s += r["wall_s"] if r["wall_s"] == r["wall_s"] else 0.0
+          if on_progress:
+            on_progress(done, total, falls)
+          if stop is not None and stop():
+            continue
+          nxt = next(pending, None)
+          if nxt is not None:
+            inflight.add(submit(nxt))
+    if not writer.written.all():   # stopped between the last task and the next submission
+      status = "interrupted"
+  except KeyboardInterrupt:
+    status = "interrupted"
+  finally:
+    writer.flush()
+    if client is not None:
+      try:
+        client.close(timeout=10)
+      except Exception:  # noqa: BLE001 - closing after a stop or a lost scheduler: the rows are safe
+        pass
+      finally:
+        if cluster is not None:
+          try:
+            cluster.close(timeout=10)
+          except Exception:  # noqa: BLE001
+            pass
+  if status == "complete":
+    dataset.finalise(out, spec)
+  return Outcome(status, out, total, ran, skipped, falls, errors, time.perf_counter() - t0,
+                 episode_s, n_workers, n_tasks)
+
+
+def _take(it, n: int) -> list:
+  out = []
+  for _ in range(n):
+    x = next(it, None)
+    if x is None:
+      break
+    out.append(x)
+  return out

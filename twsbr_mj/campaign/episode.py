@@ -1,0 +1,160 @@
+"""One campaign episode: (spec, index) -> one dataset row.
+
+The robot of a sample is the nominal :class:`~twsbr_mj.params.RobotParams`
+with the sample's factors applied; the controllers and estimators are
+designed on the *nominal* robot, as on a real robot whose true parameters are
+unknown (that is what a robustness campaign measures). Everything an episode
+draws comes from (master seed, sample index) (:mod:`.factors`), so the row's
+deterministic columns (:data:`~.schema.DETERMINISTIC`) do not depend on
+which worker runs it, in which batch or in which order.
+
+Nothing an episode does raises: a sampled robot or scenario that is refused
+is a row with status ``invalid``, a run that falls or diverges has the run's
+status, and any other exception is a row with status ``error`` and the
+exception as its message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from typing import Any, Callable, Iterable, Sequence
+
+from twsbr_mj.campaign import factors as fx
+from twsbr_mj.campaign.schema import FIELD, FIELDS, METRIC_NAMES
+from twsbr_mj.campaign.spec import CampaignSpec, from_identity
+from twsbr_mj.errors import InputError
+from twsbr_mj.params import RobotParams
+
+BOUND_TOL = 1e-6   # relative tolerance of the violation flags
+_DEFAULTS = {"int64": 0, "float64": math.nan, "string": "", "bool": False}
+
+
+def sample_values(spec: CampaignSpec, sample: int, cell) -> dict[str, float]:
+  """The factor values of ``sample`` in ``cell``: the sweep point's, then
+  each sampled factor drawn from its own stream (name -> value)."""
+  values = dict(cell.sweep)
+  base = RobotParams()
+  for name, dist in spec.factors.items():
+    nom = fx.nominal(fx.parse_target(name), base, cell.scenario)
+    values[name] = dist.draw(fx.quantile(spec.seed, sample, name), nom)
+  return values
+
+
+def blank_row() -> dict[str, Any]:
+  """A row with every field at its empty value (NaN, 0, "", False)."""
+  return {f.name: _DEFAULTS[f.type] for f in FIELDS}
+
+
+def _float(v) -> float:
+  return math.nan if v is None else float(v)
+
+
+def _fill_metrics(row: dict, m: dict) -> None:
+  cast = {"int64": int, "float64": float, "bool": bool}
+  for name in METRIC_NAMES:
+    if m.get(name) is not None:
+      row[name] = cast[FIELD[name].type](m[name])
+  row["compute_median_us"] = _float(m.get("compute_median_us"))
+  row["compute_p99_us"] = _float(m.get("compute_p99_us"))
+
+
+def _bounds(row: dict, controller) -> None:
+  u_bound = getattr(controller, "u_limit", None)
+  settings = controller.settings() if hasattr(controller, "settings") else {}
+  psi_bound = settings.get("psi_limit")
+  row["u_bound"] = _float(u_bound)
+  row["psi_bound"] = _float(psi_bound)
+  if u_bound is not None and math.isfinite(row["max_abs_u_cmd"]):
+    row["violates_u"] = row["max_abs_u_cmd"] > u_bound * (1 + BOUND_TOL)
+  if psi_bound is not None:
+    row["violates_psi_ctrl"] = bool(row["max_abs_psi_ctrl"] > psi_bound * (1 + BOUND_TOL))
+    row["violates_psi"] = bool(row["max_abs_psi"] > psi_bound * (1 + BOUND_TOL))
+
+
+def run_episode(spec: CampaignSpec, episode: int, *,
+                observers_for: Callable[[Any], Sequence] | None = None,
+                robot_cache: dict | None = None) -> dict[str, Any]:
+  """Run episode ``episode`` of ``spec`` and return its row (:mod:`.schema`).
+
+  ``observers_for``: optional ``f(robot) -> observers`` of the run (the
+  MCAP logger of ``twsbr campaign replay``).
+  ``robot_cache``: sample -> compiled robot, shared by the episodes of one
+  task (one compile per sample).
+  """
+  from twsbr_mj import sim
+  from twsbr_mj.controllers import catalog
+  from twsbr_mj.mjmodel import RobotModel
+  from twsbr_mj.record import MetricOptions
+
+  t0 = time.perf_counter()
+  sample, cell, entry = spec.locate(episode)
+  row = blank_row()
+  row.update(episode=int(episode), sample=int(sample), cell=int(cell.index),
+             cell_label=cell.label, controller=entry.key, scenario=cell.scenario.name,
+             sensing=cell.sensing.label, noise_seed=fx.noise_seed(spec.seed, sample),
+             worker=f"{socket.gethostname()}:{os.getpid()}")
+  values = sample_values(spec, sample, cell)
+  row.update({c: float(values[n]) for n, c in zip(values, (n.replace(".", "_") for n in values))})
+  try:
+    try:
+      params, scenario = fx.apply(values, RobotParams(), cell.scenario)
+      robot = robot_cache.get(params) if robot_cache is not None else None
+      if robot is None:
+        robot = RobotModel(params)
+        if robot_cache is not None:
+          if len(robot_cache) > 8:   # episodes are sample-major: few robots per task
+            robot_cache.clear()
+          robot_cache[params] = robot
+    except InputError as e:
+      row.update(status="invalid", message=" ".join(str(e).splitlines()))
+      return row
+    nominal = RobotParams()
+    controller = catalog.build(entry.kind, nominal, entry.options)
+    se = cell.sensing
+    loop: dict[str, Any] = {}
+    if not se.profile.ideal or se.delay:
+      from twsbr_mj import estimators
+      loop = {"sensing": se.profile, "estimator": estimators.make(se.estimator, nominal, se.profile),
+              "delay": se.delay, "seed": row["noise_seed"]}
+    preview = getattr(controller, "preview", 0)
+    rec = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, spec.plant),
+                  observers=observers_for(robot) if observers_for else (), metrics=MetricOptions(
+                      u_limit=getattr(controller, "u_limit", None), lead=preview * controller.Ts),
+                  **loop)
+    m = rec.metrics()
+    if rec.settings.n_meas:
+      from twsbr_mj.sensing.quality import estimation_error
+      m.update(estimation_error(rec))
+    row.update(status=rec.status.value, message=rec.message, end_time=float(rec.end_time))
+    _fill_metrics(row, m)
+    _bounds(row, controller)
+  except InputError as e:   # e.g. a sampled robot the controller cannot be run on
+    row.update(status="invalid", message=" ".join(str(e).splitlines()))
+  except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
+    row.update(status="error", message=f"{type(e).__name__}: {' '.join(str(e).splitlines())}")
+  finally:
+    row["wall_s"] = time.perf_counter() - t0
+  return row
+
+
+_SPECS: dict[str, CampaignSpec] = {}
+
+
+def spec_for(identity: dict, digest: str) -> CampaignSpec:
+  """The spec of ``identity``, rebuilt once per process (workers)."""
+  spec = _SPECS.get(digest)
+  if spec is None:
+    spec = from_identity(identity)
+    _SPECS.clear()
+    _SPECS[digest] = spec
+  return spec
+
+
+def run_batch(identity: dict, digest: str, episodes: Iterable[int]) -> list[dict[str, Any]]:
+  """The rows of ``episodes`` (a Dask task): one robot compile per sample."""
+  spec = spec_for(identity, digest)
+  cache: dict = {}
+  return [run_episode(spec, int(k), robot_cache=cache) for k in episodes]
