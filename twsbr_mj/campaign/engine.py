@@ -31,8 +31,7 @@ from pathlib import Path
 from typing import Callable
 
 from twsbr_mj.campaign import dataset
-from twsbr_mj.campaign.episode import blank_row, run_batch, sample_values
-from twsbr_mj.campaign.factors import noise_seed
+from twsbr_mj.campaign.episode import identity_row, run_batch
 from twsbr_mj.campaign.spec import CampaignSpec
 
 DEFAULT_BATCH = 4
@@ -97,16 +96,9 @@ def _client(workers: int | None, scheduler: str | None):
 
 
 def _failed_rows(spec: CampaignSpec, episodes, why: str) -> list[dict]:
-  rows = []
-  for k in episodes:
-    sample, cell, entry = spec.locate(k)
-    row = blank_row()
-    row.update(episode=k, sample=sample, cell=cell.index, cell_label=cell.label,
-               controller=entry.key, scenario=cell.scenario.name, sensing=cell.sensing.label,
-               noise_seed=noise_seed(spec.seed, sample), status="error", message=why)
-    for n, v in sample_values(spec, sample, cell).items():
-      row[n.replace(".", "_")] = float(v)
-    rows.append(row)
+  rows = [identity_row(spec, k) for k in episodes]
+  for row in rows:
+    row.update(status="error", message=why, worker="")
   return rows
 
 

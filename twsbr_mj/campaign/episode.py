@@ -48,6 +48,19 @@ def blank_row() -> dict[str, Any]:
   return {f.name: _DEFAULTS[f.type] for f in FIELDS}
 
 
+def identity_row(spec: CampaignSpec, episode: int) -> dict[str, Any]:
+  """A blank row of ``episode`` with what identifies it filled in: indices,
+  labels, the noise seed, the factor values and the worker."""
+  sample, cell, entry = spec.locate(episode)
+  row = blank_row()
+  row.update(episode=int(episode), sample=int(sample), cell=int(cell.index),
+             cell_label=cell.label, controller=entry.key, scenario=cell.scenario.name,
+             sensing=cell.sensing.label, noise_seed=fx.noise_seed(spec.seed, sample),
+             worker=f"{socket.gethostname()}:{os.getpid()}")
+  row.update({n.replace(".", "_"): float(v) for n, v in sample_values(spec, sample, cell).items()})
+  return row
+
+
 def _float(v) -> float:
   return math.nan if v is None else float(v)
 
@@ -90,14 +103,9 @@ def run_episode(spec: CampaignSpec, episode: int, *,
   from twsbr_mj.record import MetricOptions
 
   t0 = time.perf_counter()
+  row = identity_row(spec, episode)
   sample, cell, entry = spec.locate(episode)
-  row = blank_row()
-  row.update(episode=int(episode), sample=int(sample), cell=int(cell.index),
-             cell_label=cell.label, controller=entry.key, scenario=cell.scenario.name,
-             sensing=cell.sensing.label, noise_seed=fx.noise_seed(spec.seed, sample),
-             worker=f"{socket.gethostname()}:{os.getpid()}")
   values = sample_values(spec, sample, cell)
-  row.update({c: float(values[n]) for n, c in zip(values, (n.replace(".", "_") for n in values))})
   try:
     try:
       params, scenario = fx.apply(values, RobotParams(), cell.scenario)
