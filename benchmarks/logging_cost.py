@@ -19,17 +19,13 @@ all of them alike:
   simulated second, viewer messages also sent every 0.25 s of wall time while
   a client is subscribed), with no client, and with one client (a
   ``websockets`` client in another process, subscribed to every channel, as
-  Foxglove would be);
-* the same as streaming was first built ("before"): the logger flushed every
-  0.25 s simulated (four times the blocks, chunk closes and ``/scene``
-  messages) and the stream carrying the log's 500 Hz ``/state``, no client
-  and 1 client, for the comparison side by side (the bug of that version
-  that held every run with a client 1 s at its end, a method compared to a
-  channel id, is fixed in both).
+  Foxglove would be); the stream's ``/state`` and ``/tf`` at 50 Hz
+  (``LIVE_RATES``);
+* the same with one client at the stream rates of the previous version
+  (``/state`` 100 Hz, ``/tf`` the log's 100 Hz), side by side.
 
-The stream's ``/state`` is at 100 Hz (``LIVE_STATE_RATE``): "streamed"
-counts the messages the client got, which is "messages" less the four in five
-``/state`` messages the stream leaves out.
+"streamed" counts the messages the client got: "messages" less those of the
+log's ``/state`` and ``/tf`` the stream leaves out.
 
 A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
@@ -73,10 +69,8 @@ CASES = {  # name -> McapLogger options (None: not logged); the first logged one
     "record + /state at control rate": {"rate": "control"},
     "record + /state 500 Hz + live server (no client)": {"live": 0},
     "record + /state 500 Hz + live server, 1 client": {"live": 1},
-    "before: live, flushed every 0.25 s (no client)": {"live": 0, "flush_every": 0.25,
-                                                       "stream_rate": None},
-    "before: live, flushed every 0.25 s, 1 client": {"live": 1, "flush_every": 0.25,
-                                                     "stream_rate": None},
+    "previous stream rates (/state, /tf 100 Hz), 1 client": {
+        "live": 1, "stream_rates": {"state": 100.0}},
 }
 
 
@@ -89,12 +83,12 @@ async def main(url):
       if isinstance(frame, str):
         msg = json.loads(frame)
         if msg["op"] == "advertise":
-          if n:   # a late channel: see tests/test_live.py (the SDK's advertise race)
-            await asyncio.sleep(0.05)
+          if n:   # a late channel (/metrics): the SDK's advertise race (tests/test_live.py);
+            await asyncio.sleep(0.005)   # at once: 1 in 30 runs missed it; after 5 ms: 0 in 60
           subs = [{"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(msg["channels"])]
           n += len(subs)
           await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-          if n >= 5:
+          if n >= 5 > n - len(subs):   # once, when every start channel is asked for
             print("subscribed", flush=True)
       else:
         got += 1
@@ -121,6 +115,29 @@ class _Client:
     return int((out.split() or ["0"])[-1])
 
 
+class _InLogger:
+  """The logger as the run's observer, with the wall time spent in its calls
+  [s] added up (``seconds``): what logging and streaming cost the run's thread
+  itself, apart from the simulation's own run-to-run spread."""
+
+  def __init__(self, logger, seconds: list):
+    self.logger, self.seconds = logger, seconds
+
+  def _call(self, name, *args):
+    t0 = time.perf_counter()
+    getattr(self.logger, name)(*args)
+    self.seconds[0] += time.perf_counter() - t0
+
+  def start(self, rec):
+    self._call("start", rec)
+
+  def period(self, rec, period):
+    self._call("period", rec, period)
+
+  def finish(self, rec):
+    self._call("finish", rec)
+
+
 def _timed(fn) -> tuple[float, float]:
   """(wall, this thread's CPU) [s] of fn(), less the wall seconds fn() returns
   as not its own (the live client's start and end: the viewer's, not the run's)."""
@@ -137,16 +154,18 @@ def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   ctrl = LQRController(robot.params, Ts=TS)
   duration = 2.0 if smoke else scenarios.BUILTIN["pulse"].duration
-  repeats = 2 if smoke else 9
+  repeats = 2 if smoke else 13
   sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
   tmp = Path(tempfile.mkdtemp(prefix="twsbr-logcost-"))
   counter = [0]
+  inside = [0.0]   # [s] in the logger (construction, observer calls, close) of the last call
   sizes: dict[str, int] = {}
   files: dict[str, Path] = {}
   received: dict[str, int] = {}   # messages the live client got (last repeat)
 
   def case(name, opts):
     def once():
+      inside[0] = 0.0
       if opts is None:
         sim.run(robot, ctrl, sc)
         return 0.0
@@ -154,32 +173,39 @@ def run(*, smoke: bool) -> dict:
       counter[0] += 1
       path = tmp / f"{counter[0]}.mcap"
       if "live" in opts:
-        from twsbr_mj.log.live import LIVE_STATE_RATE, LiveServer
+        from twsbr_mj.log.live import LIVE_RATES, LiveServer
         with LiveServer(port=0) as live:
-          more = {k: v for k, v in opts.items() if k not in ("live", "stream_rate")}
-          more.update(live.logger_options(state_rate=opts.get("stream_rate", LIVE_STATE_RATE)))
+          more = {k: v for k, v in opts.items() if k not in ("live", "stream_rates")}
+          more.update(live.logger_options(rates=opts.get("stream_rates", LIVE_RATES)))
+          t0 = time.perf_counter()
           with live.follow(McapLogger(path, robot=robot, **more)) as logger:
+            inside[0] += time.perf_counter() - t0
             t0 = time.perf_counter()
             client = _Client(live.url) if opts["live"] else None   # sees the channels
             if client is not None and not (client.wait_subscribed()
                                            and live.wait_for_subscribers(5, timeout=10)):
               raise RuntimeError("the benchmark's WebSocket client did not subscribe")
             excluded = time.perf_counter() - t0
-            sim.run(robot, ctrl, sc, observers=[logger])
-          t0 = time.perf_counter()
+            sim.run(robot, ctrl, sc, observers=[_InLogger(logger, inside)])
+            t0 = time.perf_counter()   # close(): the last chunk, the summary, the rename
+          inside[0] += time.perf_counter() - t0
         if client is not None:
           received[name] = client.close()
         excluded += time.perf_counter() - t0
       else:
+        t0 = time.perf_counter()
         with McapLogger(path, robot=robot, **opts) as logger:
-          sim.run(robot, ctrl, sc, observers=[logger])
+          inside[0] += time.perf_counter() - t0
+          sim.run(robot, ctrl, sc, observers=[_InLogger(logger, inside)])
+          t0 = time.perf_counter()
+        inside[0] += time.perf_counter() - t0
       sizes[name] = path.stat().st_size
       old = files.get(name)
       files[name] = path
       if old is not None:
         old.unlink()
       return excluded
-    return lambda: _timed(once)
+    return lambda: (*_timed(once), inside[0])
 
   fns = {name: case(name, opts) for name, opts in CASES.items()}
   for f in fns.values():   # warm-up
@@ -191,19 +217,22 @@ def run(*, smoke: bool) -> dict:
       samples[n].append(fns[n]())
 
   n_steps = round(duration / robot.timestep)
-  base_w = float(np.median([w for w, _ in samples["unlogged"]]))
-  base_c = float(np.median([c for _, c in samples["unlogged"]]))
-  base_min = float(np.min([w for w, _ in samples["unlogged"]]))
+  base_w = float(np.median([s[0] for s in samples["unlogged"]]))
+  base_c = float(np.median([s[1] for s in samples["unlogged"]]))
+  base_min = float(np.min([s[0] for s in samples["unlogged"]]))
   rows = []
   for name, opts in CASES.items():
     w = np.array([s[0] for s in samples[name]])
     c = np.array([s[1] for s in samples[name]])
+    inside_s = float(np.median([s[2] for s in samples[name]]))
     row = {"case": name, "wall_ms": 1e3 * float(np.median(w)), "cpu_ms": 1e3 * float(np.median(c)),
            "ratio": float(np.median(w)) / base_w, "ratio_cpu": float(np.median(c)) / base_c,
            "ratio_min": float(np.min(w)) / base_min,
            # each repeat's ratio to the unlogged run of the same round, then the median:
            # the machine's drift over a round cancels (the figure the target is judged on)
-           "ratio_paired": float(np.median(w / np.array([u for u, _ in samples["unlogged"]]))),
+           "ratio_paired": float(np.median(w / np.array([s[0] for s in samples["unlogged"]]))),
+           # the unlogged run plus the time the run's thread spent in the logger
+           "logger_ms": 1e3 * inside_s, "ratio_in_logger": 1.0 + inside_s / base_w,
            "us_per_step": 1e6 * float(np.median(w)) / n_steps,
            "samples_wall_s": w.tolist(), "samples_cpu_s": c.tolist()}
     if opts is not None:
@@ -224,6 +253,7 @@ def run(*, smoke: bool) -> dict:
       ("case", "case", "s"), ("wall_ms", "wall [ms]", ".1f"), ("ratio", "ratio", ".2f"),
       ("cpu_ms", "CPU [ms]", ".1f"), ("ratio_cpu", "ratio (CPU)", ".2f"),
       ("ratio_min", "ratio (min)", ".2f"), ("ratio_paired", "ratio (paired)", ".2f"),
+      ("logger_ms", "in logger [ms]", ".1f"), ("ratio_in_logger", "ratio (in logger)", ".3f"),
       ("overhead_us_per_step", "logging/step [us]", ".2f"), ("messages", "messages", "d"),
       ("streamed", "streamed", "d"),
       ("file_kib", "file [KiB]", ".0f"), ("read_ms", "read back [ms]", ".0f")])
@@ -234,10 +264,12 @@ def run(*, smoke: bool) -> dict:
             f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
             f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}; /state at every "
             f"step as well: {rows[2]['ratio']:.2f} (paired {rows[2]['ratio_paired']:.2f})"
-            + f"; live, 1 client: {_row(rows, 'live server, 1 client')['ratio']:.2f} (before: "
-            f"{_row(rows, '0.25 s, 1 client')['ratio']:.2f}); no client: "
-            f"{_row(rows, 'live server (no client)')['ratio']:.2f} (before: "
-            f"{_row(rows, '0.25 s (no client)')['ratio']:.2f})"
+            + f"; live, 1 client: {_row(rows, 'live server, 1 client')['ratio']:.2f} (at the "
+            f"previous stream rates: {_row(rows, '100 Hz), 1 client')['ratio']:.2f}); no client: "
+            f"{_row(rows, 'live server (no client)')['ratio']:.2f}; the unlogged run plus the "
+            f"time in the logger: {main_row['ratio_in_logger']:.3f} logging, "
+            f"{_row(rows, 'live server (no client)')['ratio_in_logger']:.3f} live with no client, "
+            f"{_row(rows, 'live server, 1 client')['ratio_in_logger']:.3f} with 1 client"
             + (f"; load {load}" if load else ""))
   return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
           "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
@@ -246,13 +278,14 @@ def run(*, smoke: bool) -> dict:
           "ratio_live": _row(rows, "live server (no client)")["ratio"],
           "ratio_live_client": _row(rows, "live server, 1 client")["ratio"],
           "ratio_paired_live_client": _row(rows, "live server, 1 client")["ratio_paired"],
-          "ratio_before_live": _row(rows, "0.25 s (no client)")["ratio"],
-          "ratio_before_live_client": _row(rows, "0.25 s, 1 client")["ratio"],
+          "ratio_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio"],
           # the run's own thread (CPU): what a busy machine's other jobs do not blur
           "ratio_cpu_live": _row(rows, "live server (no client)")["ratio_cpu"],
           "ratio_cpu_live_client": _row(rows, "live server, 1 client")["ratio_cpu"],
-          "ratio_cpu_before_live": _row(rows, "0.25 s (no client)")["ratio_cpu"],
-          "ratio_cpu_before_live_client": _row(rows, "0.25 s, 1 client")["ratio_cpu"],
+          "ratio_cpu_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio_cpu"],
+          "ratio_in_logger": main_row["ratio_in_logger"],
+          "ratio_in_logger_live": _row(rows, "live server (no client)")["ratio_in_logger"],
+          "ratio_in_logger_live_client": _row(rows, "live server, 1 client")["ratio_in_logger"],
           "live_meets_target": bool(_row(rows, "live server, 1 client")["ratio"] <= TARGET_RATIO),
           "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
 

@@ -2,11 +2,12 @@
 written here from the Foxglove WebSocket protocol (foxglove.sdk.v1 / foxglove.websocket.v1, with
 the `websockets` library, not the SDK) subscribes to every channel and must
 receive exactly the messages the log file holds (read with mcap's reader),
-except /state, of which the stream carries the messages stamped at multiples
-of 1/LIVE_STATE_RATE (10 ms)."""
+except /state and /tf, of which the stream carries the messages stamped at
+multiples of 1/LIVE_RATES[...] (20 ms)."""
 
 import asyncio
 import json
+import re
 import socket
 import struct
 import subprocess
@@ -21,7 +22,7 @@ from mcap.reader import make_reader
 
 from twsbr_mj import scenarios, sim
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.log.live import LIVE_STATE_RATE, LiveServer, Pacer, PortInUse
+from twsbr_mj.log.live import LIVE_RATES, LiveServer, Pacer, PortInUse
 from twsbr_mj.log.writer import McapLogger
 
 websockets = pytest.importorskip("websockets")
@@ -65,9 +66,9 @@ class Client(threading.Thread):
           msg = json.loads(frame)
           if msg["op"] == "advertise":
             if sub_topic:   # a late channel (/metrics): foxglove-sdk 0.30 sends its
-              # advertisement before it can take subscriptions to it and refuses one
-              # that comes at once ("unknown channel"); a client over a network is
-              # never that fast, this thread of the run's process can be
+              # advertisement before it can take subscriptions to it and drops one
+              # that comes at once, silently; a client over a network is never that
+              # fast, one on this machine can be (1 in 30 runs with no wait)
               await asyncio.sleep(0.05)
             subs = []
             for ch in msg["channels"]:
@@ -89,10 +90,15 @@ class Client(threading.Thread):
           return
 
 
-def _every_10ms(messages):
-  """The messages stamped at a multiple of 10 ms (the stream's /state at 100 Hz)."""
-  assert LIVE_STATE_RATE == 100.0
-  return [(t, m) for t, m in messages if t % 10_000_000 == 0]
+STREAM_PERIOD_NS = 20_000_000   # the stream's /state and /tf: 50 Hz
+
+
+def _streamed(messages: dict) -> dict:
+  """What the stream carries of a file's messages {topic: [(stamp, bytes)]}:
+  on /state and /tf those stamped at multiples of 20 ms, the rest as they are."""
+  assert dict(LIVE_RATES) == {"state": 50.0, "tf": 50.0}
+  return {topic: [(t, m) for t, m in msgs if t % STREAM_PERIOD_NS == 0]
+          if topic in ("/state", "/tf") else msgs for topic, msgs in messages.items()}
 
 
 def _file_messages(path):
@@ -119,13 +125,13 @@ def test_a_client_receives_exactly_what_the_log_holds(robot, tmp_path):
   got, want = client.messages, _file_messages(path)
   assert set(want) == {"/tf", "/scene", "/state", "/control", "/limits", "/metrics"}
   assert set(got) == set(want)
-  want["/state"] = _every_10ms(want["/state"])
-  assert len(want["/state"]) == 2.0 * 100 + 1
+  want = _streamed(want)
+  assert len(want["/state"]) == len(want["/tf"]) == 2.0 * 50 + 1
   for topic in want:
     assert len(got[topic]) == len(want[topic]), topic
     assert got[topic] == want[topic], topic   # same stamps, same bytes, same order
   names = {ch["topic"]: (ch["schemaName"], ch["encoding"]) for ch in client.channels.values()}
-  assert len(names) == len(client.channels) == 6   # one /state: the stream's
+  assert len(names) == len(client.channels) == 6   # one /state, one /tf: the stream's
   assert names["/state"] == ("twsbr.State", "protobuf")
   assert names["/metrics"] == ("twsbr.Metrics", "protobuf")
 
@@ -145,13 +151,21 @@ def test_without_a_file_the_stream_is_the_same(robot, tmp_path):
     assert logger.close() is None
     assert client.done.wait(30)
   want = _file_messages(tmp_path / "ref.mcap")
-  want["/state"] = _every_10ms(want["/state"])
+  want = _streamed(want)
   for topic in ("/state", "/tf", "/limits"):   # deterministic runs: the same bytes
     assert client.messages[topic] == want[topic], topic
   # /control holds the controller's measured compute times: the same stamps
   assert [t for t, _ in client.messages["/control"]] == [t for t, _ in want["/control"]]
   assert len(client.messages["/metrics"]) == 1
   assert list(tmp_path.iterdir()) == [tmp_path / "ref.mcap"]
+
+
+def test_stream_rates_are_checked(robot):
+  from twsbr_mj.errors import InputError
+  for bad, word in (({"control": 10.0}, "stream_rates channel"), ({"tf": 0.0}, "stream_rates['tf']"),
+                    ({"state": "fast"}, "stream_rates['state']"), ([50.0], "stream_rates")):
+    with pytest.raises(InputError, match=re.escape(word)):
+      McapLogger(None, robot=robot, stream_rates=bad)
 
 
 def test_a_taken_port_is_one_clear_error(robot):
@@ -228,7 +242,7 @@ def test_streaming_leaves_the_file_as_a_file_alone(robot, tmp_path):
   own /state channel change neither the file's messages nor its blocks: per
   topic the same stamps and bytes as a log written without a server
   (/control: the same stamps, its compute times are measured); the client
-  gets what its file holds (/state: at 100 Hz)."""
+  gets what its file holds (/state and /tf: at 50 Hz)."""
   sc = scenarios.load("pulse").with_changes(duration=2.0)
   alone = McapLogger(tmp_path / "alone.mcap", robot=robot)
   sim.run(robot, LQRController(robot.params, Ts=0.1), sc, observers=[alone])
@@ -253,7 +267,7 @@ def test_streaming_leaves_the_file_as_a_file_alone(robot, tmp_path):
       assert [t for t, _ in streamed[topic]] == [t for t, _ in want[topic]]
     elif topic != "/metrics":   # /metrics: compute-time figures
       assert streamed[topic] == want[topic], topic
-  streamed["/state"] = _every_10ms(streamed["/state"])
+  streamed = _streamed(streamed)
   for topic in streamed:
     assert client.messages[topic] == streamed[topic], topic
   from twsbr_mj.log.reader import read_log
@@ -281,7 +295,7 @@ def test_a_paced_run_reaches_the_viewer_before_the_first_flush(robot, tmp_path):
     logger.close()
     assert client.done.wait(30)
   assert seen_at_flush[0] > 0, seen_at_flush
-  assert len(client.messages["/state"]) == round(1.5 * 100) + 1
+  assert len(client.messages["/state"]) == round(1.5 * 50) + 1
 
 
 def _attachment_names(path):

@@ -409,8 +409,9 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
   """The byte layout of one FrameTransforms message whose timestamp varints
   are ``ls`` and ``ln`` bytes long: (template (w,) uint8, slots), a slot being
   (offset, kind, frame j, component i) with kind "sec"/"nsec" (a varint of
-  the group's length) or "tr"/"rot" (one little-endian double). Built once
-  per layout; encoding then only copies columns into it."""
+  the group's length) or "tr"/"rot" (one little-endian double); and the byte
+  positions of the slots by kind (:func:`_tf_positions`). Built once per
+  layout; encoding then only copies columns into it."""
   stamp_size = 2 + ls + ln
   template = bytearray()
   slots = []
@@ -437,7 +438,20 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
     for i in range(4):
       template.extend(_tag(i + 1, _I64))
       slot("rot", j, i, 8)
-  return np.frombuffer(bytes(template), np.uint8), tuple(slots)
+  return np.frombuffer(bytes(template), np.uint8), tuple(slots), _tf_positions(slots, ls, ln)
+
+
+def _tf_positions(slots, ls: int, ln: int) -> dict[str, np.ndarray]:
+  """Byte positions in a message of each kind's slots, in slot order:
+  "sec" (m ls,), "nsec" (m ln,) and "values" (56 m,): the doubles in the
+  order frame j, translation x y z, rotation x y z w, which is the order of
+  ``concatenate([tr, rot], axis=2)`` (n, m, 7) flattened per row. One fancy
+  assignment per kind then fills every message of a group."""
+  width = {"sec": ls, "nsec": ln, "tr": 8, "rot": 8}
+  pos = {"sec": [], "nsec": [], "values": []}
+  for off, kind, _, _ in slots:
+    pos["values" if kind in ("tr", "rot") else kind].extend(range(off, off + width[kind]))
+  return {k: np.asarray(v, dtype=np.intp) for k, v in pos.items()}
 
 
 def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]],
@@ -453,24 +467,23 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
   log_ns = np.asarray(log_ns, dtype=np.int64)
   n = log_ns.shape[0]
   frames = tuple((str(a), str(b)) for a, b in frames)
-  values = {"tr": np.asarray(translations, dtype="<f8"), "rot": np.asarray(rotations, dtype="<f8")}
+  m = len(frames)
+  # (n, 56 m) bytes: per row the doubles of every frame, in the layout's order
+  values = np.ascontiguousarray(np.concatenate(
+      [np.asarray(translations, dtype="<f8").reshape(n, m, 3),
+       np.asarray(rotations, dtype="<f8").reshape(n, m, 4)], axis=2)).view(np.uint8).reshape(n, -1)
   sec, sec_len = varint(log_ns // 1_000_000_000)
   nsec, nsec_len = varint(log_ns % 1_000_000_000)
-  stamps = {"sec": sec, "nsec": nsec}
   groups = []
   for idx, (ls, ln) in _by_lengths(np.stack([sec_len, nsec_len], 1)):
     whole = idx.size == n
-    template, slots = _tf_layout(frames, ls, ln)
+    template, _, pos = _tf_layout(frames, ls, ln)
     buf = np.empty((idx.size, template.size), np.uint8)
     buf[:] = template
-    width = {"sec": ls, "nsec": ln}
-    for off, kind, j, i in slots:
-      if kind in width:
-        col = stamps[kind] if whole else stamps[kind][idx]
-        buf[:, off:off + width[kind]] = col[:, :width[kind]]
-      else:
-        col = values[kind][:, j, i] if whole else values[kind][idx, j, i]
-        buf[:, off:off + 8] = np.ascontiguousarray(col).view(np.uint8).reshape(-1, 8)
+    rows = slice(None) if whole else idx
+    buf[:, pos["values"]] = values[rows]
+    buf[:, pos["sec"]] = np.tile(sec[rows, :ls], (1, m))     # the same stamp on every frame
+    buf[:, pos["nsec"]] = np.tile(nsec[rows, :ln], (1, m))
     groups.append((idx, _rows(buf)))
   return _scatter(n, groups)
 

@@ -22,11 +22,14 @@ that; an unpaced run flushes sooner than that anyway. A viewer that connects
 during a run sees the robot from the next ``/scene`` on (one per flush).
 
 What the stream carries (:meth:`LiveServer.logger_options`): every channel of
-the log, the same messages (bytes, stamps), except ``/state``, which is the
-log's ``/state`` messages at multiples of 1/``LIVE_STATE_RATE`` seconds (100
-Hz: a fifth of the default 500 Hz; a plot a person watches needs no more, and
-the server and the client handle a third of the messages). The stream's
-``/state`` is a channel of its own (metadata ``stream``), left out of the file.
+the log, the same messages (bytes, stamps), except ``/state`` and ``/tf``,
+which are the log's messages at multiples of 1/``LIVE_RATES[...]`` seconds
+(50 Hz each: a tenth of the default 500 Hz ``/state``, half of the 100 Hz
+``/tf``; a plot or a 3D view a person watches needs no more, and the server
+and a client handle under a fifth of the file's messages: on this 2-core
+machine each streamed message costs an unpaced run ~50 us of wall time,
+``benchmarks/logging_cost.py``). Each is a channel of its own (metadata
+``stream``), left out of the file.
 
 :class:`Pacer` holds the run to ``speed`` times real time (simulated seconds
 per wall-clock second) so that a person can watch; without it the run goes as
@@ -38,13 +41,15 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Mapping
+from types import MappingProxyType
 
 import foxglove
 from foxglove.websocket import ServerListener
 
 from twsbr_mj import validators
 from twsbr_mj.errors import InputError
-from twsbr_mj.log.writer import STREAM_KEY
+from twsbr_mj.log.writer import STREAM_KEY, TOPICS
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
@@ -54,16 +59,18 @@ DEFAULT_BACKLOG = 1 << 16   # messages per client (the SDK's default, 1024, is 2
 # the messages queued for it, and a client may not want it at all (Foxglove
 # subscribes to what its panels show). foxglove-sdk 0.30.3 advertises a channel
 # to a client before it records it for that client: a subscription answering
-# within microseconds is refused ("unknown channel"), one over a network is not
+# at once is dropped, silently (1 in 30 runs for a client process on this
+# machine); one over a network, or a few ms later, is not
 NEW_CHANNEL_WAIT = 1.0
 # [s] wall clock: at most this long between two sends of viewer messages while
 # a client is subscribed (the file's flushes, every simulated second, are not
 # changed; a paced run's view stays within a quarter second of the run)
 LIVE_STREAM_EVERY = 0.25
-LIVE_STATE_RATE = 100.0     # [Hz] the stream's /state (the log keeps its own rate)
+# [Hz] the stream's /state and /tf (the log keeps its own rates: 500 and 100 Hz)
+LIVE_RATES = MappingProxyType({"state": 50.0, "tf": 50.0})
 
 __all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_STREAM_EVERY",
-           "LIVE_STATE_RATE"]
+           "LIVE_RATES"]
 
 
 class PortInUse(InputError):
@@ -138,12 +145,13 @@ class LiveServer:
     one, not the file's."""
     return STREAM_KEY in channel.metadata or channel.topic not in self._streamed_topics
 
-  def logger_options(self, *, state_rate: float | None = LIVE_STATE_RATE) -> dict:
+  def logger_options(self, *, rates: Mapping[str, float] | None = LIVE_RATES) -> dict:
     """The McapLogger options of a logger this server streams: its context,
-    and the stream's /state rate [Hz] (None: the log's /state as it is)."""
-    if state_rate is not None:
-      self._streamed_topics.add("/state")   # the logger makes the stream's own
-    return {"context": self.context, "stream_rate": state_rate}
+    and the stream's own rates {"state" | "tf": Hz} (a channel not named, or
+    None: the log's channel as it is)."""
+    rates = dict(rates or {})
+    self._streamed_topics.update(TOPICS[k] for k in rates)   # the logger makes the stream's own
+    return {"context": self.context, "stream_rates": rates}
 
   def follow(self, logger, *, stream_every: float = LIVE_STREAM_EVERY):
     """``logger`` (made with ``context=self.context``) lets the clients

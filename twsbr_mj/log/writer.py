@@ -52,10 +52,10 @@ final so far are also sent between flushes, at most every ``stream_every``
 wall-clock seconds (a paced run then reaches the viewer within that; an
 unpaced one is flushed sooner anyway). Those are the very messages the file
 holds, with the same stamps; only their interleaving across channels in the
-file follows the pushes. With ``stream_rate`` the stream's ``/state`` is its
-own channel (metadata ``stream``, left out of the file; the live server leaves
-out the file's): every message of the file's ``/state`` at a multiple of
-1/``stream_rate`` seconds, the same bytes and stamps.
+file follows the pushes. With ``stream_rates`` the stream's ``/state`` and
+``/tf`` are channels of their own (metadata ``stream``, left out of the file;
+the live server leaves out the file's): every message of the file's channel
+at a multiple of 1/rate seconds, the same bytes and stamps.
 """
 
 from __future__ import annotations
@@ -96,8 +96,10 @@ DEFAULT_TF_RATE = 100.0  # Hz
 # quarter of the SDK calls of every step (benchmarks/logging_cost.py)
 DEFAULT_VIEWER_RATE = 500.0  # Hz
 # channel metadata key of a channel for the live stream only (not in the file):
-# the stream's own /state at ``stream_rate`` (twsbr_mj.log.live)
+# the stream's own /state and /tf at ``stream_rates`` (twsbr_mj.log.live)
 STREAM_KEY = "stream"
+# the viewer channels a stream may carry at a rate of its own (a subset of the file's)
+STREAMED = ("state", "tf")
 
 __all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS"]
 
@@ -122,6 +124,19 @@ def _nearest_decimation(hz: float, dt: float) -> int:
   return max(1, round(1.0 / (min(hz, 1.0 / dt) * dt)))
 
 
+def _stream_rates(rates: Mapping[str, float] | None) -> dict[str, float]:
+  """The checked ``stream_rates`` option ({key in STREAMED: Hz})."""
+  if rates is None:
+    return {}
+  if not isinstance(rates, Mapping):
+    raise validators.InputError(f"stream_rates must be a mapping {{channel: Hz}}, got {rates!r}")
+  out = {}
+  for key, hz in rates.items():
+    key = validators.choice("stream_rates channel", key, STREAMED)
+    out[key] = validators.positive(f"stream_rates[{key!r}]", hz, unit="Hz")
+  return out
+
+
 def _decimation(rate, dt: float, Ts: float) -> int:
   """Physics steps between logged viewer rows for ``rate``."""
   if rate == "viewer":
@@ -141,7 +156,7 @@ def _decimation(rate, dt: float, Ts: float) -> int:
 @contextlib.contextmanager
 def _same_topic_allowed():
   """The SDK warns (Python logging) of a second channel on a topic; the
-  stream's own /state is one on purpose."""
+  stream's own /state and /tf are on purpose."""
   log = logging.getLogger("foxglove.context")
   quiet = lambda r: "already exists in this context" not in r.getMessage()  # noqa: E731
   log.addFilter(quiet)
@@ -194,17 +209,19 @@ class McapLogger:
     force: replace an existing NAME.mcap (refused otherwise, at once).
     context: the foxglove.Context for the channels (default: a new one, so
       runs in one process never mix); the live server passes its own.
-    stream_rate: [Hz] with a live server on ``context``: the rate of the
-      stream's own ``/state`` channel (the file's messages at multiples of its
-      period, every one if it is at least ``rate``); None: the stream carries
-      the file's ``/state`` channel itself.
+    stream_rates: with a live server on ``context``: {"state" | "tf": Hz},
+      the rates of the stream's own ``/state`` and ``/tf`` channels (the
+      file's messages at multiples of their period, every one if the rate is
+      at least the file's); a channel not named (or None): the stream carries
+      the file's channel itself.
   """
 
   def __init__(self, path: str | os.PathLike | None, *, robot, rate: str | float = "viewer",
                tf_rate: float = DEFAULT_TF_RATE, scalar_encoding: str = "protobuf",
                flush_every: float = 1.0, seed: int | None = None,
                extra: Mapping[str, Any] | None = None, compression: str | None = "lz4",
-               force: bool = False, context=None, stream_rate: float | None = None):
+               force: bool = False, context=None,
+               stream_rates: Mapping[str, float] | None = None):
     if path is not None and (not isinstance(path, (str, os.PathLike)) or not str(path)):
       raise LogWriteError(f"log path must be a file name, got {path!r}")
     if scalar_encoding == "json":
@@ -222,8 +239,7 @@ class McapLogger:
     self.extra = dict(extra or {})
     self.dt = float(robot.timestep)
     _decimation(rate, self.dt, self.dt)  # a bad rate fails before any file exists
-    self.stream_rate = (None if stream_rate is None
-                        else validators.positive("stream_rate", stream_rate, unit="Hz"))
+    self.stream_rates = _stream_rates(stream_rates)
     self.scene = SceneModel(robot)
     self._frames = self.scene.frame_pairs
     self._rec: record.RunRecord | None = None
@@ -275,36 +291,44 @@ class McapLogger:
     ctx = self._ctx
     fds = enc.file_descriptor_set()
     self._ch: dict[str, Any] = {}
-    # the stream's own /state (the live server leaves out the file's; the
-    # file, this one); its decimation is known at start()
-    self._stream_state = None
-    self._stream_every = 0
-    if self.stream_rate is not None:
-      meta = {"units": enc.channel_units(enc.STATE), "description": enc.STATE.doc,
-              STREAM_KEY: f"the log's /state at multiples of 1/{self.stream_rate:g} s"}
-      ch = foxglove.Channel(TOPICS["state"], schema=foxglove.Schema(
-          name=enc.STATE.name, encoding="protobuf", data=fds), message_encoding="protobuf",
-          context=ctx, metadata=meta)
-      self._ch["stream_state"] = ch
-      self._stream_state = ch.base.log
-    self._ch["tf"] = foxglove.Channel(
-        TOPICS["tf"], schema=FrameTransforms.get_schema(), message_encoding="protobuf",
-        context=ctx, metadata={"units": metajson.dumps(enc.TF_UNITS),
-                               "description": "world -> chassis -> wheel_l / wheel_r"})
+    tf_meta = {"units": metajson.dumps(enc.TF_UNITS),
+               "description": "world -> chassis -> wheel_l / wheel_r"}
+    state_meta = {"units": enc.channel_units(enc.STATE), "description": enc.STATE.doc}
+    state_schema = foxglove.Schema(name=enc.STATE.name, encoding="protobuf", data=fds)
+
+    def channel(key: str, metadata: dict):
+      with _same_topic_allowed():   # the stream's own /state and /tf: a second one
+        if key == "tf":
+          return foxglove.Channel(TOPICS["tf"], schema=FrameTransforms.get_schema(),
+                                  message_encoding="protobuf", context=ctx, metadata=metadata)
+        return foxglove.Channel(TOPICS["state"], schema=state_schema,
+                                message_encoding="protobuf", context=ctx, metadata=metadata)
+
+    # the stream's own /state and /tf (the live server leaves out the file's;
+    # the file, these): key -> its raw log; decimations known at start()
+    self._stream_log: dict[str, Any] = {}
+    self._stream_every: dict[str, int] = {}
+    for key, hz in self.stream_rates.items():
+      meta = {"tf": tf_meta, "state": state_meta}[key]
+      ch = channel(key, {**meta, STREAM_KEY: f"the log's {TOPICS[key]} at multiples of "
+                                             f"1/{hz:g} s"})
+      self._ch[f"stream_{key}"] = ch
+      self._stream_log[key] = ch.base.log
+    self._ch["tf"] = channel("tf", tf_meta)
     self._ch["scene"] = SceneUpdateChannel(
         TOPICS["scene"], context=ctx,
         metadata={"units": metajson.dumps(enc.SCENE_UNITS),
                   "description": "robot and floor primitives, frame-locked"})
-    for key, spec in (("state", enc.STATE), ("control", enc.CONTROL), ("limits", enc.LIMITS)):
+    self._ch["state"] = channel("state", state_meta)
+    for key, spec in (("control", enc.CONTROL), ("limits", enc.LIMITS)):
       meta = {"units": enc.channel_units(spec), "description": spec.doc}
       schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
-      with _same_topic_allowed():   # /state: the second one with a stream
-        self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
-                                         context=ctx, metadata=meta)
+      self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
+                                       context=ctx, metadata=meta)
     # channel.base.log(bytes, log_time) is the SDK's raw entry point (the typed
     # wrapper adds ~0.4 us of Python per message)
     self._log = {k: getattr(c, "base", c).log for k, c in self._ch.items()
-                 if k not in ("scene", "stream_state")}
+                 if k != "scene" and not k.startswith("stream_")}
 
   def log_options(self) -> dict:
     return {"rate": self.rate, "decimation": self._decimation, "tf_decimation": self._tf_decimation,
@@ -345,11 +369,12 @@ class McapLogger:
     self._rec = rec
     s = rec.settings
     self._decimation = _decimation(self.rate, s.dt, s.Ts)
-    if self._stream_state is not None:   # a multiple of the file's decimation
-      m = self._decimation
-      self._stream_every = max(1, round(_nearest_decimation(self.stream_rate, s.dt) / m)) * m
     self._schemas = {rate: blocks.arrow_schema(s, rate) for rate in record.RATES}
     self._tf_decimation = _nearest_decimation(self.tf_rate, s.dt)
+    file_every = {"state": self._decimation, "tf": self._tf_decimation}
+    for key, hz in self.stream_rates.items():   # a multiple of the file's decimation
+      m = file_every[key]
+      self._stream_every[key] = max(1, round(_nearest_decimation(hz, s.dt) / m)) * m
     self._write_static_records()
     self._log_scene(0)
 
@@ -482,10 +507,7 @@ class McapLogger:
         self._scene_due = False
       msgs = enc.encode(enc.STATE, enc.viewer_columns(rec, record.PHYSICS, rows), self.encoding)
       _each(self._log["state"], msgs, ns.tolist())
-      if self._stream_state is not None:   # the stream's /state: a subset, the same bytes
-        idx = np.arange(a, b) if isinstance(rows, slice) else rows
-        sel = np.flatnonzero(idx % self._stream_every == 0)
-        _each(self._stream_state, [msgs[i] for i in sel], ns[sel].tolist())
+      self._stream_subset("state", np.arange(a, b) if isinstance(rows, slice) else rows, msgs, ns)
     q = self._tf_decimation
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:
@@ -494,8 +516,17 @@ class McapLogger:
           self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
       tr, rot = self.scene.transforms(qp)
       tf_ns = _ns(t_all[tf_rows])
-      _each(self._log["tf"], enc.encode_frame_transforms(tf_ns, self._frames, tr, rot),
-            tf_ns.tolist())
+      msgs = enc.encode_frame_transforms(tf_ns, self._frames, tr, rot)
+      _each(self._log["tf"], msgs, tf_ns.tolist())
+      self._stream_subset("tf", tf_rows, msgs, tf_ns)
+
+  def _stream_subset(self, key: str, rows: np.ndarray, msgs: list, ns: np.ndarray) -> None:
+    """The stream's own ``key`` channel: of the file's messages ``msgs`` (of
+    physics rows ``rows``, stamps ``ns``), those at multiples of its period."""
+    log = self._stream_log.get(key)
+    if log is not None:
+      sel = np.flatnonzero(rows % self._stream_every[key] == 0)
+      _each(log, [msgs[i] for i in sel], ns[sel].tolist())
 
   def close(self) -> Path:
     """Finish the file. After :meth:`finish` it is renamed to its final name;
