@@ -164,5 +164,30 @@ def test_sigterm_ends_the_run_with_its_table_and_exit_143(tmp_path, reference, l
   assert m["max_abs_psi"] == data.stored_metrics["max_abs_psi"]
 
 
+def test_ctrl_c_while_the_log_closes_lets_it_complete_then_exits_130(tmp_path, monkeypatch, capsys):
+  """A Ctrl-C that comes as the run ends (here: as the logger starts closing)
+  does not cut the close short: the log is complete and renamed, the run's
+  own status kept; the CLI then exits 130 and says so."""
+  import os
+  from twsbr_mj import cli
+  from twsbr_mj.log.reader import read_log
+  from twsbr_mj.log.writer import McapLogger
+  close = McapLogger.close
+
+  def close_after_ctrl_c(self):
+    os.kill(os.getpid(), signal.SIGINT)   # handled in this thread before the next line
+    return close(self)
+
+  monkeypatch.setattr(McapLogger, "close", close_after_ctrl_c)
+  path = tmp_path / "late.mcap"
+  code = cli.main(["run", "--scenario", SCENARIO, "--log", str(path)])
+  err = capsys.readouterr().err
+  assert code == 130 and "interrupted by SIGINT" in err, err
+  assert path.exists() and not path.with_name(path.name + ".part").exists()
+  data = read_log(path)
+  assert data.complete and data.record.status.value == "completed"
+  assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+
+
 if __name__ == "__main__" and len(sys.argv) == 5 and sys.argv[1] == "child":
   sys.exit(_child(sys.argv[2], sys.argv[3], sys.argv[4]))

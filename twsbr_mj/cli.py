@@ -141,17 +141,19 @@ def _cmd_run(args) -> int:
     observers.append(Pacer(live_speed(args)))
     print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr,
           flush=True)
-  try:
-    with StopOnSignal() as stop:
+  # the handlers stay until the log is closed and the server stopped: a Ctrl-C
+  # that comes as the run ends lets the log complete, then exits 130
+  with StopOnSignal() as stop:
+    try:
       rec = sim.run(robot, controller, scenario, plant=plant, observers=observers, stop=stop,
                     **loop)
-  finally:
-    try:
-      if logger is not None:
-        logger.close()
     finally:
-      if live is not None:
-        live.stop()
+      try:
+        if logger is not None:
+          logger.close()
+      finally:
+        if live is not None:
+          live.stop()
   if logger is not None and logger.path is None:
     logger = None   # streamed only: no file to name
   m = rec.metrics()

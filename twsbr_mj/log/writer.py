@@ -249,6 +249,7 @@ class McapLogger:
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
     self._last_flush_t = 0.0
     self._scene_due = False      # the next viewer rows start a chunk: /scene first
+    self._scene_parts = None     # (primitives by frame, /limits bytes): built at the first /scene
     # streaming (set by twsbr_mj.log.live.LiveServer.follow): viewer messages
     # between flushes, at most every stream_every wall-clock seconds, while
     # has_viewers() (someone subscribed); None: with the flushes only
@@ -413,7 +414,19 @@ class McapLogger:
 
   # --- writing ---------------------------------------------------------------------
   def _log_scene(self, t_ns: int) -> None:
+    """/scene and /limits at t_ns [ns]: the same primitives and limits every
+    time (built once per run), stamped anew."""
+    if self._scene_parts is None:
+      self._scene_parts = self._scene_lists(), self._limits_message()
+    by_frame, limits = self._scene_parts
     stamp = Timestamp(int(t_ns // 1_000_000_000), int(t_ns % 1_000_000_000))
+    entities = [SceneEntity(timestamp=stamp, frame_id=frame, id=frame, frame_locked=True, **lists)
+                for frame, lists in by_frame.items()]
+    self._ch["scene"].log(SceneUpdate(entities=entities), log_time=int(t_ns))
+    self._log["limits"](limits, int(t_ns))
+
+  def _scene_lists(self) -> dict[str, dict[str, list]]:
+    """frame -> {"cubes" | "cylinders" | "spheres": primitives} of the robot's scene."""
     by_frame: dict[str, dict[str, list]] = {}
     for p in self.scene.primitives:
       pose = Pose(position=Vector3(x=p.position[0], y=p.position[1], z=p.position[2]),
@@ -429,21 +442,21 @@ class McapLogger:
                                                     top_scale=1.0, color=color))
       else:
         lists["spheres"].append(SpherePrimitive(pose=pose, size=size, color=color))
-    entities = [SceneEntity(timestamp=stamp, frame_id=frame, id=frame, frame_locked=True, **lists)
-                for frame, lists in by_frame.items()]
-    self._ch["scene"].log(SceneUpdate(entities=entities), log_time=int(t_ns))
+    return by_frame
+
+  def _limits_message(self) -> bytes:
+    """The /limits message of this run's settings (the same at every flush)."""
     s = self._rec.settings
     c = np.nan if s.u_limit is None else float(s.u_limit)
     p = (s.controller.get("settings") or {}).get("psi_limit")
     p = np.nan if not isinstance(p, (int, float)) or isinstance(p, bool) else float(p)
-    lim = enc.encode(enc.LIMITS, {"supply_max": np.array([s.v_supply]),
-                                  "supply_min": np.array([-s.v_supply]),
-                                  "controller_max": np.array([c]),
-                                  "controller_min": np.array([-c]),
-                                  "psi_max": np.array([p]), "psi_min": np.array([-p]),
-                                  "fall_max": np.array([s.psi_limit]),
-                                  "fall_min": np.array([-s.psi_limit])}, self.encoding)
-    self._log["limits"](lim[0], int(t_ns))
+    return enc.encode(enc.LIMITS, {"supply_max": np.array([s.v_supply]),
+                                   "supply_min": np.array([-s.v_supply]),
+                                   "controller_max": np.array([c]),
+                                   "controller_min": np.array([-c]),
+                                   "psi_max": np.array([p]), "psi_min": np.array([-p]),
+                                   "fall_max": np.array([s.psi_limit]),
+                                   "fall_min": np.array([-s.psi_limit])}, self.encoding)[0]
 
   def _push(self) -> None:
     """Send the viewer messages of the rows that became final since the last
