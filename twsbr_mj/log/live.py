@@ -26,10 +26,9 @@ the log, the same messages (bytes, stamps), except ``/state`` and ``/tf``,
 which are the log's messages at multiples of 1/``LIVE_RATES[...]`` seconds
 (50 Hz each: a tenth of the default 500 Hz ``/state``, half of the 100 Hz
 ``/tf``; a plot or a 3D view a person watches needs no more, and the server
-and a client handle under a fifth of the file's messages: on this 2-core
-machine each streamed message costs an unpaced run ~50 us of wall time,
-``benchmarks/logging_cost.py``). Each is a channel of its own (metadata
-``stream``), left out of the file.
+and a viewer decode under a fifth of the file's messages; the run's own cost
+did not change measurably from 100 Hz, ``benchmarks/logging_cost.py``). Each
+is a channel of its own (metadata ``stream``), left out of the file.
 
 :class:`Pacer` holds the run to ``speed`` times real time (simulated seconds
 per wall-clock second) so that a person can watch; without it the run goes as
