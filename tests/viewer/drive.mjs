@@ -260,21 +260,33 @@ try {
 
     // --- every plot's data, as the app exports it (its own CSV download)
     if (c.plots !== false) {
-      // a fixed delay: the plots read the blocks the app preloads, which it does not show
+      // the plots read the blocks the app preloads, which it does not show: a
+      // file's exports are taken again until they stop growing (at most 10
+      // rounds); a live source's are taken once, as they are
       if (!c.ws) await page.waitForTimeout(1000);
       const ids = Object.keys(layout.configById).filter((id) => id.startsWith("Plot!"));
-      for (const id of ids) {
-        const panel = panelOf(id);
-        await panel.hover();
-        const [download] = await Promise.all([
-          page.waitForEvent("download", { timeout: 20000 }),
-          panel.locator('[title="Download plot data as CSV"]').click(),
-        ]);
-        const file = path.join(out, `${c.name}_${id.replace("!", "_")}.csv`);
-        await download.saveAs(file);
-        r.plots[id] = file;
+      let last = null;
+      for (let round = 0; round < (c.ws ? 1 : 10); round++) {
+        r.exportRounds = round + 1;
+        const sizes = [];
+        for (const id of ids) {
+          const panel = panelOf(id);
+          await panel.hover();
+          const [download] = await Promise.all([
+            page.waitForEvent("download", { timeout: 20000 }),
+            panel.locator('[title="Download plot data as CSV"]').click(),
+          ]);
+          const file = path.join(out, `${c.name}_${id.replace("!", "_")}.csv`);
+          await download.saveAs(file);
+          r.plots[id] = file;
+          sizes.push(fs.statSync(file).size);
+        }
+        const key = sizes.join(",");
+        if (key === last) break;
+        last = key;
+        if (!c.ws) await page.waitForTimeout(1000);
       }
-      log(c.name, "plots exported");
+      log(c.name, "plots exported,", r.exportRounds, "round(s)");
     }
     if (r.exited) {
       if (c.interrupt && r.child.code === null) {
