@@ -166,6 +166,8 @@ def test_stream_rates_are_checked(robot):
                     ({"state": "fast"}, "stream_rates['state']"), ([50.0], "stream_rates")):
     with pytest.raises(InputError, match=re.escape(word)):
       McapLogger(None, robot=robot, stream_rates=bad)
+    with LiveServer(port=0) as live, pytest.raises(InputError, match=re.escape(word)):
+      live.logger_options(rates=bad)
 
 
 def test_a_taken_port_is_one_clear_error(robot):

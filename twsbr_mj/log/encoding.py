@@ -407,11 +407,11 @@ def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> lis
 @functools.lru_cache(maxsize=64)
 def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
   """The byte layout of one FrameTransforms message whose timestamp varints
-  are ``ls`` and ``ln`` bytes long: (template (w,) uint8, slots), a slot being
+  are ``ls`` and ``ln`` bytes long: (template (w,) uint8, positions), the
+  positions of its slots by kind (:func:`_tf_positions`), a slot being
   (offset, kind, frame j, component i) with kind "sec"/"nsec" (a varint of
-  the group's length) or "tr"/"rot" (one little-endian double); and the byte
-  positions of the slots by kind (:func:`_tf_positions`). Built once per
-  layout; encoding then only copies columns into it."""
+  the group's length) or "tr"/"rot" (one little-endian double). Built once
+  per layout; encoding then only copies columns into it."""
   stamp_size = 2 + ls + ln
   template = bytearray()
   slots = []
@@ -438,7 +438,7 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
     for i in range(4):
       template.extend(_tag(i + 1, _I64))
       slot("rot", j, i, 8)
-  return np.frombuffer(bytes(template), np.uint8), tuple(slots), _tf_positions(slots, ls, ln)
+  return np.frombuffer(bytes(template), np.uint8), _tf_positions(slots, ls, ln)
 
 
 def _tf_positions(slots, ls: int, ln: int) -> dict[str, np.ndarray]:
@@ -477,7 +477,7 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
   groups = []
   for idx, (ls, ln) in _by_lengths(np.stack([sec_len, nsec_len], 1)):
     whole = idx.size == n
-    template, _, pos = _tf_layout(frames, ls, ln)
+    template, pos = _tf_layout(frames, ls, ln)
     buf = np.empty((idx.size, template.size), np.uint8)
     buf[:] = template
     rows = slice(None) if whole else idx

@@ -48,7 +48,7 @@ from foxglove.websocket import ServerListener
 
 from twsbr_mj import validators
 from twsbr_mj.errors import InputError
-from twsbr_mj.log.writer import STREAM_KEY, TOPICS
+from twsbr_mj.log.writer import STREAM_KEY, TOPICS, check_stream_rates
 
 DEFAULT_PORT = 8765
 DEFAULT_HOST = "127.0.0.1"
@@ -148,7 +148,7 @@ class LiveServer:
     """The McapLogger options of a logger this server streams: its context,
     and the stream's own rates {"state" | "tf": Hz} (a channel not named, or
     None: the log's channel as it is)."""
-    rates = dict(rates or {})
+    rates = check_stream_rates(rates)
     self._streamed_topics.update(TOPICS[k] for k in rates)   # the logger makes the stream's own
     return {"context": self.context, "stream_rates": rates}
 

@@ -101,7 +101,8 @@ STREAM_KEY = "stream"
 # the viewer channels a stream may carry at a rate of its own (a subset of the file's)
 STREAMED = ("state", "tf")
 
-__all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS"]
+__all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS",
+           "check_stream_rates"]
 
 
 def _ns(t: np.ndarray | float) -> np.ndarray:
@@ -124,8 +125,8 @@ def _nearest_decimation(hz: float, dt: float) -> int:
   return max(1, round(1.0 / (min(hz, 1.0 / dt) * dt)))
 
 
-def _stream_rates(rates: Mapping[str, float] | None) -> dict[str, float]:
-  """The checked ``stream_rates`` option ({key in STREAMED: Hz})."""
+def check_stream_rates(rates: Mapping[str, float] | None) -> dict[str, float]:
+  """The checked ``stream_rates`` option ({key in STREAMED: Hz}; None: {})."""
   if rates is None:
     return {}
   if not isinstance(rates, Mapping):
@@ -239,7 +240,7 @@ class McapLogger:
     self.extra = dict(extra or {})
     self.dt = float(robot.timestep)
     _decimation(rate, self.dt, self.dt)  # a bad rate fails before any file exists
-    self.stream_rates = _stream_rates(stream_rates)
+    self.stream_rates = check_stream_rates(stream_rates)
     self.scene = SceneModel(robot)
     self._frames = self.scene.frame_pairs
     self._rec: record.RunRecord | None = None
