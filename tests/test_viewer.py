@@ -16,6 +16,13 @@ WebSocket data source: read while it serves, then ended with Ctrl-C (SIGINT). Th
 (tests/data, with the three defects of issue 13) must make the same checks
 fail. Screenshots and CSVs: out/viewer/ (or $TWSBR_VIEWER_OUT).
 
+The app preloads a file in blocks and shows no sign of it: the plots of a file
+case are exported again until every series holds the points its channel has
+(counted here with mcap and google.protobuf, written beside the log as
+NAME.expect.json before the driver opens it), for at most LOAD_TIMEOUT_S
+($TWSBR_VIEWER_LOAD_S); a case still short then fails with "still loading
+after N s: /control 0 of 160 (...)".
+
 Needs Node, Debian's chromium and `npm ci` in tests/viewer (`.ci/run` does
 it); skipped otherwise (`make test` says so).
 """
@@ -47,6 +54,10 @@ LAYOUTS = {"main": "foxglove_layout.json", "sensing": "foxglove_layout_sensing.j
 # the topics the main layout's panels show (the app subscribes to those only;
 # /control and /metrics are listed, with no count)
 LIVE_TOPICS = ["/state", "/tf", "/scene", "/limits"]
+# [s] how long the driver exports a file case's plots again while a series is
+# short of its channel's points (the app preloads in blocks; a loaded 2-core
+# machine needs 2-20 s for a 16 s run); then the case reports what was short
+LOAD_TIMEOUT_S = float(os.environ.get("TWSBR_VIEWER_LOAD_S") or 180)
 
 
 def _missing() -> str:
@@ -88,35 +99,44 @@ def viewer():
                                   "--out", str(OUT / "paper")), stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)]
   outputs = []
+  # what each plot must hold once the app has loaded the file (see _expected_points);
+  # the driver opens a file case only once its expectation file is there
+  expect = {"mpc": ("mpc.mcap", "main"), "sensing": ("sensing.mcap", "sensing"),
+            "paper": ("paper.mcap", "main")}
 
   def finish_jobs():
-    for j in jobs:
+    for j, name in zip(jobs, ("mpc", "sensing", None)):
       outputs.append((j.wait(timeout=600), j.stdout.read()))
+      if name and outputs[-1][0] == 0:
+        _write_expectation(files, *expect[name])
     if (OUT / "paper" / PAPER_LOG).exists():   # in place at once, when complete
       shutil.copy(OUT / "paper" / PAPER_LOG, files / "paper.part")
       os.replace(files / "paper.part", files / "paper.mcap")
+      _write_expectation(files, *expect["paper"])
 
   waiter = threading.Thread(target=finish_jobs, daemon=True)
   waiter.start()
   cases = [
       {"name": "v1", "file": "log_v1_tilt.mcap", "times": [], "plots": False},
       {"name": "v1json", "file": "log_v1_tilt_json.mcap", "times": []},
-      {"name": "mpc", "file": "mpc.mcap", "times": list(MPC_TIMES)},
-      {"name": "paper", "file": "paper.mcap", "times": list(PAPER_TIMES)},
+      {"name": "mpc", "file": "mpc.mcap", "expect": "mpc.expect.json", "times": list(MPC_TIMES)},
+      {"name": "paper", "file": "paper.mcap", "expect": "paper.expect.json",
+       "times": list(PAPER_TIMES)},
       # paced to a tenth of real time (160 s: the driver needs 20-75 s, on a
       # busy machine): it reads the run while it serves, then ends it with Ctrl-C
       {"name": "live", "spawn": _twsbr("run", "--controller", "mpc", "--scenario", "pulse",
                                        "--live", "--port", "0", "--speed", "0.1", "--log",
                                        str(files / "live.mcap")),
        "topics": LIVE_TOPICS, "interrupt": True, "times": [None, None], "between": 2.0},
-      {"name": "sensing", "file": "sensing.mcap", "layout": "layout_sensing.json"},
+      {"name": "sensing", "file": "sensing.mcap", "expect": "sensing.expect.json",
+       "layout": "layout_sensing.json"},
   ]
   cfg = {"files": str(files), "layout": "layout_main.json", "out": str(OUT),
-         "chromium": CHROMIUM, "cases": cases}
+         "chromium": CHROMIUM, "cases": cases, "loadTimeout": LOAD_TIMEOUT_S}
   (OUT / "config.json").write_text(json.dumps(cfg, indent=1))
   t0 = time.perf_counter()
   res = subprocess.run(["node", str(VIEWER / "drive.mjs"), str(OUT / "config.json")],
-                       capture_output=True, text=True, timeout=600, cwd=VIEWER)
+                       capture_output=True, text=True, timeout=900, cwd=VIEWER)
   driver_s = time.perf_counter() - t0
   (OUT / "driver.log").write_text(res.stderr)
   waiter.join(timeout=600)
@@ -135,15 +155,26 @@ def _layout(key: str = "main") -> dict:
   return json.loads((ROOT / "twsbr_mj" / "log" / LAYOUTS[key]).read_text())
 
 
-def _csv_series(path) -> dict[str, list[float]]:
-  out: dict[str, list[float]] = {}
+def _csv_points(path) -> dict[str, dict]:
+  """series label -> {"values", "times" [s], "breaks"} of the app's CSV export."""
+  out: dict[str, dict] = {}
   with open(path, newline="") as f:
     for row in csv.DictReader(f):
+      series = out.setdefault(row["topic"], {"values": [], "times": [], "breaks": 0})
       if row["elapsed time"] in ("NaN", ""):
-        continue   # the app's break between two loaded blocks, no data point
+        # the app's break at the seam of two preloaded blocks: no data point,
+        # in place of the message at the seam (measured: a 16 s sensing log's
+        # /control, 159 points + 1 break for its 160 messages)
+        series["breaks"] += 1
+        continue
       # the app writes a NaN value as an empty field
-      out.setdefault(row["topic"], []).append(float(row["value"] or "nan"))
+      series["values"].append(float(row["value"] or "nan"))
+      series["times"].append(float(row["receive time"]))
   return out
+
+
+def _csv_series(path) -> dict[str, list[float]]:
+  return {label: p["values"] for label, p in _csv_points(path).items()}
 
 
 def _plotted(case) -> dict[str, dict[str, list[float]]]:
@@ -157,6 +188,56 @@ def _file_counts(path) -> dict[str, int]:
   with open(path, "rb") as f:
     s = make_reader(f).get_summary()
   return {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items()}
+
+
+def _series_values(path, layout_key: str) -> dict[str, dict[str, tuple[str, list]]]:
+  """panel id -> series label -> (topic, [(log time [ns], value) of each message]),
+  decoded by mcap_protobuf (google.protobuf), not by this project's reader."""
+  import re
+  from mcap.reader import make_reader
+  from mcap_protobuf.decoder import DecoderFactory
+  wanted = {}
+  for pid, cfg in _layout(layout_key)["configById"].items():
+    if pid.startswith("Plot!"):
+      for series in cfg["paths"]:
+        m = re.fullmatch(r"(/\w+)\.(\w+)(?:\[(\d+)\])?", series["value"])
+        assert m, f"{pid}: message path {series['value']!r} is not topic.field[index]"
+        wanted.setdefault(m[1], []).append((pid, series["label"], m[2], m[3]))
+  out: dict = {}
+  with open(path, "rb") as f:
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for _, channel, message, decoded in reader.iter_decoded_messages(topics=list(wanted)):
+      for pid, label, field, index in wanted[channel.topic]:
+        v = getattr(decoded, field)
+        v = v[int(index)] if index is not None else v
+        out.setdefault(pid, {}).setdefault(label, (channel.topic, []))[1].append(
+            (message.log_time, float(v)))
+  for topic, series in wanted.items():   # a channel without messages: no points
+    for pid, label, _, _ in series:
+      out.setdefault(pid, {}).setdefault(label, (topic, []))
+  return out
+
+
+def _expected_points(path, layout_key: str) -> dict[str, dict[str, dict]]:
+  """What each plot series holds once the app has loaded the whole file: one
+  point per message whose value is finite (the app draws no NaN), the last of
+  them at `last` [s] (log time)."""
+  exp: dict = {}
+  for pid, by_label in _series_values(path, layout_key).items():
+    for label, (topic, values) in by_label.items():
+      finite = [t for t, v in values if math.isfinite(v)]
+      exp.setdefault(pid, {})[label] = {"topic": topic, "messages": len(values),
+                                        "points": len(finite),
+                                        "last": finite[-1] / 1e9 if finite else None}
+  return exp
+
+
+def _write_expectation(files: Path, log: str, layout_key: str) -> None:
+  """files/NAME.expect.json, in place at once (the driver waits for it)."""
+  target = files / log.replace(".mcap", ".expect.json")
+  part = target.with_suffix(".part")
+  part.write_text(json.dumps(_expected_points(files / log, layout_key)))
+  os.replace(part, target)
 
 
 def _chassis_mask(png) -> np.ndarray:
@@ -184,6 +265,23 @@ def _check_file_case(case, path, *, nan_series=(), layout="main"):
   counts = _file_counts(path)
   shown = {t: int(v.replace(",", "")) for t, v in case["topics"].items()}
   assert shown == counts   # every channel, every message, as the app lists them
+  loading = case.get("loading")
+  if loading is not None:   # the driver's wait on the app's plots (file cases with an expectation)
+    short = "; ".join(f"{s['topic']} {s['got']} of {s['want']} ({s['panel']} {s['label']!r})"
+                      for s in loading["short"])
+    assert not loading["short"], f"still loading after {loading['seconds']:.0f} s: {short}"
+  expected = path.with_name(path.name.replace(".mcap", ".expect.json"))
+  if expected.exists():   # the same, from the CSVs and mcap_protobuf (not the driver's count)
+    for pid, by_label in json.loads(expected.read_text()).items():
+      points = _csv_points(case["plots"][pid])
+      for label, want in by_label.items():
+        got = points.get(label, {"values": [], "times": [], "breaks": 0})
+        assert len(got["values"]) + got["breaks"] >= want["points"], (
+            f"{pid} {label!r}: {len(got['values'])} points + {got['breaks']} breaks "
+            f"of {want['topic']}'s {want['points']}")
+        assert got["breaks"] <= 4, (pid, label, got["breaks"])   # a few seams, no holes
+        if want["last"] is not None:   # the end of the run is plotted
+          assert min(abs(t - want["last"]) for t in got["times"]) < 1e-6, (pid, label)
   plotted = _plotted(case)
   layout = _layout(layout)
   for pid, cfg in layout["configById"].items():

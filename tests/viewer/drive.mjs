@@ -66,6 +66,58 @@ async function strictCheck(file) {
   }
 }
 
+/** The rows of one CSV line (RFC 4180 quoting). */
+function csvRow(line) {
+  const cells = [];
+  let cell = "", quoted = false;
+  for (let i = 0; i < line.length; i++) {
+    const ch = line[i];
+    if (quoted) {
+      if (ch === '"' && line[i + 1] === '"') { cell += '"'; i++; }
+      else if (ch === '"') quoted = false;
+      else cell += ch;
+    } else if (ch === '"') quoted = true;
+    else if (ch === ",") { cells.push(cell); cell = ""; }
+    else cell += ch;
+  }
+  cells.push(cell);
+  return cells;
+}
+
+/** Per series label of one exported plot CSV: its data points, the breaks (rows
+ * without an elapsed time: the seam of two preloaded blocks) and the latest time. */
+function csvPoints(file) {
+  const lines = fs.readFileSync(file, "utf8").split(/\r?\n/).filter((l) => l !== "");
+  const head = csvRow(lines[0]);
+  const [iElapsed, iReceive, iTopic] = ["elapsed time", "receive time", "topic"].map((h) => head.indexOf(h));
+  const out = {};
+  for (const line of lines.slice(1)) {
+    const row = csvRow(line);
+    const s = (out[row[iTopic]] ??= { points: 0, breaks: 0, last: -Infinity });
+    if (row[iElapsed] === "" || row[iElapsed] === "NaN") { s.breaks += 1; continue; }
+    s.points += 1;
+    s.last = Math.max(s.last, Number(row[iReceive]));
+  }
+  return out;
+}
+
+/** The series that do not yet hold what the test expects: every message's
+ * point (a break at a seam stands for one) up to the channel's last one. */
+function shortSeries(expect, plots) {
+  const short = [];
+  for (const [panel, byLabel] of Object.entries(expect)) {
+    const got = csvPoints(plots[panel]);
+    for (const [label, want] of Object.entries(byLabel)) {
+      const g = got[label] ?? { points: 0, breaks: 0, last: -Infinity };
+      const ended = want.last === null || Math.abs(g.last - want.last) < 1e-6;
+      if (g.points + g.breaks < want.points || !ended) {
+        short.push({ panel, label, topic: want.topic, got: g.points, want: want.points });
+      }
+    }
+  }
+  return short;
+}
+
 const cfg = JSON.parse(fs.readFileSync(process.argv[2], "utf8"));
 const out = cfg.out;
 fs.mkdirSync(out, { recursive: true });
@@ -138,10 +190,12 @@ try {
     const r = { name: c.name, problems: null, topics: {}, plots: {}, shots: [] };
     result.cases.push(r);
     if (c.file) {   // the test writes the logs while the app loads: wait for this one
-      const t = Date.now();
-      while (!fs.existsSync(path.join(cfg.files, c.file))) {
-        if (Date.now() - t > 600000) throw new Error(`${c.file} never appeared`);
-        await new Promise((res) => setTimeout(res, 200));
+      const t = Date.now();   // (and for what its plots must hold, written once it is complete)
+      for (const f of [c.file, c.expect].filter(Boolean)) {
+        while (!fs.existsSync(path.join(cfg.files, f))) {
+          if (Date.now() - t > 600000) throw new Error(`${f} never appeared`);
+          await new Promise((res) => setTimeout(res, 200));
+        }
       }
       log(c.name, "file ready");
       r.strict = await strictCheck(path.join(cfg.files, c.file));
@@ -260,14 +314,16 @@ try {
 
     // --- every plot's data, as the app exports it (its own CSV download)
     if (c.plots !== false) {
-      // the plots read the blocks the app preloads, which it does not show: a
-      // file's exports are taken again until they stop growing (at most 10
-      // rounds); a live source's are taken once, as they are
-      if (!c.ws) await page.waitForTimeout(1000);
+      // The plots read the blocks the app preloads, which it does not show.
+      // A file case with an expectation (c.expect: per panel and series, the
+      // points its channel holds, counted by the test with mcap) is exported
+      // again until every series holds them, or until cfg.loadTimeout [s]; then
+      // r.loading.short names what was still short. A file case without one
+      // is exported until two rounds are equal (at most 10); a live source's
+      // once, as it is.
       const ids = Object.keys(layout.configById).filter((id) => id.startsWith("Plot!"));
-      let last = null;
-      for (let round = 0; round < (c.ws ? 1 : 10); round++) {
-        r.exportRounds = round + 1;
+      const expect = c.expect ? JSON.parse(fs.readFileSync(path.join(cfg.files, c.expect), "utf8")) : null;
+      const exportAll = async () => {
         const sizes = [];
         for (const id of ids) {
           const panel = panelOf(id);
@@ -281,12 +337,35 @@ try {
           r.plots[id] = file;
           sizes.push(fs.statSync(file).size);
         }
-        const key = sizes.join(",");
-        if (key === last) break;
-        last = key;
+        return sizes.join(",");
+      };
+      const t0 = Date.now();
+      if (expect) {
+        for (let round = 1; ; round++) {
+          r.exportRounds = round;
+          await exportAll();
+          const short = shortSeries(expect, r.plots);
+          r.loading = { seconds: (Date.now() - t0) / 1000, short };
+          if (short.length === 0) break;
+          if (Date.now() - t0 > 1000 * (cfg.loadTimeout ?? 180)) {
+            log(c.name, `still loading after ${r.loading.seconds.toFixed(0)} s:`,
+                short.map((s) => `${s.topic} ${s.got} of ${s.want}`).join(", "));
+            break;
+          }
+          await page.waitForTimeout(1000);
+        }
+      } else {
         if (!c.ws) await page.waitForTimeout(1000);
+        let last = null;
+        for (let round = 0; round < (c.ws ? 1 : 10); round++) {
+          r.exportRounds = round + 1;
+          const key = await exportAll();
+          if (key === last) break;
+          last = key;
+          if (!c.ws) await page.waitForTimeout(1000);
+        }
       }
-      log(c.name, "plots exported,", r.exportRounds, "round(s)");
+      log(c.name, "plots exported,", r.exportRounds, "round(s)", `${((Date.now() - t0) / 1000).toFixed(1)} s`);
     }
     if (r.exited) {
       if (c.interrupt && r.child.code === null) {
