@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 OUT    ?= out
 
-.PHONY: setup install test test-viewer viewer-check paper bench campaign clean
+.PHONY: setup install test test-fast lint test-viewer viewer-check paper bench campaign clean
 
 $(BIN)/twsbr: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,13 +19,25 @@ setup: $(BIN)/twsbr
 # the package itself is reinstalled every time (not its dependencies), so the
 # targets below always run the current tree, installed as a user would have it
 install: setup
+	rm -rf build  # setuptools reuses build/lib: a module moved or removed would stay installed
 	$(BIN)/pip install --quiet --no-deps --force-reinstall .
 
 test: install viewer-check
 	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider
 	$(BIN)/python -m benchmarks --smoke --out $(OUT)/bench-smoke
 
-# the end-to-end test in Foxglove Studio 1.48 (tests/test_viewer.py): needs node,
+# the inner loop (< 2 min on 2 cores): no slow test, no browser, no cluster
+test-fast: install
+	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider -m "not slow and not viewer and not cluster"
+
+# the linter, the formatter (check only) and the type checker, as CI runs them
+lint: setup
+	$(BIN)/pip install --quiet ".[lint]"
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+# the end-to-end test in Foxglove Studio 1.48 (tests/viewer/test_viewer.py): needs node,
 # Debian's chromium and `npm ci` in tests/viewer (.ci/run installs them)
 CHROMIUM ?= /usr/bin/chromium
 viewer-check:
@@ -36,7 +48,7 @@ viewer-check:
 	fi
 
 test-viewer: install viewer-check
-	cd tests && TWSBR_CHROMIUM=$(CHROMIUM) ../$(BIN)/pytest -q -p no:cacheprovider -rs test_viewer.py
+	cd tests && TWSBR_CHROMIUM=$(CHROMIUM) ../$(BIN)/pytest -q -p no:cacheprovider -rs viewer/test_viewer.py
 
 paper: install
 	$(BIN)/twsbr bench paper --out $(OUT)/paper

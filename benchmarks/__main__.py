@@ -15,8 +15,7 @@ from benchmarks import _harness
 
 
 def discover() -> list[str]:
-  return sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__)
-                if not m.name.startswith("_"))
+  return sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__) if not m.name.startswith("_"))
 
 
 def main(argv=None) -> int:
@@ -29,8 +28,10 @@ def main(argv=None) -> int:
   if args.only:
     unknown = sorted(set(args.only) - set(names))
     if unknown:
-      print(f"python -m benchmarks: unknown benchmark(s) {', '.join(unknown)}; "
-            f"available: {', '.join(names)}", file=sys.stderr)
+      print(
+        f"python -m benchmarks: unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(names)}",
+        file=sys.stderr,
+      )
       return 2
     names = [n for n in names if n in args.only]
   t0 = time.perf_counter()
@@ -46,9 +47,10 @@ def main(argv=None) -> int:
       print(f"benchmark {name} failed: {e!r}", file=sys.stderr)
       failed.append(name)
     walls.append(f"{name} {time.perf_counter() - t1:.1f} s")
-  print(f"{len(names) - len(failed)} benchmarks ran in {time.perf_counter() - t0:.1f} s "
-        f"({', '.join(walls)}); load {_harness.loadavg()}"
-        + (f"; failed: {', '.join(failed)}" if failed else ""))
+  print(
+    f"{len(names) - len(failed)} benchmarks ran in {time.perf_counter() - t0:.1f} s "
+    f"({', '.join(walls)}); load {_harness.loadavg()}" + (f"; failed: {', '.join(failed)}" if failed else "")
+  )
   return 1 if failed else 0
 
 

@@ -22,9 +22,10 @@ def episode_imports() -> float:
   the task function's module, then what run_episode imports."""
   t0 = time.perf_counter()
   from twsbr_mj.campaign import episode  # noqa: F401 - unpickling run_batch
-  from twsbr_mj import sim  # noqa: F401 - run_episode's imports
   from twsbr_mj.controllers import catalog  # noqa: F401
-  from twsbr_mj.mjmodel import RobotModel  # noqa: F401
+  from twsbr_mj.robot.mjmodel import RobotModel  # noqa: F401
+  from twsbr_mj.sim import runner as sim  # noqa: F401 - run_episode's imports
+
   return time.perf_counter() - t0
 
 

@@ -13,14 +13,24 @@ import os
 import platform
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
-from twsbr_mj.jsonio import write_json
+from twsbr_mj.core.jsonio import write_json
 
-
-PACKAGES = ("twsbr-mj", "mujoco", "numpy", "scipy", "osqp", "control", "mcap", "foxglove-sdk",
-            "cvxpy", "do-mpc", "casadi")
+PACKAGES = (
+  "twsbr-mj",
+  "mujoco",
+  "numpy",
+  "scipy",
+  "osqp",
+  "control",
+  "mcap",
+  "foxglove-sdk",
+  "cvxpy",
+  "do-mpc",
+  "casadi",
+)
 
 
 def machine_info() -> dict:
@@ -41,13 +51,24 @@ def machine_info() -> dict:
   except OSError:
     pass
   try:
-    rev = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
-                         text=True, timeout=5, cwd=Path(__file__).parent).stdout.strip()
+    rev = subprocess.run(
+      ["git", "describe", "--always", "--dirty"],
+      capture_output=True,
+      text=True,
+      timeout=5,
+      cwd=Path(__file__).parent,
+    ).stdout.strip()
   except (OSError, subprocess.SubprocessError):
     rev = ""
-  return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-          "platform": platform.platform(), "versions": versions, "git": rev,
-          "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+  return {
+    "cpu": cpu,
+    "cores": os.cpu_count(),
+    "python": platform.python_version(),
+    "platform": platform.platform(),
+    "versions": versions,
+    "git": rev,
+    "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+  }
 
 
 def loadavg() -> list[float] | None:
@@ -70,7 +91,7 @@ def interleaved(cases: dict[str, Callable[[], object]], repeats: int) -> dict[st
   names = list(cases)
   out: dict[str, list] = {n: [] for n in names}
   for i in range(repeats):
-    for n in (names if i % 2 == 0 else names[::-1]):
+    for n in names if i % 2 == 0 else names[::-1]:
       out[n].append(cases[n]())
   return out
 
@@ -98,11 +119,12 @@ class Timer:
 
 def paper_mpc_settings() -> dict:
   """The paper's MPC options for MPCController (Ts, p, m from the controller's
-  defaults, the 5 V bound from twsbr_mj.bench)."""
+  defaults, the 5 V bound from twsbr_mj.paper.study)."""
   # Imported here, not at module level, so that benchmarks which never touch
   # the MPC do not pay for importing it (and OSQP).
-  from twsbr_mj.bench import U_LIMIT
   from twsbr_mj.controllers import mpc
+  from twsbr_mj.paper.study import U_LIMIT
+
   return {"Ts": mpc.DEFAULT_TS, "p": mpc.DEFAULT_P, "m": mpc.DEFAULT_M, "u_limit": U_LIMIT}
 
 
@@ -114,6 +136,7 @@ def optional_import(module: str):
   install fails loudly instead of being reported as "not available".
   """
   import importlib
+
   try:
     return importlib.import_module(module)
   except ImportError:
@@ -131,9 +154,15 @@ def execute(name: str, run: Callable[..., dict], *, smoke: bool, out: Path) -> d
   t0 = time.perf_counter()
   load_before = loadavg()
   result = run(smoke=smoke)
-  result = {"benchmark": name, "smoke": smoke, "wall_s": time.perf_counter() - t0,
-            "machine": machine_info(), "loadavg_before": load_before, "loadavg_after": loadavg(),
-            **result}
+  result = {
+    "benchmark": name,
+    "smoke": smoke,
+    "wall_s": time.perf_counter() - t0,
+    "machine": machine_info(),
+    "loadavg_before": load_before,
+    "loadavg_after": loadavg(),
+    **result,
+  }
   table = result.pop("table", "")
   print(f"== {name}{' (smoke)' if smoke else ''} ==")
   if table:

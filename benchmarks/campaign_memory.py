@@ -32,7 +32,7 @@ import sys
 import tempfile
 
 from benchmarks import _harness
-from twsbr_mj.tables import format_table
+from twsbr_mj.core.tables import format_table
 
 NAME = "campaign_memory"
 WORKERS = 2
@@ -92,16 +92,18 @@ if __name__ == '__main__':
 def driver(n: int, *, timeout: float) -> dict:
   """Run a campaign of ``n`` episodes in a fresh driver process: its figures."""
   with tempfile.TemporaryDirectory(prefix="twsbr-campaign-memory-") as tmp:
-    r = subprocess.run([sys.executable, "-c", _DRIVER,
-                        json.dumps([n, WORKERS, BATCH, DURATION, f"{tmp}/c"])],
-                       capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run(
+      [sys.executable, "-c", _DRIVER, json.dumps([n, WORKERS, BATCH, DURATION, f"{tmp}/c"])],
+      capture_output=True,
+      text=True,
+      timeout=timeout,
+    )
   if r.returncode != 0:
     raise RuntimeError(f"driver of {n} episodes exited {r.returncode}: {r.stderr[-1500:]}")
   res = json.loads(r.stdout.strip().splitlines()[-1])
   if res["status"] != "complete" or res["rows"] != n:
     raise RuntimeError(f"driver of {n} episodes: {res['status']}, {res['rows']} rows")
-  mib = {k[:-4] + "_mib": (v / 1024 if v is not None else None)
-         for k, v in res.items() if k.endswith("_kib")}
+  mib = {k[:-4] + "_mib": (v / 1024 if v is not None else None) for k, v in res.items() if k.endswith("_kib")}
   return {"episodes": n, **{k: v for k, v in res.items() if not k.endswith("_kib")}, **mib}
 
 
@@ -113,25 +115,42 @@ def run(*, smoke: bool) -> dict:
   grow_streamed = big["streamed_mib"] - small["streamed_mib"]
   grow_peak = big["peak_mib"] - small["peak_mib"]
   per_ep = 1024 * 1024 / (big["episodes"] - small["episodes"])
-  res = {"workers": WORKERS, "batch": BATCH, "duration_s": DURATION, "sizes": list(sizes),
-         "rows": rows, "growth_streamed_mib": grow_streamed, "growth_peak_mib": grow_peak,
-         "growth_streamed_bytes_per_episode": grow_streamed * per_ep,
-         "growth_peak_bytes_per_episode": grow_peak * per_ep,
-         "loadavg_before": load0, "loadavg_after": _harness.loadavg()}
+  res = {
+    "workers": WORKERS,
+    "batch": BATCH,
+    "duration_s": DURATION,
+    "sizes": list(sizes),
+    "rows": rows,
+    "growth_streamed_mib": grow_streamed,
+    "growth_peak_mib": grow_peak,
+    "growth_streamed_bytes_per_episode": grow_streamed * per_ep,
+    "growth_peak_bytes_per_episode": grow_peak * per_ep,
+    "loadavg_before": load0,
+    "loadavg_after": _harness.loadavg(),
+  }
   for r in rows:
     r["over_before_mib"] = r["peak_mib"] - r["before_mib"]
     r["rate"] = r["episodes"] / r["wall_s"]
-  t = format_table(rows, [("episodes", "episodes", "d"), ("tasks", "tasks", "d"),
-                          ("before_mib", "before run [MiB]", ".1f"),
-                          ("streamed_mib", "peak at last row [MiB]", ".1f"),
-                          ("peak_mib", "peak incl. merge [MiB]", ".1f"),
-                          ("over_before_mib", "peak - before [MiB]", ".1f"),
-                          ("wall_s", "wall [s]", ".1f"), ("rate", "episodes/s", ".0f")])
-  t += (f"\ndriver process only (VmHWM); {WORKERS} workers, batch {BATCH}, LQR {DURATION:g} s "
-        f"episodes\n{sizes[1]} vs {sizes[0]} episodes: peak at last row "
-        f"{grow_streamed:+.1f} MiB ({res['growth_streamed_bytes_per_episode']:.0f} B/episode), "
-        f"peak incl. merge {grow_peak:+.1f} MiB ({res['growth_peak_bytes_per_episode']:.0f} "
-        f"B/episode)\nload {_harness.loadavg()}")
+  t = format_table(
+    rows,
+    [
+      ("episodes", "episodes", "d"),
+      ("tasks", "tasks", "d"),
+      ("before_mib", "before run [MiB]", ".1f"),
+      ("streamed_mib", "peak at last row [MiB]", ".1f"),
+      ("peak_mib", "peak incl. merge [MiB]", ".1f"),
+      ("over_before_mib", "peak - before [MiB]", ".1f"),
+      ("wall_s", "wall [s]", ".1f"),
+      ("rate", "episodes/s", ".0f"),
+    ],
+  )
+  t += (
+    f"\ndriver process only (VmHWM); {WORKERS} workers, batch {BATCH}, LQR {DURATION:g} s "
+    f"episodes\n{sizes[1]} vs {sizes[0]} episodes: peak at last row "
+    f"{grow_streamed:+.1f} MiB ({res['growth_streamed_bytes_per_episode']:.0f} B/episode), "
+    f"peak incl. merge {grow_peak:+.1f} MiB ({res['growth_peak_bytes_per_episode']:.0f} "
+    f"B/episode)\nload {_harness.loadavg()}"
+  )
   res["table"] = t
   return res
 

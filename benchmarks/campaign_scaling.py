@@ -53,7 +53,7 @@ import numpy as np
 
 from benchmarks import _harness
 from benchmarks.throughput import _cpu_ticks
-from twsbr_mj.tables import format_table
+from twsbr_mj.core.tables import format_table
 
 NAME = "campaign_scaling"
 TARGET_SPEEDUP = 1.8
@@ -64,24 +64,35 @@ FACTORS = ("M", "H", "R_m", "K_t", "R", "m")
 def campaign(samples: int):
   """The benchmark's spec: ``samples`` LQR episodes on tilt, robots +-10 %."""
   from twsbr_mj.campaign import spec
-  return spec.from_dict({
-      "name": "scaling", "description": "LQR on tilt, robot factors +-10 % uniform",
-      "samples": samples, "seed": 0, "scenarios": ["tilt"],
+
+  return spec.from_dict(
+    {
+      "name": "scaling",
+      "description": "LQR on tilt, robot factors +-10 % uniform",
+      "samples": samples,
+      "seed": 0,
+      "scenarios": ["tilt"],
       "controller": [{"key": "lqr", "kind": "lqr"}],
-      "factors": {f"robot.{k}": {"dist": "relative", "spread": 0.1} for k in FACTORS}})
+      "factors": {f"robot.{k}": {"dist": "relative", "spread": 0.1} for k in FACTORS},
+    }
+  )
 
 
 # --- one campaign run -----------------------------------------------------------
 
+
 def one_run(spec, workers: int) -> dict:
   """Run ``spec`` on a fresh LocalCluster of ``workers``: times and counts."""
   import psutil
+
   from twsbr_mj.campaign import dataset, engine
-  calls: list[tuple[float, int, float]] = []   # (time, done, CPU of our descendants [s])
+
+  calls: list[tuple[float, int, float]] = []  # (time, done, CPU of our descendants [s])
   me = psutil.Process()
 
   def progress(done: int, total: int, falls: int) -> None:
     calls.append((time.perf_counter(), done, _descendants_cpu(me)))
+
   with tempfile.TemporaryDirectory(prefix="twsbr-scaling-") as tmp:
     out = Path(tmp) / "c"
     s0 = _cpu_ticks()
@@ -93,8 +104,7 @@ def one_run(spec, workers: int) -> dict:
     rows = dataset.read_rows(out, columns=["episode", "status", "wall_s", "worker"])
   n = spec.n_episodes
   if outcome.status != "complete" or rows.num_rows != n:
-    raise RuntimeError(f"campaign on {workers} workers: {outcome.status}, {rows.num_rows} of "
-                       f"{n} rows")
+    raise RuntimeError(f"campaign on {workers} workers: {outcome.status}, {rows.num_rows} of {n} rows")
   walls = np.asarray(rows.column("wall_s").to_numpy(), dtype=float)
   arrivals = [c for c in calls if c[1] > 0]
   first_t, first_done, first_cpu = arrivals[0]
@@ -110,42 +120,56 @@ def one_run(spec, workers: int) -> dict:
   # the CPU the worker processes got during the stream, per worker and second
   share = (last_cpu - first_cpu) / (workers * stream_s) if stream_s > 0 else None
   return {
-      "workers": workers, "episodes": n, "tasks": outcome.tasks, "status": outcome.status,
-      "completed": int(sum(s == "completed" for s in statuses)),
-      "distinct_workers": len(set(rows.column("worker").to_pylist())),
-      "call_s": t1 - t0, "engine_wall_s": outcome.wall_s, "episode_s": outcome.episode_s,
-      "episode_mean_ms": 1e3 * float(walls.mean()),
-      "episode_cv": float(walls.std() / walls.mean()),
-      "to_first_rows_s": first_t - t0, "stream_s": stream_s, "after_last_row_s": t1 - last_t,
-      "call_eps_per_s": n / (t1 - t0),
-      "stream_eps_per_s": stream_n / stream_s if stream_s > 0 else None,
-      "call_overhead": (t1 - t0) * workers / outcome.episode_s - 1,
-      "stream_overhead": stream_s * workers / stream_episode_s - 1 if stream_s > 0 else None,
-      "worker_cpu_share": share, "machine_idle": idle, "loadavg_before": load0,
-      "loadavg_after": _harness.loadavg()}
+    "workers": workers,
+    "episodes": n,
+    "tasks": outcome.tasks,
+    "status": outcome.status,
+    "completed": int(sum(s == "completed" for s in statuses)),
+    "distinct_workers": len(set(rows.column("worker").to_pylist())),
+    "call_s": t1 - t0,
+    "engine_wall_s": outcome.wall_s,
+    "episode_s": outcome.episode_s,
+    "episode_mean_ms": 1e3 * float(walls.mean()),
+    "episode_cv": float(walls.std() / walls.mean()),
+    "to_first_rows_s": first_t - t0,
+    "stream_s": stream_s,
+    "after_last_row_s": t1 - last_t,
+    "call_eps_per_s": n / (t1 - t0),
+    "stream_eps_per_s": stream_n / stream_s if stream_s > 0 else None,
+    "call_overhead": (t1 - t0) * workers / outcome.episode_s - 1,
+    "stream_overhead": stream_s * workers / stream_episode_s - 1 if stream_s > 0 else None,
+    "worker_cpu_share": share,
+    "machine_idle": idle,
+    "loadavg_before": load0,
+    "loadavg_after": _harness.loadavg(),
+  }
 
 
 def _descendants_cpu(proc) -> float:
   """User + system CPU time [s] of every live descendant of ``proc`` (the
   LocalCluster's nannies and workers)."""
   import psutil
+
   total = 0.0
   for p in proc.children(recursive=True):
     try:
       c = p.cpu_times()
       total += c.user + c.system
-    except psutil.Error:   # ended between the listing and the read
+    except psutil.Error:  # ended between the listing and the read
       pass
   return total
 
 
 # --- fixed costs of a cluster ---------------------------------------------------
 
+
 def fixed_costs(workers: int, *, imports: bool, noop_tasks: int) -> dict:
   """Start a cluster as the engine does, probe its workers, close it."""
   from distributed import wait
+
   from benchmarks import _campaign_probe as probe
   from twsbr_mj.campaign import engine
+
   t0 = time.perf_counter()
   client, cluster = engine._client(workers, None)
   start = time.perf_counter() - t0
@@ -163,12 +187,20 @@ def fixed_costs(workers: int, *, imports: bool, noop_tasks: int) -> dict:
     cluster.close(timeout=10)
     close = time.perf_counter() - t2
   pinned = all(all(v == "1" for v in e.values()) for e in env.values())
-  return {"workers": workers, "cluster_start_s": start, "close_s": close,
-          "import_s": [float(v) for v in imp.values()], "noop_task_ms": noop_ms,
-          "noop_tasks": noop_tasks, "blas_env": list(env.values()), "blas_pinned": pinned}
+  return {
+    "workers": workers,
+    "cluster_start_s": start,
+    "close_s": close,
+    "import_s": [float(v) for v in imp.values()],
+    "noop_task_ms": noop_ms,
+    "noop_tasks": noop_tasks,
+    "blas_env": list(env.values()),
+    "blas_pinned": pinned,
+  }
 
 
 # --- the benchmark --------------------------------------------------------------
+
 
 def _median(rs: list[dict], key: str):
   v = [r[key] for r in rs if r.get(key) is not None]
@@ -177,87 +209,159 @@ def _median(rs: list[dict], key: str):
 
 def run(*, smoke: bool) -> dict:
   from twsbr_mj.campaign import engine
+
   samples, rounds = (6, 1) if smoke else (150, 3)
   spec = campaign(samples)
   # smoke: the 2-worker cluster only (BLAS pinning, no-op round trip), no import probe
-  costs = [fixed_costs(n, imports=not smoke, noop_tasks=20 if smoke else 200)
-           for n in ((2,) if smoke else (1, 2))]
+  costs = [
+    fixed_costs(n, imports=not smoke, noop_tasks=20 if smoke else 200) for n in ((2,) if smoke else (1, 2))
+  ]
   runs = _harness.interleaved({1: lambda: one_run(spec, 1), 2: lambda: one_run(spec, 2)}, rounds)
-  med = {n: {k: _median(rs, k) for k in ("call_s", "stream_s", "to_first_rows_s",
-                                          "after_last_row_s", "call_eps_per_s",
-                                          "stream_eps_per_s", "call_overhead",
-                                          "stream_overhead", "episode_mean_ms", "worker_cpu_share",
-                                          "machine_idle")}
-         for n, rs in runs.items()}
+  med = {
+    n: {
+      k: _median(rs, k)
+      for k in (
+        "call_s",
+        "stream_s",
+        "to_first_rows_s",
+        "after_last_row_s",
+        "call_eps_per_s",
+        "stream_eps_per_s",
+        "call_overhead",
+        "stream_overhead",
+        "episode_mean_ms",
+        "worker_cpu_share",
+        "machine_idle",
+      )
+    }
+    for n, rs in runs.items()
+  }
   speedup_call = med[2]["call_eps_per_s"] / med[1]["call_eps_per_s"]
-  speedup_stream = (med[2]["stream_eps_per_s"] / med[1]["stream_eps_per_s"]
-                    if med[1]["stream_eps_per_s"] and med[2]["stream_eps_per_s"] else None)
+  speedup_stream = (
+    med[2]["stream_eps_per_s"] / med[1]["stream_eps_per_s"]
+    if med[1]["stream_eps_per_s"] and med[2]["stream_eps_per_s"]
+    else None
+  )
   share1, share2 = med[1]["worker_cpu_share"], med[2]["worker_cpu_share"]
   # the stream speedup per unit of CPU the workers received: what 2 free cores give
-  speedup_cpu = (speedup_stream * share1 / share2
-                 if speedup_stream is not None and share1 and share2 else None)
+  speedup_cpu = speedup_stream * share1 / share2 if speedup_stream is not None and share1 and share2 else None
   paired = [b["call_eps_per_s"] / a["call_eps_per_s"] for a, b in zip(runs[1], runs[2])]
   result = {
-      "spec": {"samples": samples, "episodes": spec.n_episodes, "scenario": "tilt",
-               "controller": "lqr", "factors": [f"robot.{k}" for k in FACTORS],
-               "spread": 0.1, "batch": spec.batch or engine.DEFAULT_BATCH},
-      "rounds": rounds, "runs": {str(n): rs for n, rs in runs.items()},
-      "medians": {str(n): m for n, m in med.items()}, "fixed_costs": costs,
-      "speedup_call": speedup_call, "speedup_stream": speedup_stream,
-      "speedup_stream_cpu_normalised": speedup_cpu,
-      "speedup_call_paired": paired,
-      "overhead_call": med[1]["call_overhead"], "overhead_stream": med[1]["stream_overhead"],
-      "target_speedup": TARGET_SPEEDUP, "target_overhead": TARGET_OVERHEAD,
-      "meets_speedup_call": bool(speedup_call >= TARGET_SPEEDUP),
-      "meets_speedup_stream": bool(speedup_stream is not None and speedup_stream >= TARGET_SPEEDUP),
-      "meets_overhead_call": bool(med[1]["call_overhead"] <= TARGET_OVERHEAD),
-      "meets_overhead_stream": bool(med[1]["stream_overhead"] is not None
-                                    and med[1]["stream_overhead"] <= TARGET_OVERHEAD)}
+    "spec": {
+      "samples": samples,
+      "episodes": spec.n_episodes,
+      "scenario": "tilt",
+      "controller": "lqr",
+      "factors": [f"robot.{k}" for k in FACTORS],
+      "spread": 0.1,
+      "batch": spec.batch or engine.DEFAULT_BATCH,
+    },
+    "rounds": rounds,
+    "runs": {str(n): rs for n, rs in runs.items()},
+    "medians": {str(n): m for n, m in med.items()},
+    "fixed_costs": costs,
+    "speedup_call": speedup_call,
+    "speedup_stream": speedup_stream,
+    "speedup_stream_cpu_normalised": speedup_cpu,
+    "speedup_call_paired": paired,
+    "overhead_call": med[1]["call_overhead"],
+    "overhead_stream": med[1]["stream_overhead"],
+    "target_speedup": TARGET_SPEEDUP,
+    "target_overhead": TARGET_OVERHEAD,
+    "meets_speedup_call": bool(speedup_call >= TARGET_SPEEDUP),
+    "meets_speedup_stream": bool(speedup_stream is not None and speedup_stream >= TARGET_SPEEDUP),
+    "meets_overhead_call": bool(med[1]["call_overhead"] <= TARGET_OVERHEAD),
+    "meets_overhead_stream": bool(
+      med[1]["stream_overhead"] is not None and med[1]["stream_overhead"] <= TARGET_OVERHEAD
+    ),
+  }
   result["table"] = _table(result, runs, med, costs)
   return result
 
 
 def _table(res: dict, runs: dict, med: dict, costs: list[dict]) -> str:
-  rows = [{"w": n, "call": m["call_s"], "first": m["to_first_rows_s"], "stream": m["stream_s"],
-           "tail": m["after_last_row_s"], "eps_call": m["call_eps_per_s"],
-           "eps_stream": m["stream_eps_per_s"], "ep": m["episode_mean_ms"],
-           "ovh_call": 100 * m["call_overhead"],
-           "ovh_stream": None if m["stream_overhead"] is None else 100 * m["stream_overhead"],
-           "share": m["worker_cpu_share"], "idle": m["machine_idle"], "n": len(runs[n])}
-          for n, m in med.items()]
-  t = format_table(rows, [("w", "workers", "d"), ("n", "runs", "d"), ("call", "call [s]", ".1f"),
-                          ("first", "to 1st rows [s]", ".1f"), ("stream", "stream [s]", ".1f"),
-                          ("tail", "after last [s]", ".1f"), ("eps_call", "eps/s call", ".2f"),
-                          ("eps_stream", "eps/s stream", ".2f"), ("ep", "episode [ms]", ".0f"),
-                          ("ovh_call", "overhead call [%]", "+.1f"),
-                          ("ovh_stream", "overhead stream [%]", "+.1f"),
-                          ("share", "CPU/worker", ".2f"), ("idle", "machine idle", ".2f")])
+  rows = [
+    {
+      "w": n,
+      "call": m["call_s"],
+      "first": m["to_first_rows_s"],
+      "stream": m["stream_s"],
+      "tail": m["after_last_row_s"],
+      "eps_call": m["call_eps_per_s"],
+      "eps_stream": m["stream_eps_per_s"],
+      "ep": m["episode_mean_ms"],
+      "ovh_call": 100 * m["call_overhead"],
+      "ovh_stream": None if m["stream_overhead"] is None else 100 * m["stream_overhead"],
+      "share": m["worker_cpu_share"],
+      "idle": m["machine_idle"],
+      "n": len(runs[n]),
+    }
+    for n, m in med.items()
+  ]
+  t = format_table(
+    rows,
+    [
+      ("w", "workers", "d"),
+      ("n", "runs", "d"),
+      ("call", "call [s]", ".1f"),
+      ("first", "to 1st rows [s]", ".1f"),
+      ("stream", "stream [s]", ".1f"),
+      ("tail", "after last [s]", ".1f"),
+      ("eps_call", "eps/s call", ".2f"),
+      ("eps_stream", "eps/s stream", ".2f"),
+      ("ep", "episode [ms]", ".0f"),
+      ("ovh_call", "overhead call [%]", "+.1f"),
+      ("ovh_stream", "overhead stream [%]", "+.1f"),
+      ("share", "CPU/worker", ".2f"),
+      ("idle", "machine idle", ".2f"),
+    ],
+  )
   sp = res["spec"]
   st = res["speedup_stream"]
-  t += (f"\nmedians of {res['rounds']} interleaved runs per size; {sp['episodes']} episodes "
-        f"(LQR, tilt 5 s, 6 robot factors +-10 %), engine default batch")
-  t += (f"\n2 vs 1 worker: {res['speedup_call']:.2f}x over the call (paired "
-        f"{min(res['speedup_call_paired']):.2f}-{max(res['speedup_call_paired']):.2f}x), "
-        + (f"{st:.2f}x over the stream" if st is not None else "stream -")
-        + f"; target >= {TARGET_SPEEDUP}")
+  t += (
+    f"\nmedians of {res['rounds']} interleaved runs per size; {sp['episodes']} episodes "
+    f"(LQR, tilt 5 s, 6 robot factors +-10 %), engine default batch"
+  )
+  t += (
+    f"\n2 vs 1 worker: {res['speedup_call']:.2f}x over the call (paired "
+    f"{min(res['speedup_call_paired']):.2f}-{max(res['speedup_call_paired']):.2f}x), "
+    + (f"{st:.2f}x over the stream" if st is not None else "stream -")
+    + f"; target >= {TARGET_SPEEDUP}"
+  )
   if res["speedup_stream_cpu_normalised"] is not None:
-    t += (f"\nper CPU the workers received (CPU/worker: their CPU time / stream time): "
-          f"{res['speedup_stream_cpu_normalised']:.2f}x, what 2 free cores would give")
+    t += (
+      f"\nper CPU the workers received (CPU/worker: their CPU time / stream time): "
+      f"{res['speedup_stream_cpu_normalised']:.2f}x, what 2 free cores would give"
+    )
   ovs = res["overhead_stream"]
-  t += (f"\nengine overhead, 1 worker: {100 * res['overhead_call']:+.1f} % over the call "
-        f"(start-up and shutdown included), "
-        + (f"{100 * ovs:+.1f} % over the stream" if ovs is not None else "stream -")
-        + f"; target <= {100 * TARGET_OVERHEAD:.0f} %")
-  t2 = format_table([{"w": c["workers"], "start": c["cluster_start_s"],
-                      "imp": max(c["import_s"]) if c["import_s"] else None,
-                      "close": c["close_s"], "noop": c["noop_task_ms"],
-                      "blas": "yes" if c["blas_pinned"] else f"NO {c['blas_env']}"} for c in costs],
-                    [("w", "workers", "d"), ("start", "cluster start [s]", ".2f"),
-                     ("imp", "import left for 1st task [s]", ".2f"),
-                     ("close", "shutdown [s]", ".2f"),
-                     ("noop", "no-op task [ms]", ".2f"), ("blas", "BLAS 1 thread", "s")])
-  return t + "\n\nfixed costs (a separate cluster of each size)\n" + t2 + \
-      f"\nload {_harness.loadavg()}"
+  t += (
+    f"\nengine overhead, 1 worker: {100 * res['overhead_call']:+.1f} % over the call "
+    f"(start-up and shutdown included), "
+    + (f"{100 * ovs:+.1f} % over the stream" if ovs is not None else "stream -")
+    + f"; target <= {100 * TARGET_OVERHEAD:.0f} %"
+  )
+  t2 = format_table(
+    [
+      {
+        "w": c["workers"],
+        "start": c["cluster_start_s"],
+        "imp": max(c["import_s"]) if c["import_s"] else None,
+        "close": c["close_s"],
+        "noop": c["noop_task_ms"],
+        "blas": "yes" if c["blas_pinned"] else f"NO {c['blas_env']}",
+      }
+      for c in costs
+    ],
+    [
+      ("w", "workers", "d"),
+      ("start", "cluster start [s]", ".2f"),
+      ("imp", "import left for 1st task [s]", ".2f"),
+      ("close", "shutdown [s]", ".2f"),
+      ("noop", "no-op task [ms]", ".2f"),
+      ("blas", "BLAS 1 thread", "s"),
+    ],
+  )
+  return t + "\n\nfixed costs (a separate cluster of each size)\n" + t2 + f"\nload {_harness.loadavg()}"
 
 
 if __name__ == "__main__":

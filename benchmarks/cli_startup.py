@@ -27,7 +27,7 @@ import sys
 import time
 
 from benchmarks import _harness
-from twsbr_mj.tables import format_table
+from twsbr_mj.core.tables import format_table
 
 NAME = "cli_startup"
 
@@ -69,21 +69,23 @@ def _top_level(importtime: str) -> dict[str, float]:
   return out
 
 
-_MAIN = ("import os, sys\nsys.stdout = open(os.devnull, 'w')\n"
-         "from twsbr_mj.cli import main\n"
-         "try:\n  main({argv!r})\nexcept SystemExit:\n  pass\n"
-         "print('heavy:' + ','.join(m for m in {heavy!r} if m in sys.modules), file=sys.stderr)\n")
+_MAIN = (
+  "import os, sys\nsys.stdout = open(os.devnull, 'w')\n"
+  "from twsbr_mj.cli import main\n"
+  "try:\n  main({argv!r})\nexcept SystemExit:\n  pass\n"
+  "print('heavy:' + ','.join(m for m in {heavy!r} if m in sys.modules), file=sys.stderr)\n"
+)
 
 
-def import_cost(args: tuple[str, ...], baseline: dict[str, float], *,
-                runs: int) -> tuple[float, list[str]]:
+def import_cost(args: tuple[str, ...], baseline: dict[str, float], *, runs: int) -> tuple[float, list[str]]:
   """Import time [s] of ``twsbr ARGS`` beyond the names in ``baseline`` (the
   interpreter's own imports; median of ``runs``), and the heavy packages it imported."""
   code = _MAIN.format(argv=list(args), heavy=HEAVY)
   costs, heavy = [], ""
   for _ in range(runs):
-    r = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+      [sys.executable, "-X", "importtime", "-c", code], capture_output=True, text=True, timeout=120
+    )
     heavy = next((line[6:] for line in r.stderr.splitlines() if line.startswith("heavy:")), "")
     costs.append(sum(t for n, t in _top_level(r.stderr).items() if n not in baseline))
   return statistics.median(costs), [h for h in heavy.split(",") if h]
@@ -96,35 +98,56 @@ def run(*, smoke: bool) -> dict:
   for args in COMMANDS:
     cases["twsbr " + " ".join(args)] = twsbr + list(args)
   samples = _harness.interleaved({n: (lambda a=a: timed(a)) for n, a in cases.items()}, repeats)
-  base_imports = _top_level(subprocess.run([sys.executable, "-X", "importtime", "-c", "pass"],
-                                           capture_output=True, text=True, timeout=60).stderr)
+  base_imports = _top_level(
+    subprocess.run(
+      [sys.executable, "-X", "importtime", "-c", "pass"], capture_output=True, text=True, timeout=60
+    ).stderr
+  )
   rows = []
   for n in cases:
     wall = statistics.median(w for w, _ in samples[n])
     cpu = statistics.median(c for _, c in samples[n])
-    rows.append({"case": n, "runs": repeats, "wall_median_s": wall, "cpu_median_s": cpu,
-                 "wall_min_s": min(w for w, _ in samples[n]),
-                 "wall_s": [w for w, _ in samples[n]], "cpu_s": [c for _, c in samples[n]]})
+    rows.append(
+      {
+        "case": n,
+        "runs": repeats,
+        "wall_median_s": wall,
+        "cpu_median_s": cpu,
+        "wall_min_s": min(w for w, _ in samples[n]),
+        "wall_s": [w for w, _ in samples[n]],
+        "cpu_s": [c for _, c in samples[n]],
+      }
+    )
   base = rows[0]
   for r, args in zip(rows[1:], COMMANDS):
     r["wall_ratio"] = r["wall_median_s"] / base["wall_median_s"]
     r["cpu_ratio"] = r["cpu_median_s"] / base["cpu_median_s"] if base["cpu_median_s"] else None
-    r["imports_s"], r["heavy_imports"] = import_cost(args, base_imports,
-                                                     runs=1 if smoke else IMPORT_RUNS)
+    r["imports_s"], r["heavy_imports"] = import_cost(args, base_imports, runs=1 if smoke else IMPORT_RUNS)
     r["heavy"] = ",".join(r["heavy_imports"]) or "none"
     # judged on CPU time: on an idle machine wall ~ CPU; on a loaded one the wall
     # time also counts the waits for a core (see the load averages in the JSON)
     r["within_target"] = r["cpu_median_s"] <= TARGET_S
     r["ok"] = "yes" if r["within_target"] else "NO"
-  table = format_table(rows, [
-      ("case", "command", "s"), ("runs", "runs", "d"), ("wall_median_s", "wall med [s]", ".3f"),
-      ("wall_ratio", "x python", ".1f"), ("cpu_median_s", "cpu med [s]", ".3f"),
-      ("cpu_ratio", "x python", ".1f"), ("imports_s", "imports [s]", ".3f"),
-      ("heavy", "heavy imports", "s"), ("ok", f"cpu <= {TARGET_S:g} s", "s")])
-  table += (f"\nwhole processes ({' '.join(twsbr)} ...), medians of {repeats} interleaved runs; "
-            "x python: ratio to the median of `python -c pass`; imports: python -X importtime "
-            f"(median of {1 if smoke else IMPORT_RUNS}), beyond the interpreter's own; "
-            f"load average {_harness.loadavg()}")
+  table = format_table(
+    rows,
+    [
+      ("case", "command", "s"),
+      ("runs", "runs", "d"),
+      ("wall_median_s", "wall med [s]", ".3f"),
+      ("wall_ratio", "x python", ".1f"),
+      ("cpu_median_s", "cpu med [s]", ".3f"),
+      ("cpu_ratio", "x python", ".1f"),
+      ("imports_s", "imports [s]", ".3f"),
+      ("heavy", "heavy imports", "s"),
+      ("ok", f"cpu <= {TARGET_S:g} s", "s"),
+    ],
+  )
+  table += (
+    f"\nwhole processes ({' '.join(twsbr)} ...), medians of {repeats} interleaved runs; "
+    "x python: ratio to the median of `python -c pass`; imports: python -X importtime "
+    f"(median of {1 if smoke else IMPORT_RUNS}), beyond the interpreter's own; "
+    f"load average {_harness.loadavg()}"
+  )
   return {"command": twsbr, "target_s": TARGET_S, "rows": rows, "table": table}
 
 

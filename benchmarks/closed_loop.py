@@ -32,19 +32,19 @@ import mujoco
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import scenarios, sim
-from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
-from twsbr_mj.mjmodel import RobotModel
-from twsbr_mj.plants import MuJoCoPlant
+from twsbr_mj.core.tables import format_table
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
+from twsbr_mj.sim import scenarios
+from twsbr_mj.sim.plants import MuJoCoPlant
 
 NAME = "closed_loop"
 TARGET_RATIO = 1.3
-TARGET_SENSING = 1.5   # with sensors and an estimator in the loop (issue 11)
+TARGET_SENSING = 1.5  # with sensors and an estimator in the loop (issue 11)
 DURATION = 20.0  # s: the episode issue 2 asks for
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
 
 
 class _RecordingPlant(MuJoCoPlant):
@@ -107,6 +107,7 @@ def bare_replay(robot: RobotModel, periods):
             xfrc[body, 0:3] = f[i]
             step(m, d)
     return tm.wall, tm.cpu
+
   return once
 
 
@@ -120,11 +121,13 @@ def bare_rest(robot: RobotModel, n: int):
     with _harness.Timer() as tm:
       mujoco.mj_step(m, d, n)
     return tm.wall, tm.cpu
+
   return once
 
 
-def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver: bool,
-            loop: dict | None = None) -> dict:
+def measure(
+  robot: RobotModel, controller, scenario, *, repeats: int, add_solver: bool, loop: dict | None = None
+) -> dict:
   """Interleaved closed-loop and bare-physics timings of one episode.
 
   add_solver: add the controller's reported solver time to the reference
@@ -148,8 +151,7 @@ def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver
     compute.append(float(e.compute_time.sum()))
     return tm.wall, tm.cpu
 
-  cases = {"closed": closed, "bare": bare_replay(robot, rec.periods),
-           "bare_rest": bare_rest(robot, n_steps)}
+  cases = {"closed": closed, "bare": bare_replay(robot, rec.periods), "bare_rest": bare_rest(robot, n_steps)}
   for f in cases.values():  # warm-up (allocations, caches)
     f()
   solve.clear()
@@ -158,16 +160,23 @@ def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver
   wall = {k: np.array([w for w, _ in v]) for k, v in t.items()}
   cpu = {k: np.array([c for _, c in v]) for k, v in t.items()}
   osqp_s = np.array(solve)
-  out = {"status": ep.status.value, "steps": n_steps, "periods": int(n_periods),
-         "repeats": repeats, "solve_ms": 1e3 * float(np.median(osqp_s)) if add_solver else None,
-         "compute_ms": 1e3 * float(np.median(compute))}
+  out = {
+    "status": ep.status.value,
+    "steps": n_steps,
+    "periods": int(n_periods),
+    "repeats": repeats,
+    "solve_ms": 1e3 * float(np.median(osqp_s)) if add_solver else None,
+    "compute_ms": 1e3 * float(np.median(compute)),
+  }
   for kind, tt in (("wall", wall), ("cpu", cpu)):
     closed_med, bare_med = float(np.median(tt["closed"])), float(np.median(tt["bare"]))
     ref = bare_med + float(np.median(osqp_s))
     paired = tt["closed"] / (tt["bare"] + osqp_s)
     sfx = "" if kind == "wall" else "_cpu"
-    out.update({
-        f"closed_ms{sfx}": 1e3 * closed_med, f"bare_ms{sfx}": 1e3 * bare_med,
+    out.update(
+      {
+        f"closed_ms{sfx}": 1e3 * closed_med,
+        f"bare_ms{sfx}": 1e3 * bare_med,
         f"bare_rest_ms{sfx}": 1e3 * float(np.median(tt["bare_rest"])),
         f"us_per_step_bare{sfx}": 1e6 * bare_med / n_steps,
         f"glue_us_per_period{sfx}": 1e6 * (closed_med - ref) / n_periods,
@@ -176,7 +185,9 @@ def measure(robot: RobotModel, controller, scenario, *, repeats: int, add_solver
         f"ratio_best{sfx}": float(tt["closed"].min() / (tt["bare"].min() + osqp_s.min())),
         f"ratio_paired_p10{sfx}": float(np.percentile(paired, 10)),
         f"ratio_paired_p90{sfx}": float(np.percentile(paired, 90)),
-        f"samples_s{sfx}": {k: v.tolist() for k, v in tt.items()}})
+        f"samples_s{sfx}": {k: v.tolist() for k, v in tt.items()},
+      }
+    )
   out["solve_s"] = osqp_s.tolist()
   return out
 
@@ -187,11 +198,14 @@ def run(*, smoke: bool) -> dict:
   repeats = 3 if smoke else 25
   from twsbr_mj import sensing
   from twsbr_mj.estimators.kalman import KalmanFilter
+
   nxt = sensing.load("nxt")
   kf_loop = {"sensing": nxt, "estimator": KalmanFilter(robot.params, nxt), "seed": 0}
-  controllers = [("LQR", LQRController(robot.params), None),
-                 ("MPC", make_mpc(robot.params), None),
-                 ("LQR nxt+kf", LQRController(robot.params), kf_loop)]
+  controllers = [
+    ("LQR", LQRController(robot.params), None),
+    ("MPC", make_mpc(robot.params), None),
+    ("LQR nxt+kf", LQRController(robot.params), kf_loop),
+  ]
   rows = []
   for cname, ctrl, loop in controllers:
     for sname in ("balance", "pulse"):
@@ -204,21 +218,34 @@ def run(*, smoke: bool) -> dict:
         row["meets_target"] = bool(row["ratio"] <= target)
         row["meets_target_cpu"] = bool(row["ratio_cpu"] <= target)
       rows.append(row)
-  table = format_table(rows, [
-      ("controller", "ctrl", "s"), ("scenario", "scenario", "s"), ("steps", "mj_steps", "d"),
-      ("closed_ms", "closed loop [ms]", ".1f"), ("bare_ms", "bare mj_step [ms]", ".1f"),
-      ("solve_ms", "+ OSQP [ms]", ".2f"), ("ratio", "ratio", ".3f"),
-      ("ratio_paired_median", "paired", ".3f"), ("ratio_best", "best", ".3f"),
-      ("ratio_paired_p10", "p10", ".2f"), ("ratio_paired_p90", "p90", ".2f"),
-      ("ratio_cpu", "CPU ratio", ".3f"), ("glue_us_per_period_cpu", "glue/period CPU [us]", ".0f"),
-      ("us_per_step_bare_cpu", "us/mj_step CPU", ".2f"), ("status", "status", "s")])
-  table += (f"\n{repeats} interleaved repeats. ratio = median closed / (median bare + median OSQP) "
-            f"(wall); paired = median of the per-repeat ratios, p10/p90 their spread; best = "
-            f"fastest closed / fastest bare; CPU = the same with this thread's CPU time. "
-            f"Target <= {TARGET_RATIO} (with nxt sensing + KF <= {TARGET_SENSING}); "
-            f"load {_harness.loadavg()}")
-  return {"target_ratio": TARGET_RATIO, "target_sensing": TARGET_SENSING, "rows": rows,
-          "table": table}
+  table = format_table(
+    rows,
+    [
+      ("controller", "ctrl", "s"),
+      ("scenario", "scenario", "s"),
+      ("steps", "mj_steps", "d"),
+      ("closed_ms", "closed loop [ms]", ".1f"),
+      ("bare_ms", "bare mj_step [ms]", ".1f"),
+      ("solve_ms", "+ OSQP [ms]", ".2f"),
+      ("ratio", "ratio", ".3f"),
+      ("ratio_paired_median", "paired", ".3f"),
+      ("ratio_best", "best", ".3f"),
+      ("ratio_paired_p10", "p10", ".2f"),
+      ("ratio_paired_p90", "p90", ".2f"),
+      ("ratio_cpu", "CPU ratio", ".3f"),
+      ("glue_us_per_period_cpu", "glue/period CPU [us]", ".0f"),
+      ("us_per_step_bare_cpu", "us/mj_step CPU", ".2f"),
+      ("status", "status", "s"),
+    ],
+  )
+  table += (
+    f"\n{repeats} interleaved repeats. ratio = median closed / (median bare + median OSQP) "
+    f"(wall); paired = median of the per-repeat ratios, p10/p90 their spread; best = "
+    f"fastest closed / fastest bare; CPU = the same with this thread's CPU time. "
+    f"Target <= {TARGET_RATIO} (with nxt sensing + KF <= {TARGET_SENSING}); "
+    f"load {_harness.loadavg()}"
+  )
+  return {"target_ratio": TARGET_RATIO, "target_sensing": TARGET_SENSING, "rows": rows, "table": table}
 
 
 if __name__ == "__main__":

@@ -48,29 +48,28 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import scenarios, sim
-from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.core.tables import format_table
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
-from twsbr_mj.mjmodel import RobotModel
-from twsbr_mj.tables import format_table
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
+from twsbr_mj.sim import scenarios
 
 NAME = "logging_cost"
 TARGET_RATIO = 1.25
 TS = DEFAULT_TS
 
 CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
-    "unlogged": None,
-    "record + /state 500 Hz (default)": {},
-    "record + /state every physics step": {"rate": "physics"},
-    "record + /state every step, zstd": {"rate": "physics", "compression": "zstd"},
-    "record + /state at control rate": {"rate": "control"},
-    "record + /state 500 Hz + live server (no client)": {"live": 0},
-    "record + /state 500 Hz + live server, 1 client": {"live": 1},
-    "previous stream rates (/state, /tf 100 Hz), 1 client": {
-        "live": 1, "stream_rates": {"state": 100.0}},
+  "unlogged": None,
+  "record + /state 500 Hz (default)": {},
+  "record + /state every physics step": {"rate": "physics"},
+  "record + /state every step, zstd": {"rate": "physics", "compression": "zstd"},
+  "record + /state at control rate": {"rate": "control"},
+  "record + /state 500 Hz + live server (no client)": {"live": 0},
+  "record + /state 500 Hz + live server, 1 client": {"live": 1},
+  "previous stream rates (/state, /tf 100 Hz), 1 client": {"live": 1, "stream_rates": {"state": 100.0}},
 }
 
 
@@ -83,7 +82,7 @@ async def main(url):
       if isinstance(frame, str):
         msg = json.loads(frame)
         if msg["op"] == "advertise":
-          if n:   # a late channel (/metrics): the SDK's advertise race (tests/test_live.py);
+          if n:   # a late channel (/metrics): the SDK's advertise race (tests/log/test_live.py);
             await asyncio.sleep(0.005)   # at once: 1 in 30 runs missed it; after 5 ms: 0 in 60
           subs = [{"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(msg["channels"])]
           n += len(subs)
@@ -103,8 +102,8 @@ class _Client:
 
   def __init__(self, url: str):
     import subprocess
-    self.proc = subprocess.Popen([sys.executable, "-c", _CLIENT, url], stdout=subprocess.PIPE,
-                                 text=True)
+
+    self.proc = subprocess.Popen([sys.executable, "-c", _CLIENT, url], stdout=subprocess.PIPE, text=True)
 
   def wait_subscribed(self) -> bool:
     return self.proc.stdout.readline().strip() == "subscribed"
@@ -158,10 +157,10 @@ def run(*, smoke: bool) -> dict:
   sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
   tmp = Path(tempfile.mkdtemp(prefix="twsbr-logcost-"))
   counter = [0]
-  inside = [0.0]   # [s] in the logger (construction, observer calls, close) of the last call
+  inside = [0.0]  # [s] in the logger (construction, observer calls, close) of the last call
   sizes: dict[str, int] = {}
   files: dict[str, Path] = {}
-  received: dict[str, int] = {}   # messages the live client got (last repeat)
+  received: dict[str, int] = {}  # messages the live client got (last repeat)
 
   def case(name, opts):
     def once():
@@ -174,6 +173,7 @@ def run(*, smoke: bool) -> dict:
       path = tmp / f"{counter[0]}.mcap"
       if "live" in opts:
         from twsbr_mj.log.live import LIVE_RATES, LiveServer
+
         with LiveServer(port=0) as live:
           more = {k: v for k, v in opts.items() if k not in ("live", "stream_rates")}
           more.update(live.logger_options(rates=opts.get("stream_rates", LIVE_RATES)))
@@ -181,13 +181,14 @@ def run(*, smoke: bool) -> dict:
           with live.follow(McapLogger(path, robot=robot, **more)) as logger:
             inside[0] += time.perf_counter() - t0
             t0 = time.perf_counter()
-            client = _Client(live.url) if opts["live"] else None   # sees the channels
-            if client is not None and not (client.wait_subscribed()
-                                           and live.wait_for_subscribers(5, timeout=10)):
+            client = _Client(live.url) if opts["live"] else None  # sees the channels
+            if client is not None and not (
+              client.wait_subscribed() and live.wait_for_subscribers(5, timeout=10)
+            ):
               raise RuntimeError("the benchmark's WebSocket client did not subscribe")
             excluded = time.perf_counter() - t0
             sim.run(robot, ctrl, sc, observers=[_InLogger(logger, inside)])
-            t0 = time.perf_counter()   # close(): the last chunk, the summary, the rename
+            t0 = time.perf_counter()  # close(): the last chunk, the summary, the rename
           inside[0] += time.perf_counter() - t0
         if client is not None:
           received[name] = client.close()
@@ -205,15 +206,16 @@ def run(*, smoke: bool) -> dict:
       if old is not None:
         old.unlink()
       return excluded
+
     return lambda: (*_timed(once), inside[0])
 
   fns = {name: case(name, opts) for name, opts in CASES.items()}
-  for f in fns.values():   # warm-up
+  for f in fns.values():  # warm-up
     f()
   samples: dict[str, list] = {n: [] for n in fns}
   names = list(fns)
   for i in range(repeats):
-    for n in (names if i % 2 == 0 else names[::-1]):
+    for n in names if i % 2 == 0 else names[::-1]:
       samples[n].append(fns[n]())
 
   n_steps = round(duration / robot.timestep)
@@ -225,16 +227,23 @@ def run(*, smoke: bool) -> dict:
     w = np.array([s[0] for s in samples[name]])
     c = np.array([s[1] for s in samples[name]])
     inside_s = float(np.median([s[2] for s in samples[name]]))
-    row = {"case": name, "wall_ms": 1e3 * float(np.median(w)), "cpu_ms": 1e3 * float(np.median(c)),
-           "ratio": float(np.median(w)) / base_w, "ratio_cpu": float(np.median(c)) / base_c,
-           "ratio_min": float(np.min(w)) / base_min,
-           # each repeat's ratio to the unlogged run of the same round, then the median:
-           # the machine's drift over a round cancels (the figure the target is judged on)
-           "ratio_paired": float(np.median(w / np.array([s[0] for s in samples["unlogged"]]))),
-           # the unlogged run plus the time the run's thread spent in the logger
-           "logger_ms": 1e3 * inside_s, "ratio_in_logger": 1.0 + inside_s / base_w,
-           "us_per_step": 1e6 * float(np.median(w)) / n_steps,
-           "samples_wall_s": w.tolist(), "samples_cpu_s": c.tolist()}
+    row = {
+      "case": name,
+      "wall_ms": 1e3 * float(np.median(w)),
+      "cpu_ms": 1e3 * float(np.median(c)),
+      "ratio": float(np.median(w)) / base_w,
+      "ratio_cpu": float(np.median(c)) / base_c,
+      "ratio_min": float(np.min(w)) / base_min,
+      # each repeat's ratio to the unlogged run of the same round, then the median:
+      # the machine's drift over a round cancels (the figure the target is judged on)
+      "ratio_paired": float(np.median(w / np.array([s[0] for s in samples["unlogged"]]))),
+      # the unlogged run plus the time the run's thread spent in the logger
+      "logger_ms": 1e3 * inside_s,
+      "ratio_in_logger": 1.0 + inside_s / base_w,
+      "us_per_step": 1e6 * float(np.median(w)) / n_steps,
+      "samples_wall_s": w.tolist(),
+      "samples_cpu_s": c.tolist(),
+    }
     if opts is not None:
       row["overhead_us_per_step"] = 1e6 * (float(np.median(w)) - base_w) / n_steps
       row["file_kib"] = sizes[name] / 1024
@@ -249,45 +258,66 @@ def run(*, smoke: bool) -> dict:
     f.unlink()
   os.rmdir(tmp)
   main_row = rows[1]
-  table = format_table(rows, [
-      ("case", "case", "s"), ("wall_ms", "wall [ms]", ".1f"), ("ratio", "ratio", ".2f"),
-      ("cpu_ms", "CPU [ms]", ".1f"), ("ratio_cpu", "ratio (CPU)", ".2f"),
-      ("ratio_min", "ratio (min)", ".2f"), ("ratio_paired", "ratio (paired)", ".2f"),
-      ("logger_ms", "in logger [ms]", ".1f"), ("ratio_in_logger", "ratio (in logger)", ".3f"),
-      ("overhead_us_per_step", "logging/step [us]", ".2f"), ("messages", "messages", "d"),
+  table = format_table(
+    rows,
+    [
+      ("case", "case", "s"),
+      ("wall_ms", "wall [ms]", ".1f"),
+      ("ratio", "ratio", ".2f"),
+      ("cpu_ms", "CPU [ms]", ".1f"),
+      ("ratio_cpu", "ratio (CPU)", ".2f"),
+      ("ratio_min", "ratio (min)", ".2f"),
+      ("ratio_paired", "ratio (paired)", ".2f"),
+      ("logger_ms", "in logger [ms]", ".1f"),
+      ("ratio_in_logger", "ratio (in logger)", ".3f"),
+      ("overhead_us_per_step", "logging/step [us]", ".2f"),
+      ("messages", "messages", "d"),
       ("streamed", "streamed", "d"),
-      ("file_kib", "file [KiB]", ".0f"), ("read_ms", "read back [ms]", ".0f")])
+      ("file_kib", "file [KiB]", ".0f"),
+      ("read_ms", "read back [ms]", ".0f"),
+    ],
+  )
   load = getattr(_harness, "loadavg", lambda: None)()
-  table += (f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
-            f"medians of {repeats} interleaved repeats; ratio = logged / unlogged "
-            f"(wall; CPU = this thread's time; min = fastest repeat of each); "
-            f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
-            f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}; /state at every "
-            f"step as well: {rows[2]['ratio']:.2f} (paired {rows[2]['ratio_paired']:.2f})"
-            + f"; live, 1 client: {_row(rows, 'live server, 1 client')['ratio']:.2f} (at the "
-            f"previous stream rates: {_row(rows, '100 Hz), 1 client')['ratio']:.2f}); no client: "
-            f"{_row(rows, 'live server (no client)')['ratio']:.2f}; the unlogged run plus the "
-            f"time in the logger: {main_row['ratio_in_logger']:.3f} logging, "
-            f"{_row(rows, 'live server (no client)')['ratio_in_logger']:.3f} live with no client, "
-            f"{_row(rows, 'live server, 1 client')['ratio_in_logger']:.3f} with 1 client"
-            + (f"; load {load}" if load else ""))
-  return {"duration_s": duration, "steps": n_steps, "repeats": repeats, "rows": rows,
-          "ratio": main_row["ratio"], "ratio_cpu": main_row["ratio_cpu"],
-          "ratio_min": main_row["ratio_min"], "ratio_paired": main_row["ratio_paired"],
-          "ratio_state_every_step": rows[2]["ratio"],
-          "ratio_live": _row(rows, "live server (no client)")["ratio"],
-          "ratio_live_client": _row(rows, "live server, 1 client")["ratio"],
-          "ratio_paired_live_client": _row(rows, "live server, 1 client")["ratio_paired"],
-          "ratio_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio"],
-          # the run's own thread (CPU): what a busy machine's other jobs do not blur
-          "ratio_cpu_live": _row(rows, "live server (no client)")["ratio_cpu"],
-          "ratio_cpu_live_client": _row(rows, "live server, 1 client")["ratio_cpu"],
-          "ratio_cpu_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio_cpu"],
-          "ratio_in_logger": main_row["ratio_in_logger"],
-          "ratio_in_logger_live": _row(rows, "live server (no client)")["ratio_in_logger"],
-          "ratio_in_logger_live_client": _row(rows, "live server, 1 client")["ratio_in_logger"],
-          "live_meets_target": bool(_row(rows, "live server, 1 client")["ratio"] <= TARGET_RATIO),
-          "meets_target": bool(main_row["ratio"] <= TARGET_RATIO), "table": table}
+  table += (
+    f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
+    f"medians of {repeats} interleaved repeats; ratio = logged / unlogged "
+    f"(wall; CPU = this thread's time; min = fastest repeat of each); "
+    f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
+    f"{'met' if main_row['ratio'] <= TARGET_RATIO else 'NOT met'}; /state at every "
+    f"step as well: {rows[2]['ratio']:.2f} (paired {rows[2]['ratio_paired']:.2f})"
+    + f"; live, 1 client: {_row(rows, 'live server, 1 client')['ratio']:.2f} (at the "
+    f"previous stream rates: {_row(rows, '100 Hz), 1 client')['ratio']:.2f}); no client: "
+    f"{_row(rows, 'live server (no client)')['ratio']:.2f}; the unlogged run plus the "
+    f"time in the logger: {main_row['ratio_in_logger']:.3f} logging, "
+    f"{_row(rows, 'live server (no client)')['ratio_in_logger']:.3f} live with no client, "
+    f"{_row(rows, 'live server, 1 client')['ratio_in_logger']:.3f} with 1 client"
+    + (f"; load {load}" if load else "")
+  )
+  return {
+    "duration_s": duration,
+    "steps": n_steps,
+    "repeats": repeats,
+    "rows": rows,
+    "ratio": main_row["ratio"],
+    "ratio_cpu": main_row["ratio_cpu"],
+    "ratio_min": main_row["ratio_min"],
+    "ratio_paired": main_row["ratio_paired"],
+    "ratio_state_every_step": rows[2]["ratio"],
+    "ratio_live": _row(rows, "live server (no client)")["ratio"],
+    "ratio_live_client": _row(rows, "live server, 1 client")["ratio"],
+    "ratio_paired_live_client": _row(rows, "live server, 1 client")["ratio_paired"],
+    "ratio_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio"],
+    # the run's own thread (CPU): what a busy machine's other jobs do not blur
+    "ratio_cpu_live": _row(rows, "live server (no client)")["ratio_cpu"],
+    "ratio_cpu_live_client": _row(rows, "live server, 1 client")["ratio_cpu"],
+    "ratio_cpu_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio_cpu"],
+    "ratio_in_logger": main_row["ratio_in_logger"],
+    "ratio_in_logger_live": _row(rows, "live server (no client)")["ratio_in_logger"],
+    "ratio_in_logger_live_client": _row(rows, "live server, 1 client")["ratio_in_logger"],
+    "live_meets_target": bool(_row(rows, "live server, 1 client")["ratio"] <= TARGET_RATIO),
+    "meets_target": bool(main_row["ratio"] <= TARGET_RATIO),
+    "table": table,
+  }
 
 
 if __name__ == "__main__":

@@ -13,10 +13,11 @@ import sys
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import scenarios, sim
-from twsbr_mj.tables import format_table
 from twsbr_mj.controllers import lqr
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.core.tables import format_table
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
+from twsbr_mj.sim import scenarios
 
 NAME = "lqr_weights"
 
@@ -40,18 +41,33 @@ def run(*, smoke: bool) -> dict:
     ctrl = lqr.LQRController(robot.params, Q=Q)
     tilt = sim.run(robot, ctrl, scenarios.BUILTIN["tilt"])
     pulse = sim.run(robot, ctrl, scenarios.BUILTIN["pulse"]).metrics()
-    rows.append({"q_psi": q_psi, "Kc_theta": cont.K[0, 0], "Kc_phi": cont.K[0, 4],
-                 "tilt_recovery_s": recovery_time(tilt),
-                 "tilt_max_u": tilt.metrics()["max_abs_u"],
-                 "pulse_max_psi": pulse["max_abs_psi"], "pulse_max_u": pulse["max_abs_u"],
-                 "pulse_rms_theta": pulse["rms_theta"],
-                 "closed_loop_radius": float(np.abs(ctrl.design.E).max())})
-  table = format_table(rows, [
-      ("q_psi", "q_psi", "g"), ("Kc_theta", "Kc_theta", ".3f"), ("Kc_phi", "Kc_phi", ".3f"),
-      ("tilt_recovery_s", "tilt |psi|<1e-3 [s]", ".3f"), ("tilt_max_u", "tilt max|u| [V]", ".2f"),
-      ("pulse_max_psi", "pulse max|psi| [rad]", ".4f"), ("pulse_max_u", "pulse max|u| [V]", ".2f"),
+    rows.append(
+      {
+        "q_psi": q_psi,
+        "Kc_theta": cont.K[0, 0],
+        "Kc_phi": cont.K[0, 4],
+        "tilt_recovery_s": recovery_time(tilt),
+        "tilt_max_u": tilt.metrics()["max_abs_u"],
+        "pulse_max_psi": pulse["max_abs_psi"],
+        "pulse_max_u": pulse["max_abs_u"],
+        "pulse_rms_theta": pulse["rms_theta"],
+        "closed_loop_radius": float(np.abs(ctrl.design.E).max()),
+      }
+    )
+  table = format_table(
+    rows,
+    [
+      ("q_psi", "q_psi", "g"),
+      ("Kc_theta", "Kc_theta", ".3f"),
+      ("Kc_phi", "Kc_phi", ".3f"),
+      ("tilt_recovery_s", "tilt |psi|<1e-3 [s]", ".3f"),
+      ("tilt_max_u", "tilt max|u| [V]", ".2f"),
+      ("pulse_max_psi", "pulse max|psi| [rad]", ".4f"),
+      ("pulse_max_u", "pulse max|u| [V]", ".2f"),
       ("pulse_rms_theta", "pulse rms e_theta", ".3f"),
-      ("closed_loop_radius", "max|eig| (dlqr)", ".3f")])
+      ("closed_loop_radius", "max|eig| (dlqr)", ".3f"),
+    ],
+  )
   return {"rows": rows, "table": table}
 
 

@@ -44,10 +44,12 @@ import warnings
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import analytic, scenarios, sim
 from twsbr_mj.controllers.mpc import DEFAULT_QY, DEFAULT_R_DU, MPCController
-from twsbr_mj.tables import format_table
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.core.tables import format_table
+from twsbr_mj.robot import analytic
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
+from twsbr_mj.sim import scenarios
 
 NAME = "mpc_peers"
 TARGETS = {"median_us": 50.0, "vs_cvxpy": 20.0, "vs_do_mpc": 40.0}
@@ -66,46 +68,67 @@ def paper_problem(params):
   Ae = np.block([[Ad, np.zeros((n, ny))], [C @ Ad, np.eye(ny)]])
   Be = np.vstack([Bd, C @ Bd])
   Ce = np.hstack([np.zeros((ny, n)), np.eye(ny)])
-  return {"Ts": Ts, "p": settings["p"], "m": settings["m"],
-          "Qy": DEFAULT_QY * np.eye(ny), "R_du": DEFAULT_R_DU * np.eye(analytic.NU),
-          "u_limit": settings["u_limit"], "Ad": Ad, "Bd": Bd, "C": C, "Ae": Ae, "Be": Be, "Ce": Ce}
+  return {
+    "Ts": Ts,
+    "p": settings["p"],
+    "m": settings["m"],
+    "Qy": DEFAULT_QY * np.eye(ny),
+    "R_du": DEFAULT_R_DU * np.eye(analytic.NU),
+    "u_limit": settings["u_limit"],
+    "Ad": Ad,
+    "Bd": Bd,
+    "C": C,
+    "Ae": Ae,
+    "Be": Be,
+    "Ce": Ce,
+  }
 
 
 def episode_scenario() -> scenarios.Scenario:
   """The paper-style pulse from a 0.15 rad tilt with two 1.5 N pushes, so that
   the 5 V bound is active at some steps (the plain pulse never reaches it)."""
-  pushes = tuple(scenarios.Disturbance(kind="push", value=(f, 0.0), start=t0, duration=0.1)
-                 for t0, f in ((3.5, 1.5), (10.5, -1.5)))
+  pushes = tuple(
+    scenarios.Disturbance(kind="push", value=(f, 0.0), start=t0, duration=0.1)
+    for t0, f in ((3.5, 1.5), (10.5, -1.5))
+  )
   return scenarios.BUILTIN["pulse"].with_changes(
-      name="pulse_tilt_push", initial=(0.0, 0.15, 0.0, 0.0, 0.0, 0.0), disturbances=pushes)
+    name="pulse_tilt_push", initial=(0.0, 0.15, 0.0, 0.0, 0.0, 0.0), disturbances=pushes
+  )
 
 
 def record(robot: RobotModel, prob: dict, scenario: scenarios.Scenario, n_max: int | None):
   """Run our MPC in closed loop; return every step's QP data."""
-  ctrl = MPCController(robot.params, Ts=prob["Ts"], p=prob["p"], m=prob["m"],
-                       u_limit=prob["u_limit"])
+  ctrl = MPCController(robot.params, Ts=prob["Ts"], p=prob["p"], m=prob["m"], u_limit=prob["u_limit"])
   ep = sim.run(robot, ctrl, scenario)
   n = ep.tc.size if n_max is None else min(n_max, ep.tc.size)
   p = prob["p"]
   ref = scenario.reference(prob["Ts"] * np.arange(ep.tc.size + p + 1), robot.params.R)
   X = ep.xc[:n]
-  Xp = np.vstack([X[:1], X[:-1]])           # the controller takes x(-1) = x(0)
+  Xp = np.vstack([X[:1], X[:-1]])  # the controller takes x(-1) = x(0)
   U = ep.u_cmd[:n]
   Up = np.vstack([np.zeros((1, analytic.NU)), U[:-1]])
-  R = np.stack([ref[k:k + p + 1] for k in range(n)])
-  return {"status": ep.status.value, "X": X, "Xp": Xp, "Up": Up, "R": R, "U": U,
-          "scenario": scenario.name, "n": n}
+  R = np.stack([ref[k : k + p + 1] for k in range(n)])
+  return {
+    "status": ep.status.value,
+    "X": X,
+    "Xp": Xp,
+    "Up": Up,
+    "R": R,
+    "U": U,
+    "scenario": scenario.name,
+    "n": n,
+  }
 
 
 # --- the solvers ---------------------------------------------------------------
+
 
 class Ours:
   name = "ours (condensed QP, OSQP)"
   key = "ours"
 
   def __init__(self, params, prob):
-    self.ctrl = MPCController(params, Ts=prob["Ts"], p=prob["p"], m=prob["m"],
-                              u_limit=prob["u_limit"])
+    self.ctrl = MPCController(params, Ts=prob["Ts"], p=prob["p"], m=prob["m"], u_limit=prob["u_limit"])
     self.Ts = prob["Ts"]
 
   def reset(self):
@@ -182,8 +205,10 @@ class CvxpyCondensed(CvxpyMPC):
     Lr = np.kron(np.eye(m), np.linalg.cholesky(prob["R_du"]).T)
     err = Phi @ dU + F @ self.xa0 - cp.reshape(self.r, (p * analytic.NY,), order="C")
     u = T @ self.up + S @ dU
-    self.prob = cp.Problem(cp.Minimize(cp.sum_squares(Lq @ err) + cp.sum_squares(Lr @ dU)),
-                           [u <= prob["u_limit"], u >= -prob["u_limit"]])
+    self.prob = cp.Problem(
+      cp.Minimize(cp.sum_squares(Lq @ err) + cp.sum_squares(Lr @ dU)),
+      [u <= prob["u_limit"], u >= -prob["u_limit"]],
+    )
     assert self.prob.is_dpp()
     self.dU = dU
     self.du = None
@@ -195,7 +220,7 @@ class CvxpyCondensed(CvxpyMPC):
     self.up.value = up
     self.r.value = ref[1:]
     self.prob.solve(solver=self.cp.OSQP, warm_start=True, **self.opts)
-    return up + self.dU.value[:analytic.NU]
+    return up + self.dU.value[: analytic.NU]
 
 
 class DoMPC:
@@ -205,17 +230,18 @@ class DoMPC:
 
   def __init__(self, params, prob, do_mpc):
     import casadi
+
     Ae, Be, Ce = prob["Ae"], prob["Be"], prob["Ce"]
     p, m, na = prob["p"], prob["m"], Ae.shape[0]
     model = do_mpc.model.Model("discrete")
     xa = model.set_variable("_x", "xa", shape=(na, 1))
     up = model.set_variable("_x", "up", shape=(analytic.NU, 1))
     du = model.set_variable("_u", "du", shape=(analytic.NU, 1))
-    r = model.set_variable("_tvp", "r", shape=(analytic.NY, 1))      # r(k+i+1) at stage i
-    mask = model.set_variable("_tvp", "mask", shape=(1, 1))          # 1 for the first m moves
+    r = model.set_variable("_tvp", "r", shape=(analytic.NY, 1))  # r(k+i+1) at stage i
+    mask = model.set_variable("_tvp", "mask", shape=(1, 1))  # 1 for the first m moves
     move = mask * du
     xa_next = casadi.DM(Ae) @ xa + casadi.DM(Be) @ move
-    e = casadi.DM(Ce) @ xa_next - r                                   # y(k+i+1) - r(k+i+1)
+    e = casadi.DM(Ce) @ xa_next - r  # y(k+i+1) - r(k+i+1)
     model.set_expression("track", e.T @ casadi.DM(prob["Qy"]) @ e)
     model.set_expression("moves", du.T @ casadi.DM(prob["R_du"]) @ du)
     model.set_rhs("xa", xa_next)
@@ -228,7 +254,7 @@ class DoMPC:
     mpc.settings.supress_ipopt_output()
     mpc.set_objective(lterm=model.aux["track"] + model.aux["moves"], mterm=casadi.DM(0.0))
     mpc.set_rterm(du=0.0)  # the moves are the input itself: their cost is in lterm
-    mpc.bounds["lower", "_x", "up"] = -prob["u_limit"]   # u(k+i) = up at stage i+1
+    mpc.bounds["lower", "_x", "up"] = -prob["u_limit"]  # u(k+i) = up at stage i+1
     mpc.bounds["upper", "_x", "up"] = prob["u_limit"]
     tvp = mpc.get_tvp_template()
     self._ref = np.zeros((p, analytic.NY))
@@ -238,6 +264,7 @@ class DoMPC:
         tvp["_tvp", i, "r"] = self._ref[min(i, p - 1)]
         tvp["_tvp", i, "mask"] = 1.0 if i < m else 0.0
       return tvp
+
     mpc.set_tvp_fun(tvp_fun)
     mpc.setup()
     self.mpc = mpc
@@ -263,11 +290,14 @@ class DoMPC:
 class PythonControlMPC:
   name = "python-control compute_mpc (SLSQP)"
   key = "python_control"
-  note = ("no du or control-horizon form, cost cannot see time: du input on a model carrying "
-          "u(k-1) and a step counter; numerical gradients")
+  note = (
+    "no du or control-horizon form, cost cannot see time: du input on a model carrying "
+    "u(k-1) and a step counter; numerical gradients"
+  )
 
   def __init__(self, params, prob, ct):
     import control.optimal as opt
+
     Ae, Be, Ce = prob["Ae"], prob["Be"], prob["Ce"]
     p, m, na = prob["p"], prob["m"], Ae.shape[0]
     nu, ny = analytic.NU, analytic.NY
@@ -275,7 +305,7 @@ class PythonControlMPC:
     Qy, R_du = prob["Qy"], prob["R_du"]
 
     def update(t, z, v, params={}):
-      xa, up, tau = z[:na], z[na:na + nu], z[-1]
+      xa, up, tau = z[:na], z[na : na + nu], z[-1]
       move = v if tau < m - 0.5 else np.zeros(nu)
       return np.concatenate([Ae @ xa + Be @ move, up + move, [tau + 1.0]])
 
@@ -287,7 +317,7 @@ class PythonControlMPC:
 
     def stage_cost(z, v):
       i = int(round(z[-1]))
-      e = Ce @ z[:na] - self._ref[i]          # the i = 0 term is a constant
+      e = Ce @ z[:na] - self._ref[i]  # the i = 0 term is a constant
       return float(e @ Qy @ e + v @ R_du @ v)
 
     def terminal_cost(z, v):
@@ -296,13 +326,18 @@ class PythonControlMPC:
 
     lb = np.full(nz, -np.inf)
     ub = np.full(nz, np.inf)
-    lb[na:na + nu] = -prob["u_limit"]
-    ub[na:na + nu] = prob["u_limit"]
+    lb[na : na + nu] = -prob["u_limit"]
+    ub[na : na + nu] = prob["u_limit"]
     cons = [opt.state_range_constraint(sys_, lb, ub)]
     self.ocp = opt.OptimalControlProblem(
-        sys_, np.arange(p + 1) * prob["Ts"], stage_cost, trajectory_constraints=cons,
-        terminal_cost=terminal_cost, minimize_method="SLSQP",
-        minimize_options={"ftol": 1e-10, "maxiter": 500})
+      sys_,
+      np.arange(p + 1) * prob["Ts"],
+      stage_cost,
+      trajectory_constraints=cons,
+      terminal_cost=terminal_cost,
+      minimize_method="SLSQP",
+      minimize_options={"ftol": 1e-10, "maxiter": 500},
+    )
     self.C = prob["C"]
     self.nu = nu
 
@@ -330,6 +365,7 @@ PEER_NAMES = {c.key: c.name for c in (CvxpyMPC, CvxpyCondensed, DoMPC, PythonCon
 
 # --- exact reference -------------------------------------------------------------
 
+
 def prediction(prob):
   """Condensed prediction over the horizon: Y = F x_a + Phi dU (Y stacks
   y(k+1..k+p)), and u(k+i) = T u(k-1) + S dU for i = 0..m-1."""
@@ -339,7 +375,7 @@ def prediction(prob):
   Phi = np.zeros((p * ny, m * nu))
   for i in range(1, p + 1):
     for j in range(min(i, m)):
-      Phi[(i - 1) * ny:i * ny, j * nu:(j + 1) * nu] = Ce @ np.linalg.matrix_power(Ae, i - 1 - j) @ Be
+      Phi[(i - 1) * ny : i * ny, j * nu : (j + 1) * nu] = Ce @ np.linalg.matrix_power(Ae, i - 1 - j) @ Be
   S = np.kron(np.tril(np.ones((m, m))), np.eye(nu))
   T = np.tile(np.eye(nu), (m, 1))
   return F, Phi, S, T
@@ -359,6 +395,7 @@ def condensed(prob):
     xa = np.concatenate([x - xp, C @ x])
     g = 2 * Phi.T @ Qbar @ (F @ xa - ref[1:].ravel())
     return H, g, S, -lim - T @ up, lim - T @ up
+
   return make
 
 
@@ -366,7 +403,7 @@ def exact_solution(H, g, S, lo, hi) -> np.ndarray:
   """argmin z'Hz/2 + g'z s.t. lo <= Sz <= hi exactly, by enumerating active
   sets (tiny: 4 variables, 4 two-sided rows) and checking the KKT conditions."""
   nc, nz = S.shape
-  for combo in itertools.product((0, -1, 1), repeat=nc):   # 0 free, -1 at lo, +1 at hi
+  for combo in itertools.product((0, -1, 1), repeat=nc):  # 0 free, -1 at lo, +1 at hi
     act = [i for i in range(nc) if combo[i]]
     b = np.array([lo[i] if combo[i] < 0 else hi[i] for i in act])
     K = np.block([[H, S[act].T], [S[act], np.zeros((len(act), len(act)))]])
@@ -388,8 +425,14 @@ def exact_solution(H, g, S, lo, hi) -> np.ndarray:
 def tolerance_diagnosis(params, prob, rec, make_qp, *, eps: float = 1e-7) -> dict:
   """Our controller with tighter OSQP tolerances: its distance from the exact
   solution (of the QP posed with its own previous input) and its speed."""
-  ctrl = MPCController(params, Ts=prob["Ts"], p=prob["p"], m=prob["m"], u_limit=prob["u_limit"],
-                       osqp_settings={"eps_abs": eps, "eps_rel": eps})
+  ctrl = MPCController(
+    params,
+    Ts=prob["Ts"],
+    p=prob["p"],
+    m=prob["m"],
+    u_limit=prob["u_limit"],
+    osqp_settings={"eps_abs": eps, "eps_rel": eps},
+  )
   errs, times = [], []
   for rep in range(2):
     ctrl.reset()
@@ -400,12 +443,13 @@ def tolerance_diagnosis(params, prob, rec, make_qp, *, eps: float = 1e-7) -> dic
       u, _ = ctrl(k * prob["Ts"], x, r)
       times.append(time.perf_counter() - t0)
       if rep == 0:
-        errs.append(float(np.abs(u - up - exact_solution(*make_qp(x, xp, up, r))[:analytic.NU]).max()))
+        errs.append(float(np.abs(u - up - exact_solution(*make_qp(x, xp, up, r))[: analytic.NU]).max()))
       up = u.copy()
   return {"eps": eps, "max_err_V": max(errs), "median_us": 1e6 * float(np.median(times))}
 
 
 # --- the benchmark ---------------------------------------------------------------
+
 
 def _quiet_import(module: str):
   with warnings.catch_warnings():  # do-mpc warns about optional features at import
@@ -417,17 +461,18 @@ def _make_peers(params, prob, *, skip_python_control: bool):
   peers, missing = [], []
   cp = _harness.optional_import("cvxpy")
   for key, mod, make in (
-      ("cvxpy", cp, lambda: CvxpyMPC(params, prob, cp)),
-      ("cvxpy_condensed", cp, lambda: CvxpyCondensed(params, prob, cp)),
-      ("do_mpc", _quiet_import("do_mpc"), None),
-      ("python_control", _harness.optional_import("control"), None)):
+    ("cvxpy", cp, lambda: CvxpyMPC(params, prob, cp)),
+    ("cvxpy_condensed", cp, lambda: CvxpyCondensed(params, prob, cp)),
+    ("do_mpc", _quiet_import("do_mpc"), None),
+    ("python_control", _harness.optional_import("control"), None),
+  ):
     if key == "do_mpc" and mod is not None:
-      make = (lambda mod=mod: DoMPC(params, prob, mod))
+      make = lambda mod=mod: DoMPC(params, prob, mod)
     if key == "python_control" and mod is not None:
       if skip_python_control:
         missing.append((key, "skipped in smoke mode (~0.5 s per solve)"))
         continue
-      make = (lambda mod=mod: PythonControlMPC(params, prob, mod))
+      make = lambda mod=mod: PythonControlMPC(params, prob, mod)
     if mod is None:
       missing.append((key, "not installed (pip install 'twsbr-mj[bench]')"))
       continue
@@ -472,8 +517,9 @@ def run(*, smoke: bool) -> dict:
 
   # exact solution of every step's QP (an independent condensation)
   make_qp = condensed(prob)
-  exact = np.array([up + exact_solution(*make_qp(x, xp, up, r))[:analytic.NU]
-                    for x, xp, r, up in zip(X, Xp, R, Up)])
+  exact = np.array(
+    [up + exact_solution(*make_qp(x, xp, up, r))[: analytic.NU] for x, xp, r, up in zip(X, Xp, R, Up)]
+  )
   n_active = int(np.sum(np.any(np.abs(exact) >= prob["u_limit"] - 1e-9, axis=1)))
 
   # Interleaved passes: each round runs every solver over the whole episode
@@ -501,7 +547,7 @@ def run(*, smoke: bool) -> dict:
 
   keys = list(solvers)
   for rep in range(passes):
-    for key in (keys if rep % 2 == 0 else keys[::-1]):
+    for key in keys if rep % 2 == 0 else keys[::-1]:
       if key == "python_control" and rep > 0:
         continue  # ~0.1 s per solve: one pass
       one_pass(key, rep == 0)
@@ -516,15 +562,22 @@ def run(*, smoke: bool) -> dict:
     diff_ours = np.abs(out_k - ours_u[:n_run])
     diff_exact = np.abs(out_k - exact[:n_run])
     med = float(np.median(tt))
-    rows.append({
-        "solver": names[key], "key": key, "steps": int(tt.size),
-        "median_us": 1e6 * med, "p99_us": 1e6 * float(np.percentile(tt, 99)),
+    rows.append(
+      {
+        "solver": names[key],
+        "key": key,
+        "steps": int(tt.size),
+        "median_us": 1e6 * med,
+        "p99_us": 1e6 * float(np.percentile(tt, 99)),
         "setup_ms": 1e3 * setup[key],
         "slower_than_ours": med / med_ours,
         "max_du_vs_ours_V": float(np.nanmax(diff_ours)) if key != "ours" else 0.0,
         "max_du_vs_exact_V": float(np.nanmax(diff_exact)),
         "failed_steps": int(np.sum(~np.all(np.isfinite(out_k), axis=1))),
-        "note": notes.get(key, ""), "error": errors.get(key)})
+        "note": notes.get(key, ""),
+        "error": errors.get(key),
+      }
+    )
   for key, why in missing:
     rows.append({"solver": PEER_NAMES[key], "key": key, "note": why})
   for key, err in errors.items():
@@ -532,9 +585,11 @@ def run(*, smoke: bool) -> dict:
       rows.append({"solver": PEER_NAMES[key], "key": key, "note": f"failed: {err}"})
 
   by_key = {r["key"]: r for r in rows}
-  checks = {"ours_median_us": med_ours * 1e6,
-            "ours_median_ok": med_ours * 1e6 <= TARGETS["median_us"],
-            "recorded_matches_ours": bool(np.array_equal(ours_u, rec["U"]))}
+  checks = {
+    "ours_median_us": med_ours * 1e6,
+    "ours_median_ok": med_ours * 1e6 <= TARGETS["median_us"],
+    "recorded_matches_ours": bool(np.array_equal(ours_u, rec["U"])),
+  }
   # against the faster of the two CVXPY formulations
   cvx = [k for k in ("cvxpy", "cvxpy_condensed") if k in solvers]
   if cvx:
@@ -546,38 +601,62 @@ def run(*, smoke: bool) -> dict:
     if key in solvers:
       checks[f"{key}_speedup"] = by_key[key]["slower_than_ours"]
       checks[f"{key}_speedup_ok"] = by_key[key]["slower_than_ours"] >= tgt
-  table = format_table(rows, [
-      ("solver", "solver", "s"), ("steps", "steps", "d"), ("median_us", "median [us]", ".1f"),
-      ("p99_us", "p99 [us]", ".1f"), ("setup_ms", "setup [ms]", ".1f"),
-      ("slower_than_ours", "x ours", ".1f"), ("max_du_vs_ours_V", "max|u-u_ours| [V]", ".1e"),
-      ("max_du_vs_exact_V", "max|u-u_exact| [V]", ".1e"), ("failed_steps", "failed", "d")])
-  notes_txt = "\n".join(f"  {r['solver']}: {r['note']}" for r in rows
-                        if r.get("note"))
+  table = format_table(
+    rows,
+    [
+      ("solver", "solver", "s"),
+      ("steps", "steps", "d"),
+      ("median_us", "median [us]", ".1f"),
+      ("p99_us", "p99 [us]", ".1f"),
+      ("setup_ms", "setup [ms]", ".1f"),
+      ("slower_than_ours", "x ours", ".1f"),
+      ("max_du_vs_ours_V", "max|u-u_ours| [V]", ".1e"),
+      ("max_du_vs_exact_V", "max|u-u_exact| [V]", ".1e"),
+      ("failed_steps", "failed", "d"),
+    ],
+  )
+  notes_txt = "\n".join(f"  {r['solver']}: {r['note']}" for r in rows if r.get("note"))
   worst = int(np.argmax(np.abs(ours_u - exact).max(axis=1)))
   err_ours = float(np.abs(ours_u - exact).max())
   checks["ours_vs_exact_V"] = err_ours
   checks["ours_vs_exact_ok"] = err_ours <= TOL_V
   if err_ours > TOL_V:
-    peers_err = max([r["max_du_vs_exact_V"] for r in rows
-                     if r.get("key") not in ("ours", None) and "max_du_vs_exact_V" in r] or [np.nan])
-    peers_txt = (f" while the peers are within {peers_err:.1e} V of it" if np.isfinite(peers_err)
-                 else "")
+    peers_err = max(
+      [
+        r["max_du_vs_exact_V"]
+        for r in rows
+        if r.get("key") not in ("ours", None) and "max_du_vs_exact_V" in r
+      ]
+      or [np.nan]
+    )
+    peers_txt = f" while the peers are within {peers_err:.1e} V of it" if np.isfinite(peers_err) else ""
     diag = tolerance_diagnosis(robot.params, prob, rec, make_qp)
     checks["tight_tolerance"] = diag
-    notes_txt += (f"\n  ours is {err_ours:.1e} V from the exact QP solution (worst at step {worst})"
-                  f"{peers_txt}: the difference is in our controller's solve, not in the problem "
-                  f"posed. With OSQP eps_abs = eps_rel = {diag['eps']:g} the same controller is "
-                  f"within {diag['max_err_V']:.1e} V of the exact solution (median "
-                  f"{diag['median_us']:.1f} us per step, measured right after)")
-  table += (f"\nepisode: {rec['scenario']} ({rec['status']}), {n} steps, 5 V bound active at "
-            f"{n_active}; {passes} interleaved pass(es) (python-control: 1 pass over the first "
-            f"{PYTHON_CONTROL_STEPS}); load "
-            f"{_harness.loadavg()}\ntargets: ours median <= {TARGETS['median_us']:g} us, >= "
-            f"{TARGETS['vs_cvxpy']:g}x CVXPY, >= {TARGETS['vs_do_mpc']:g}x do-mpc; "
-            f"|u - u_ours| <= {TOL_V:g} V\n" + notes_txt)
-  return {"problem": {k: prob[k] for k in ("Ts", "p", "m", "u_limit")}, "episode": rec["scenario"],
-          "steps": n, "steps_bound_active": n_active, "rows": rows, "checks": checks,
-          "errors": errors, "table": table}
+    notes_txt += (
+      f"\n  ours is {err_ours:.1e} V from the exact QP solution (worst at step {worst})"
+      f"{peers_txt}: the difference is in our controller's solve, not in the problem "
+      f"posed. With OSQP eps_abs = eps_rel = {diag['eps']:g} the same controller is "
+      f"within {diag['max_err_V']:.1e} V of the exact solution (median "
+      f"{diag['median_us']:.1f} us per step, measured right after)"
+    )
+  table += (
+    f"\nepisode: {rec['scenario']} ({rec['status']}), {n} steps, 5 V bound active at "
+    f"{n_active}; {passes} interleaved pass(es) (python-control: 1 pass over the first "
+    f"{PYTHON_CONTROL_STEPS}); load "
+    f"{_harness.loadavg()}\ntargets: ours median <= {TARGETS['median_us']:g} us, >= "
+    f"{TARGETS['vs_cvxpy']:g}x CVXPY, >= {TARGETS['vs_do_mpc']:g}x do-mpc; "
+    f"|u - u_ours| <= {TOL_V:g} V\n" + notes_txt
+  )
+  return {
+    "problem": {k: prob[k] for k in ("Ts", "p", "m", "u_limit")},
+    "episode": rec["scenario"],
+    "steps": n,
+    "steps_bound_active": n_active,
+    "rows": rows,
+    "checks": checks,
+    "errors": errors,
+    "table": table,
+  }
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 prestabilised one).
 
 Part 1, episodes: each configuration runs its paper case on the MuJoCo robot
-(``twsbr_mj.bench.CASES``); the runner times every controller call (the whole
+(``twsbr_mj.paper.study.CASES``); the runner times every controller call (the whole
 ``controller(t, x, ref)`` call). Then every configuration's recorded
 (x, ref) sequence is replayed through a fresh controller, the configurations
 interleaved round by round (so machine load hits them alike), timed per call.
@@ -28,13 +28,14 @@ import time
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import bench, sim
-from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.qp import DEFAULT_BACKEND, DEFAULT_DAQP_SETTINGS, DEFAULT_OSQP_SETTINGS
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.core.tables import format_table
+from twsbr_mj.paper import study as bench
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
 
 NAME = "mpc_speed"
 TARGET_MEDIAN_US = 50.0
@@ -44,20 +45,18 @@ PRESTAB30 = {"formulation": "prestabilised", "p": 30, "m": 30, "psi_backoff": 0.
 TARGET_CONFIG = "prestabilised N=30 |u| |psi| (daqp)"
 
 CONFIGS = [
-    # label, MPCController kwargs (None: LQR), case
-    ("LQR (floor)", None, "case2"),
-    ("paper MPC, closed form", {}, "case2"),
-    ("paper MPC |u| (daqp)", {"u_limit": bench.U_LIMIT, "solver": "daqp"}, "case1"),
-    ("paper MPC |u| (osqp)", {"u_limit": bench.U_LIMIT, "solver": "osqp"}, "case1"),
-    ("paper MPC |u| |psi| (daqp)", {**BOUNDS, "solver": "daqp"}, "case2"),
-    ("paper MPC |u| |psi| (osqp)", {**BOUNDS, "solver": "osqp"}, "case2"),
-    (TARGET_CONFIG, {**PRESTAB30, "solver": "daqp"}, "case2"),
-    ("prestabilised N=30 |u| |psi| (osqp)", {**PRESTAB30, "solver": "osqp"}, "case2"),
-    ("prestabilised N=60 |u| |psi| (daqp)", {**PRESTAB30, "p": 60, "m": 60, "solver": "daqp"},
-     "case2"),
+  # label, MPCController kwargs (None: LQR), case
+  ("LQR (floor)", None, "case2"),
+  ("paper MPC, closed form", {}, "case2"),
+  ("paper MPC |u| (daqp)", {"u_limit": bench.U_LIMIT, "solver": "daqp"}, "case1"),
+  ("paper MPC |u| (osqp)", {"u_limit": bench.U_LIMIT, "solver": "osqp"}, "case1"),
+  ("paper MPC |u| |psi| (daqp)", {**BOUNDS, "solver": "daqp"}, "case2"),
+  ("paper MPC |u| |psi| (osqp)", {**BOUNDS, "solver": "osqp"}, "case2"),
+  (TARGET_CONFIG, {**PRESTAB30, "solver": "daqp"}, "case2"),
+  ("prestabilised N=30 |u| |psi| (osqp)", {**PRESTAB30, "solver": "osqp"}, "case2"),
+  ("prestabilised N=60 |u| |psi| (daqp)", {**PRESTAB30, "p": 60, "m": 60, "solver": "daqp"}, "case2"),
 ]
-SMOKE_CONFIGS = ("LQR (floor)", "paper MPC |u| |psi| (daqp)", "paper MPC |u| |psi| (osqp)",
-                 TARGET_CONFIG)
+SMOKE_CONFIGS = ("LQR (floor)", "paper MPC |u| |psi| (daqp)", "paper MPC |u| |psi| (osqp)", TARGET_CONFIG)
 
 
 def _make(params, kw):
@@ -80,13 +79,16 @@ def _replay(controller, ep, refs, *, repeats: int = 1) -> np.ndarray:
 
 
 def _preview(refs, k, preview):
-  return refs[k:k + preview + 1]
+  return refs[k : k + preview + 1]
 
 
 def _stats(times: np.ndarray) -> dict:
   us = np.asarray(times) * 1e6
-  return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
-          "max_us": float(us.max())}
+  return {
+    "median_us": float(np.median(us)),
+    "p99_us": float(np.percentile(us, 99)),
+    "max_us": float(us.max()),
+  }
 
 
 def _episode(robot, kw, case):
@@ -116,24 +118,35 @@ def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
   for label, kw, case in configs:
     _, _, ep, refs = episodes[label]
     run, rp = _stats(ep.compute_time), _stats(np.median(replays[label], axis=0))
-    rows.append({"config": label, "case": case, "status": ep.status.value,
-                 "periods": int(ep.tc.size),
-                 "episode_median_us": run["median_us"], "episode_p99_us": run["p99_us"],
-                 "replay_median_us": rp["median_us"], "replay_p99_us": rp["p99_us"],
-                 "solver_us": float(np.median(ep.solve_time) * 1e6),
-                 "iter_median": float(np.median(ep.iterations)),
-                 "iter_p99": float(np.percentile(ep.iterations, 99)),
-                 "failures": int(np.sum(ep.ctrl_status == ControlStatus.FAILED))})
+    rows.append(
+      {
+        "config": label,
+        "case": case,
+        "status": ep.status.value,
+        "periods": int(ep.tc.size),
+        "episode_median_us": run["median_us"],
+        "episode_p99_us": run["p99_us"],
+        "replay_median_us": rp["median_us"],
+        "replay_p99_us": rp["p99_us"],
+        "solver_us": float(np.median(ep.solve_time) * 1e6),
+        "iter_median": float(np.median(ep.iterations)),
+        "iter_p99": float(np.percentile(ep.iterations, 99)),
+        "failures": int(np.sum(ep.ctrl_status == ControlStatus.FAILED)),
+      }
+    )
   by = {r["config"]: r for r in rows}
   t = by[TARGET_CONFIG]
-  summary = {"target": TARGET_CONFIG, "median_us": t["replay_median_us"],
-             "p99_us": t["replay_p99_us"],
-             "meets_target": bool(t["replay_median_us"] <= TARGET_MEDIAN_US
-                                  and t["replay_p99_us"] <= TARGET_P99_US),
-             # the paper preset with both bounds: default backend over OSQP (paired replay)
-             "paper_preset_default_over_osqp": (
-                 by[f"paper MPC |u| |psi| ({DEFAULT_BACKEND})"]["replay_median_us"]
-                 / by["paper MPC |u| |psi| (osqp)"]["replay_median_us"])}
+  summary = {
+    "target": TARGET_CONFIG,
+    "median_us": t["replay_median_us"],
+    "p99_us": t["replay_p99_us"],
+    "meets_target": bool(t["replay_median_us"] <= TARGET_MEDIAN_US and t["replay_p99_us"] <= TARGET_P99_US),
+    # the paper preset with both bounds: default backend over OSQP (paired replay)
+    "paper_preset_default_over_osqp": (
+      by[f"paper MPC |u| |psi| ({DEFAULT_BACKEND})"]["replay_median_us"]
+      / by["paper MPC |u| |psi| (osqp)"]["replay_median_us"]
+    ),
+  }
   return rows, episodes, summary
 
 
@@ -156,24 +169,27 @@ def _exact_z(qp, w: np.ndarray, how: str) -> np.ndarray:
   if qp.A.shape[0] == 0:  # unconstrained: the closed form
     return np.linalg.solve(qp.P, -(qp.Gq @ w))
   import scipy.sparse as sp
+
   l, u = qp.Gl @ w, qp.Gu @ w
   if how == "clarabel":
     import clarabel
+
     fu, fl = u < 1e29, l > -1e29
     A = np.vstack([qp.A[fu], -qp.A[fl]])
     b = np.concatenate([u[fu], -l[fl]])
     s = clarabel.DefaultSettings()
     s.verbose = False
     s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-10
-    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(A), b,
-                                 [clarabel.NonnegativeConeT(b.size)], s).solve()
+    sol = clarabel.DefaultSolver(
+      sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(A), b, [clarabel.NonnegativeConeT(b.size)], s
+    ).solve()
     if "Infeasible" in str(sol.status):
       raise _Infeasible
     return np.asarray(sol.x)
   import osqp
+
   prob = osqp.OSQP()
-  prob.setup(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(qp.A), l, u, verbose=False,
-             **TIGHT_OSQP)
+  prob.setup(sp.csc_matrix(np.triu(qp.P)), qp.Gq @ w, sp.csc_matrix(qp.A), l, u, verbose=False, **TIGHT_OSQP)
   res = prob.solve(raise_error=False)
   if "infeasible" in str(res.info.status).lower():
     raise _Infeasible
@@ -203,7 +219,7 @@ def _accuracy(robot, kw, ep, refs, how) -> dict:
     ref = _preview(refs, k, c.preview)
     u, _ = c(ep.tc[k], ep.xc[k], ref)
     z = _exact_soft_z(c, c._w, how)
-    du = c.qp.M0 @ c._w + c.qp.Mv @ z[:c.qp.nv]
+    du = c.qp.M0 @ c._w + c.qp.Mv @ z[: c.qp.nv]
     u_exact = np.clip(c._w[c.qp.layout.u_prev] + du, -c.u_limit, c.u_limit)
     err[k] = float(np.abs(u - u_exact).max())
   return {"err_median_V": float(np.median(err)), "err_max_V": float(err.max())}
@@ -212,6 +228,7 @@ def _accuracy(robot, kw, ep, refs, how) -> dict:
 def _qp_as_solved(c):
   """The controller's soft QP with the linear slack weight its solver holds now."""
   import dataclasses
+
   weight = getattr(c.qp_solver, "weight", None)
   if weight is None or not c.qp.soft:
     return c.qp
@@ -230,33 +247,54 @@ def part2(robot, episodes) -> tuple[list[dict], str]:
   return rows, how
 
 
-COLUMNS1 = [("config", "configuration", "s"), ("case", "case", "s"), ("status", "status", "s"),
-            ("periods", "periods", "d"), ("episode_median_us", "run med[us]", ".1f"),
-            ("episode_p99_us", "run p99[us]", ".1f"), ("replay_median_us", "replay med[us]", ".1f"),
-            ("replay_p99_us", "replay p99[us]", ".1f"), ("solver_us", "in solver med[us]", ".1f"),
-            ("iter_median", "iter med", ".0f"), ("iter_p99", "iter p99", ".0f"),
-            ("failures", "fails", "d")]
-COLUMNS2 = [("config", "configuration", "s"), ("case", "case", "s"),
-            ("err_median_V", "|u-u*| med[V]", ".1e"), ("err_max_V", "|u-u*| max[V]", ".1e")]
+COLUMNS1 = [
+  ("config", "configuration", "s"),
+  ("case", "case", "s"),
+  ("status", "status", "s"),
+  ("periods", "periods", "d"),
+  ("episode_median_us", "run med[us]", ".1f"),
+  ("episode_p99_us", "run p99[us]", ".1f"),
+  ("replay_median_us", "replay med[us]", ".1f"),
+  ("replay_p99_us", "replay p99[us]", ".1f"),
+  ("solver_us", "in solver med[us]", ".1f"),
+  ("iter_median", "iter med", ".0f"),
+  ("iter_p99", "iter p99", ".0f"),
+  ("failures", "fails", "d"),
+]
+COLUMNS2 = [
+  ("config", "configuration", "s"),
+  ("case", "case", "s"),
+  ("err_median_V", "|u-u*| med[V]", ".1e"),
+  ("err_max_V", "|u-u*| max[V]", ".1e"),
+]
 
 
 def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   rows1, episodes, summary = part1(robot, smoke=smoke)
-  table = ("per-period controller call incl. Python glue (MuJoCo episode; replay = same "
-           "states, calls back to back, configurations interleaved)\n"
-           + format_table(rows1, COLUMNS1)
-           + f"\n{TARGET_CONFIG}: median {summary['median_us']:.1f} us, p99 "
-             f"{summary['p99_us']:.1f} us (targets {TARGET_MEDIAN_US:g} / {TARGET_P99_US:g}); "
-             f"paper preset {DEFAULT_BACKEND}/osqp "
-             f"{summary['paper_preset_default_over_osqp']:.2f}x")
-  out = {"target_median_us": TARGET_MEDIAN_US, "target_p99_us": TARGET_P99_US,
-         "default_backend": DEFAULT_BACKEND, "default_osqp_settings": DEFAULT_OSQP_SETTINGS,
-         "default_daqp_settings": DEFAULT_DAQP_SETTINGS, "episodes": rows1, "summary": summary}
+  table = (
+    "per-period controller call incl. Python glue (MuJoCo episode; replay = same "
+    "states, calls back to back, configurations interleaved)\n"
+    + format_table(rows1, COLUMNS1)
+    + f"\n{TARGET_CONFIG}: median {summary['median_us']:.1f} us, p99 "
+    f"{summary['p99_us']:.1f} us (targets {TARGET_MEDIAN_US:g} / {TARGET_P99_US:g}); "
+    f"paper preset {DEFAULT_BACKEND}/osqp "
+    f"{summary['paper_preset_default_over_osqp']:.2f}x"
+  )
+  out = {
+    "target_median_us": TARGET_MEDIAN_US,
+    "target_p99_us": TARGET_P99_US,
+    "default_backend": DEFAULT_BACKEND,
+    "default_osqp_settings": DEFAULT_OSQP_SETTINGS,
+    "default_daqp_settings": DEFAULT_DAQP_SETTINGS,
+    "episodes": rows1,
+    "summary": summary,
+  }
   if not smoke:
     rows2, how = part2(robot, episodes)
-    table += (f"\n\naccuracy of the applied input on the recorded states (reference: {how})\n"
-              + format_table(rows2, COLUMNS2))
+    table += f"\n\naccuracy of the applied input on the recorded states (reference: {how})\n" + format_table(
+      rows2, COLUMNS2
+    )
     out["accuracy"] = rows2
     out["reference_solver"] = how
   out["table"] = table

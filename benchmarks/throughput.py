@@ -29,10 +29,11 @@ import time
 import numpy as np
 
 from benchmarks import _harness
-from twsbr_mj import scenarios, sim
-from twsbr_mj.tables import format_table
 from twsbr_mj.controllers.lqr import LQRController
-from twsbr_mj.mjmodel import RobotModel
+from twsbr_mj.core.tables import format_table
+from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.sim import runner as sim
+from twsbr_mj.sim import scenarios
 
 NAME = "throughput"
 TARGET_SPEEDUP = 1.8
@@ -41,6 +42,7 @@ _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 # --- 1. processes ---------------------------------------------------------------
+
 
 def _worker(n_episodes: int, start, ready, out) -> None:
   robot = RobotModel()
@@ -87,11 +89,15 @@ def parallel_round(ctx, n_proc: int, n_episodes: int) -> dict:
   idle = None
   if s0 is not None and s1 is not None and s1[1] > s0[1]:
     idle = (s1[0] - s0[0]) / (s1[1] - s0[1])
-  return {"wall_s": wall, "episodes": n_proc * n_episodes, "completed": int(done),
-          "eps_per_s": n_proc * n_episodes / wall,
-          "cpu_share": float(np.mean([c / w for w, c, _ in res])),
-          "cpu_ms_per_episode": 1e3 * sum(c for _, c, _ in res) / (n_proc * n_episodes),
-          "machine_idle": idle}
+  return {
+    "wall_s": wall,
+    "episodes": n_proc * n_episodes,
+    "completed": int(done),
+    "eps_per_s": n_proc * n_episodes / wall,
+    "cpu_share": float(np.mean([c / w for w, c, _ in res])),
+    "cpu_ms_per_episode": 1e3 * sum(c for _, c, _ in res) / (n_proc * n_episodes),
+    "machine_idle": idle,
+  }
 
 
 def _cpu_ticks():
@@ -108,28 +114,36 @@ def processes(*, rounds: int, n_episodes: int) -> dict:
   ctx = mp.get_context("spawn")  # a clean interpreter per worker, as a sweep tool would use
   samples = {1: [], 2: []}
   for i in range(rounds):
-    for n in ((1, 2) if i % 2 == 0 else (2, 1)):
+    for n in (1, 2) if i % 2 == 0 else (2, 1):
       samples[n].append(parallel_round(ctx, n, n_episodes))
   out = {}
   for n, rs in samples.items():
     idle = [r["machine_idle"] for r in rs if r["machine_idle"] is not None]
-    out[n] = {"eps_per_s": float(np.median([r["eps_per_s"] for r in rs])),
-              "cpu_share": float(np.median([r["cpu_share"] for r in rs])),
-              "cpu_ms_per_episode": float(np.median([r["cpu_ms_per_episode"] for r in rs])),
-              "machine_idle": float(np.median(idle)) if idle else None,
-              "completed": int(sum(r["completed"] for r in rs)),
-              "episodes": int(sum(r["episodes"] for r in rs)), "rounds": rs}
+    out[n] = {
+      "eps_per_s": float(np.median([r["eps_per_s"] for r in rs])),
+      "cpu_share": float(np.median([r["cpu_share"] for r in rs])),
+      "cpu_ms_per_episode": float(np.median([r["cpu_ms_per_episode"] for r in rs])),
+      "machine_idle": float(np.median(idle)) if idle else None,
+      "completed": int(sum(r["completed"] for r in rs)),
+      "episodes": int(sum(r["episodes"] for r in rs)),
+      "rounds": rs,
+    }
   speedup = out[2]["eps_per_s"] / out[1]["eps_per_s"]
   paired = [b["eps_per_s"] / a["eps_per_s"] for a, b in zip(samples[1], samples[2])]
-  return {"per_processes": out, "speedup": speedup,
-          "speedup_paired_min": float(min(paired)), "speedup_paired_max": float(max(paired)),
-          # throughput per unit of CPU actually received: what 2 processes would
-          # give on 2 free cores
-          "speedup_cpu_normalised": speedup * out[1]["cpu_share"] / out[2]["cpu_share"],
-          "meets_target": bool(speedup >= TARGET_SPEEDUP)}
+  return {
+    "per_processes": out,
+    "speedup": speedup,
+    "speedup_paired_min": float(min(paired)),
+    "speedup_paired_max": float(max(paired)),
+    # throughput per unit of CPU actually received: what 2 processes would
+    # give on 2 free cores
+    "speedup_cpu_normalised": speedup * out[1]["cpu_share"] / out[2]["cpu_share"],
+    "meets_target": bool(speedup >= TARGET_SPEEDUP),
+  }
 
 
 # --- 2. episode length ----------------------------------------------------------
+
 
 def lengths(robot: RobotModel, durations, *, repeats: int) -> dict:
   ctrl = LQRController(robot.params)
@@ -142,6 +156,7 @@ def lengths(robot: RobotModel, durations, *, repeats: int) -> dict:
       with _harness.Timer() as tm:
         sim.run(robot, ctrl, sc)
       return tm.wall
+
     cases[d] = case
   for f in cases.values():
     f()
@@ -151,18 +166,26 @@ def lengths(robot: RobotModel, durations, *, repeats: int) -> dict:
   slope, intercept = np.polyfit(dur, med, 1)
   fit = slope * dur + intercept
   resid = float(np.max(np.abs(med - fit) / med))
-  rows = [{"duration_s": float(d), "wall_ms": 1e3 * m, "fit_ms": 1e3 * f,
-           "ms_per_sim_s": 1e3 * m / d} for d, m, f in zip(dur, med, fit)]
-  return {"rows": rows, "slope_ms_per_s": 1e3 * slope, "intercept_ms": 1e3 * intercept,
-          "max_rel_residual": resid}
+  rows = [
+    {"duration_s": float(d), "wall_ms": 1e3 * m, "fit_ms": 1e3 * f, "ms_per_sim_s": 1e3 * m / d}
+    for d, m, f in zip(dur, med, fit)
+  ]
+  return {
+    "rows": rows,
+    "slope_ms_per_s": 1e3 * slope,
+    "intercept_ms": 1e3 * intercept,
+    "max_rel_residual": resid,
+  }
 
 
 # --- 3. MPC horizon -------------------------------------------------------------
+
 
 def horizons(robot: RobotModel, ps, *, duration: float, repeats: int) -> dict:
   # imported here, not at the top: the spawned workers of part 1 import this
   # module and run LQR only, so they need not load the MPC (and OSQP)
   from twsbr_mj.controllers.mpc import MPCController
+
   settings = _harness.paper_mpc_settings()
   sc = scenarios.BUILTIN["pulse"].with_changes(duration=duration)
   ctrls, setup, errors = {}, {}, {}
@@ -184,56 +207,106 @@ def horizons(robot: RobotModel, ps, *, duration: float, repeats: int) -> dict:
       compute[p].append(float(np.median(ep.compute_time)) if ep.compute_time.size else np.nan)
       status[p] = ep.status.value
       return tm.wall
+
     return case
+
   t = _harness.interleaved({p: make(p) for p in ctrls}, repeats)
   rows = []
   for p in ps:
     if p in errors:
       rows.append({"p": p, "status": errors[p]})
     else:
-      rows.append({"p": p, "setup_ms": 1e3 * setup[p],
-                   "compute_median_us": 1e6 * float(np.median(compute[p])),
-                   "episode_ms": 1e3 * float(np.median(t[p])), "status": status[p]})
-  return {"duration_s": duration, "m": settings["m"], "u_limit": settings["u_limit"],
-          "rows": rows}
+      rows.append(
+        {
+          "p": p,
+          "setup_ms": 1e3 * setup[p],
+          "compute_median_us": 1e6 * float(np.median(compute[p])),
+          "episode_ms": 1e3 * float(np.median(t[p])),
+          "status": status[p],
+        }
+      )
+  return {"duration_s": duration, "m": settings["m"], "u_limit": settings["u_limit"], "rows": rows}
 
 
 def run(*, smoke: bool) -> dict:
   robot = RobotModel()
   proc = processes(rounds=1 if smoke else 5, n_episodes=3 if smoke else 40)
-  lens = lengths(robot, [0.5, 1.0, 2.0] if smoke else [1.0, 2.0, 5.0, 10.0, 20.0, 40.0],
-                 repeats=2 if smoke else 7)
-  hz = horizons(robot, [5, 10] if smoke else [2, 5, 10, 15, 20, 25, 30, 40],
-                duration=1.0 if smoke else 16.0, repeats=1 if smoke else 5)
+  lens = lengths(
+    robot, [0.5, 1.0, 2.0] if smoke else [1.0, 2.0, 5.0, 10.0, 20.0, 40.0], repeats=2 if smoke else 7
+  )
+  hz = horizons(
+    robot,
+    [5, 10] if smoke else [2, 5, 10, 15, 20, 25, 30, 40],
+    duration=1.0 if smoke else 16.0,
+    repeats=1 if smoke else 5,
+  )
 
   pp = proc["per_processes"]
-  t1 = format_table([{"procs": n, "eps": pp[n]["eps_per_s"], "share": pp[n]["cpu_share"],
-                      "cpu": pp[n]["cpu_ms_per_episode"], "idle": pp[n]["machine_idle"],
-                      "ok": f"{pp[n]['completed']}/{pp[n]['episodes']}"} for n in (1, 2)],
-                    [("procs", "processes", "d"), ("eps", "episodes/s", ".1f"),
-                     ("share", "CPU share/process", ".2f"), ("cpu", "CPU ms/episode", ".1f"),
-                     ("idle", "machine idle", ".2f"), ("ok", "completed", "s")])
-  t1 += (f"\n2 vs 1 process: {proc['speedup']:.2f}x (paired rounds {proc['speedup_paired_min']:.2f}"
-         f"-{proc['speedup_paired_max']:.2f}x); target >= {TARGET_SPEEDUP}; episodes: "
-         f"{SHORT.name} (LQR)\nper CPU received (2 x CPU per episode on 1 process / on 2): "
-         f"{proc['speedup_cpu_normalised']:.2f}x, what 2 free cores would give")
+  t1 = format_table(
+    [
+      {
+        "procs": n,
+        "eps": pp[n]["eps_per_s"],
+        "share": pp[n]["cpu_share"],
+        "cpu": pp[n]["cpu_ms_per_episode"],
+        "idle": pp[n]["machine_idle"],
+        "ok": f"{pp[n]['completed']}/{pp[n]['episodes']}",
+      }
+      for n in (1, 2)
+    ],
+    [
+      ("procs", "processes", "d"),
+      ("eps", "episodes/s", ".1f"),
+      ("share", "CPU share/process", ".2f"),
+      ("cpu", "CPU ms/episode", ".1f"),
+      ("idle", "machine idle", ".2f"),
+      ("ok", "completed", "s"),
+    ],
+  )
+  t1 += (
+    f"\n2 vs 1 process: {proc['speedup']:.2f}x (paired rounds {proc['speedup_paired_min']:.2f}"
+    f"-{proc['speedup_paired_max']:.2f}x); target >= {TARGET_SPEEDUP}; episodes: "
+    f"{SHORT.name} (LQR)\nper CPU received (2 x CPU per episode on 1 process / on 2): "
+    f"{proc['speedup_cpu_normalised']:.2f}x, what 2 free cores would give"
+  )
   idle1 = pp[1]["machine_idle"]
   if idle1 is not None and idle1 < 0.35:
-    t1 += (f"\nthe second core was not free (machine idle {idle1:.2f} while 1 process ran; "
-           f"0.5 = free): the wall-time speedup measures the other jobs, not the benchmark")
-  t2 = format_table(lens["rows"], [("duration_s", "episode [s]", "g"), ("wall_ms", "wall [ms]", ".1f"),
-                                   ("fit_ms", "linear fit [ms]", ".1f"),
-                                   ("ms_per_sim_s", "ms per simulated s", ".2f")])
-  t2 += (f"\nwall = {lens['slope_ms_per_s']:.2f} ms/s * T + {lens['intercept_ms']:.2f} ms; "
-         f"largest residual {100 * lens['max_rel_residual']:.1f}% (LQR, balance)")
-  t3 = format_table(hz["rows"], [("p", "horizon p", "d"), ("setup_ms", "setup [ms]", ".1f"),
-                                 ("compute_median_us", "compute/period median [us]", ".1f"),
-                                 ("episode_ms", f"episode {hz['duration_s']:g} s [ms]", ".1f"),
-                                 ("status", "status", "s")])
+    t1 += (
+      f"\nthe second core was not free (machine idle {idle1:.2f} while 1 process ran; "
+      f"0.5 = free): the wall-time speedup measures the other jobs, not the benchmark"
+    )
+  t2 = format_table(
+    lens["rows"],
+    [
+      ("duration_s", "episode [s]", "g"),
+      ("wall_ms", "wall [ms]", ".1f"),
+      ("fit_ms", "linear fit [ms]", ".1f"),
+      ("ms_per_sim_s", "ms per simulated s", ".2f"),
+    ],
+  )
+  t2 += (
+    f"\nwall = {lens['slope_ms_per_s']:.2f} ms/s * T + {lens['intercept_ms']:.2f} ms; "
+    f"largest residual {100 * lens['max_rel_residual']:.1f}% (LQR, balance)"
+  )
+  t3 = format_table(
+    hz["rows"],
+    [
+      ("p", "horizon p", "d"),
+      ("setup_ms", "setup [ms]", ".1f"),
+      ("compute_median_us", "compute/period median [us]", ".1f"),
+      ("episode_ms", f"episode {hz['duration_s']:g} s [ms]", ".1f"),
+      ("status", "status", "s"),
+    ],
+  )
   t3 += f"\nMPC m = {hz['m']}, |u| <= {hz['u_limit']:g} V, pulse"
   table = "\n\n".join([t1, t2, t3]) + f"\nload {_harness.loadavg()}"
-  return {"processes": proc, "lengths": lens, "horizons": hz, "target_speedup": TARGET_SPEEDUP,
-          "table": table}
+  return {
+    "processes": proc,
+    "lengths": lens,
+    "horizons": hz,
+    "target_speedup": TARGET_SPEEDUP,
+    "table": table,
+  }
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Fixtures shared by the test files.
 
-* ``robot``: the default :class:`~twsbr_mj.mjmodel.RobotModel`, compiled once
+* ``robot``: the default :class:`~twsbr_mj.robot.mjmodel.RobotModel`, compiled once
   per session (tests that need other parameters or physics build their own).
 * ``cli_run``: ``cli_run(argv) -> (exit code, stdout, stderr)`` of
   ``twsbr_mj.cli.main(argv)`` in-process, argparse's SystemExit included.
@@ -11,7 +11,8 @@ import pytest
 
 @pytest.fixture(scope="session")
 def robot():
-  from twsbr_mj.mjmodel import RobotModel
+  from twsbr_mj.robot.mjmodel import RobotModel
+
   return RobotModel()
 
 
@@ -26,4 +27,5 @@ def cli_run(capsys):
       code = e.code
     out, err = capsys.readouterr()
     return code, out, err
+
   return run

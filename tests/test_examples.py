@@ -1,4 +1,4 @@
-"""The README's own-controller example runs and does what the README says."""
+"""The own-controller example (docs/controllers.md) runs and does what the docs say."""
 
 import importlib.util
 from pathlib import Path
@@ -14,11 +14,15 @@ def test_pole_placement_example_balances_and_places_its_poles(capsys):
   spec.loader.exec_module(mod)
   results = mod.main()
   assert {k: v["status"] for k, v in results.items()} == {
-      "tilt": "completed", "pulse": "completed", "push": "completed"}
+    "tilt": "completed",
+    "pulse": "completed",
+    "push": "completed",
+  }
   assert all(v["max_abs_u"] <= 5.0 + 1e-12 for v in results.values())
   # the gain really places the requested poles on the ZOH model
-  from twsbr_mj import analytic
-  from twsbr_mj.params import RobotParams
+  from twsbr_mj.robot import analytic
+  from twsbr_mj.robot.params import RobotParams
+
   ctrl = mod.PolePlacement(RobotParams())
   Ad, Bd, _ = analytic.discretize(RobotParams(), ctrl.Ts)
   poles = np.sort(np.linalg.eigvals(Ad - Bd @ ctrl.K).real)
@@ -26,21 +30,22 @@ def test_pole_placement_example_balances_and_places_its_poles(capsys):
   assert "tilt" in capsys.readouterr().out
 
 
-def test_readme_shows_the_example_file():
-  """The README's code block is the example file, from its first import on."""
-  readme = (EXAMPLE.parent.parent / "README.md").read_text()
+def test_the_docs_show_the_example_file():
+  """docs/controllers.md's code block is the example file, from its first import on."""
+  readme = (EXAMPLE.parent.parent / "docs" / "controllers.md").read_text()
   code = EXAMPLE.read_text()
-  code = code[code.index("import control"):]
+  code = code[code.index("import control") :]
   assert f"```python\n{code}```" in readme
 
 
-def test_readme_pole_list_is_the_models():
-  """README "The robot and its parameters": the poles it lists are the
+def test_the_listed_poles_are_the_models():
+  """docs/model.md "The robot and its parameters": the poles it lists are the
   eigenvalues of the linearised model (4 sagittal states, 2 yaw states)."""
-  from twsbr_mj import analytic
-  from twsbr_mj.params import RobotParams
+  from twsbr_mj.robot import analytic
+  from twsbr_mj.robot.params import RobotParams
+
   A, _, _ = analytic.linearize(RobotParams())
-  # listed as the README does: the zero pole first, then descending
+  # listed as docs/model.md does: the zero pole first, then descending
   order = lambda ev: sorted(ev.real, key=lambda v: (abs(v) > 1e-9, -v))
   sag, yaw = order(np.linalg.eigvals(A[:4, :4])), order(np.linalg.eigvals(A[4:, 4:]))
 
@@ -48,5 +53,5 @@ def test_readme_pole_list_is_the_models():
     return "0" if abs(v) < 1e-9 else f"{v:+.3g}".replace("-", "−").replace("+", "+" if v > 0 else "")
 
   text = ", ".join(fmt(v) for v in sag)
-  readme = (EXAMPLE.parent.parent / "README.md").read_text()
+  readme = (EXAMPLE.parent.parent / "docs" / "model.md").read_text()
   assert f"poles {text} s⁻¹\n(sagittal) and {', '.join(fmt(v) for v in yaw)} s⁻¹" in readme, text

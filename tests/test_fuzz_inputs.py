@@ -64,13 +64,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, given, note, settings
-from hypothesis.control import currently_in_test_context
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
 
 from twsbr_mj import cli
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import RobotParams
-from twsbr_mj.record import EpisodeStatus
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.params import RobotParams
+from twsbr_mj.sim.record import EpisodeStatus
 
 EXPLORE = os.environ.get("TWSBR_FUZZ_EXPLORE") == "1"
 
@@ -82,20 +82,25 @@ SIGNALS = ("theta", "position", "phi")
 SHAPES = ("step", "pulse", "constant")
 RUN_STATUSES = tuple(s.value for s in EpisodeStatus if s is not EpisodeStatus.INTERRUPTED)
 
-CALL_SECONDS = 60            # one cli.main call; a hang is a failure, not a stuck CI job
-PEAK_RSS = 3 * 2**30         # bytes; the runs here need a few hundred MB
+CALL_SECONDS = 60  # one cli.main call; a hang is a failure, not a stuck CI job
+PEAK_RSS = 3 * 2**30  # bytes; the runs here need a few hundred MB
 FLOAT_MAX = sys.float_info.max
 
 
 def _settings(n: int, *, shrink: bool = True):
   phases = tuple(Phase) if shrink else tuple(p for p in Phase if p is not Phase.shrink)
-  return settings(max_examples=n * (10 if EXPLORE else 1), deadline=None, database=None,
-                  derandomize=not EXPLORE, phases=phases,
-                  suppress_health_check=[HealthCheck.too_slow,
-                                         HealthCheck.function_scoped_fixture])
+  return settings(
+    max_examples=n * (10 if EXPLORE else 1),
+    deadline=None,
+    database=None,
+    derandomize=not EXPLORE,
+    phases=phases,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+  )
 
 
 # --- running the CLI ------------------------------------------------------------------
+
 
 class _Hang(BaseException):
   """Raised by the SIGALRM guard (a BaseException: no ``except Exception`` swallows it)."""
@@ -105,6 +110,7 @@ class _Hang(BaseException):
 def _time_limit(seconds: float):
   def on_alarm(signum, frame):
     raise _Hang(f"still running after {seconds} s")
+
   previous = signal.signal(signal.SIGALRM, on_alarm)
   signal.setitimer(signal.ITIMER_REAL, seconds)
   try:
@@ -124,7 +130,7 @@ class Result:
   code: int | None
   out: str
   err: str
-  caught: list[str]      # the Python warnings emitted during the call
+  caught: list[str]  # the Python warnings emitted during the call
   seconds: float
   files: dict[str, bytes]  # input files, shown with a failure
   mujoco_log: str | None = None  # what MuJoCo wrote to MUJOCO_LOG.TXT in the working directory
@@ -132,14 +138,19 @@ class Result:
   def reproducer(self) -> str:
     lines = [f"$ twsbr {shlex.join(self.argv)}"]
     for path, data in self.files.items():
-      lines.append(f"--- {path} ---\n{data[:3000]!r}" if b"\x00" in data or not _utf8(data)
-                   else f"--- {path} ---\n{data[:3000].decode()}")
+      lines.append(
+        f"--- {path} ---\n{data[:3000]!r}"
+        if b"\x00" in data or not _utf8(data)
+        else f"--- {path} ---\n{data[:3000].decode()}"
+      )
     return "\n".join(lines)
 
   def explain(self) -> str:
-    return (f"{self.reproducer()}\nexit code: {self.code!r} ({self.seconds:.2f} s)\n"
-            f"stdout: {self.out[-1500:]!r}\nstderr: {self.err[-3000:]!r}\n"
-            f"warnings: {self.caught!r}\nMUJOCO_LOG.TXT: {self.mujoco_log!r}")
+    return (
+      f"{self.reproducer()}\nexit code: {self.code!r} ({self.seconds:.2f} s)\n"
+      f"stdout: {self.out[-1500:]!r}\nstderr: {self.err[-3000:]!r}\n"
+      f"warnings: {self.caught!r}\nMUJOCO_LOG.TXT: {self.mujoco_log!r}"
+    )
 
 
 def _utf8(data: bytes) -> bool:
@@ -175,15 +186,23 @@ def invoke(capfd, workdir: Path, argv: list[str], files: dict | None = None) -> 
   if (workdir / "MUJOCO_LOG.TXT").exists():  # read and removed: the next call starts clean
     mujoco_log = (workdir / "MUJOCO_LOG.TXT").read_text(errors="replace")
     (workdir / "MUJOCO_LOG.TXT").unlink()
-  res = Result(list(argv), code, out, err,
-               [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught],
-               seconds, {str(k): v for k, v in (files or {}).items()}, mujoco_log)
+  res = Result(
+    list(argv),
+    code,
+    out,
+    err,
+    [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught],
+    seconds,
+    {str(k): v for k, v in (files or {}).items()},
+    mujoco_log,
+  )
   if currently_in_test_context():
     note(res.reproducer())
   return res
 
 
 # --- what a message must name ---------------------------------------------------------
+
 
 def token(name: str) -> str:
   """A regex for ``name`` as a word of a message (a scenario key, an option)."""
@@ -201,8 +220,7 @@ def key(name: str) -> list[str]:
 def field(name: str) -> list[str]:
   """A RobotParams field: quoted (``'M'``), after ``--set`` or as a TOML table
   (``[robot.M]``). Not as a bare word: ``m`` is also the unit of length."""
-  return [re.escape(repr(name)), rf"--set {re.escape(name)}(?![\w])",
-          rf"\[(robot\.)?{re.escape(name)}\]"]
+  return [re.escape(repr(name)), rf"--set {re.escape(name)}(?![\w])", rf"\[(robot\.)?{re.escape(name)}\]"]
 
 
 def option(name: str) -> list[str]:
@@ -256,8 +274,12 @@ def _error_line(err: str) -> str | None:
   lines = err.strip("\n").splitlines()
   if len(lines) == 1 and lines[0].startswith("twsbr"):
     return lines[0]
-  if (len(lines) >= 2 and lines[0].startswith("usage: twsbr")
-      and all(l.startswith(" ") for l in lines[1:-1]) and lines[-1].startswith("twsbr: error: ")):
+  if (
+    len(lines) >= 2
+    and lines[0].startswith("usage: twsbr")
+    and all(l.startswith(" ") for l in lines[1:-1])
+    and lines[-1].startswith("twsbr: error: ")
+  ):
     return lines[-1]
   return None
 
@@ -283,8 +305,9 @@ def check(res: Result, expect: Expect, *, command: str = "run") -> None:
     if command == "run":
       first = res.out.splitlines()[0] if res.out.strip() else ""
       if not first.startswith("{"):
-        assert re.search(rf": ({'|'.join(RUN_STATUSES)})( - |$)", first), \
-            f"the run ended without a status\n{why}"
+        assert re.search(rf": ({'|'.join(RUN_STATUSES)})( - |$)", first), (
+          f"the run ended without a status\n{why}"
+        )
       else:
         assert json.loads(res.out)["status"] in RUN_STATUSES, why
   elif res.code == 2:
@@ -302,27 +325,37 @@ def check(res: Result, expect: Expect, *, command: str = "run") -> None:
 
 # --- value strategies -----------------------------------------------------------------
 
+
 def _signed(mag: st.SearchStrategy) -> st.SearchStrategy:
   return st.tuples(st.sampled_from([1.0, -1.0]), mag).map(lambda t: t[0] * t[1])
 
 
-LOG_UNIFORM = st.floats(-300, 300).map(lambda e: 10.0 ** e)       # (0, inf): 1e-300 .. 1e300
-HUGE_INTS = st.sampled_from([10**400, -10**400, 2**1024, 10**309])  # beyond any float
+LOG_UNIFORM = st.floats(-300, 300).map(lambda e: 10.0**e)  # (0, inf): 1e-300 .. 1e300
+HUGE_INTS = st.sampled_from([10**400, -(10**400), 2**1024, 10**309])  # beyond any float
 NUMBERS = st.one_of(
-    LOG_UNIFORM, LOG_UNIFORM, _signed(LOG_UNIFORM),
-    st.sampled_from([0.0, -0.0, 0, math.nan, math.inf, -math.inf, 5e-324, FLOAT_MAX]),
-    st.integers(-5, 5), st.integers(-2**70, 2**70), HUGE_INTS,
-    st.floats(0.01, 10.0))
-TEXT = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"),
-               max_size=8)
+  LOG_UNIFORM,
+  LOG_UNIFORM,
+  _signed(LOG_UNIFORM),
+  st.sampled_from([0.0, -0.0, 0, math.nan, math.inf, -math.inf, 5e-324, FLOAT_MAX]),
+  st.integers(-5, 5),
+  st.integers(-(2**70), 2**70),
+  HUGE_INTS,
+  st.floats(0.01, 10.0),
+)
+TEXT = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=8)
 # argv can hold any string but NUL; a non-UTF-8 byte arrives as a lone surrogate
-ARG_TEXT = st.text(st.characters(blacklist_characters="\x00",
-                                 blacklist_categories=("Cs",)) | st.characters(min_codepoint=0xDC80, max_codepoint=0xDCFF),
-                   max_size=8)
-TOML_OTHER = st.one_of(st.booleans(), TEXT, st.dates(),
-                       st.lists(st.floats(-10, 10) | st.integers(-3, 3), max_size=3),
-                       st.dictionaries(st.sampled_from(["a", "M", "x"]), st.integers(0, 3),
-                                       min_size=1, max_size=2))
+ARG_TEXT = st.text(
+  st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",))
+  | st.characters(min_codepoint=0xDC80, max_codepoint=0xDCFF),
+  max_size=8,
+)
+TOML_OTHER = st.one_of(
+  st.booleans(),
+  TEXT,
+  st.dates(),
+  st.lists(st.floats(-10, 10) | st.integers(-3, 3), max_size=3),
+  st.dictionaries(st.sampled_from(["a", "M", "x"]), st.integers(0, 3), min_size=1, max_size=2),
+)
 
 
 def number_text(x) -> st.SearchStrategy:
@@ -333,11 +366,35 @@ def number_text(x) -> st.SearchStrategy:
 
 
 CLI_NUMBER_TEXT = st.one_of(
-    NUMBERS.flatmap(number_text),
-    st.sampled_from(["nan", "NaN", "-nan", "inf", "-Infinity", "1e400", "-1e400", "True", "false",
-                     "", " ", "abc", "0x10", "1_000", "1__0", "1e", "٣", "½", "0.1.2", "1e-400",
-                     "+0", "-0"]),
-    ARG_TEXT)
+  NUMBERS.flatmap(number_text),
+  st.sampled_from(
+    [
+      "nan",
+      "NaN",
+      "-nan",
+      "inf",
+      "-Infinity",
+      "1e400",
+      "-1e400",
+      "True",
+      "false",
+      "",
+      " ",
+      "abc",
+      "0x10",
+      "1_000",
+      "1__0",
+      "1e",
+      "٣",
+      "½",
+      "0.1.2",
+      "1e-400",
+      "+0",
+      "-0",
+    ]
+  ),
+  ARG_TEXT,
+)
 
 
 def _float_or_none(text: str):
@@ -359,6 +416,7 @@ def _param_invalid(name: str, value) -> bool:
 
 
 # --- TOML writing ---------------------------------------------------------------------
+
 
 def toml_str(s: str) -> str:
   """A TOML basic string: UTF-8 as is, quote, backslash and control characters escaped
@@ -408,25 +466,31 @@ def toml_doc(doc: dict, sections: bool) -> str:
   head, tail = [], []
   for k, v in doc.items():
     if isinstance(v, dict) and v:
-      tail.append(f"\n[{toml_key(k)}]\n" + "".join(f"{toml_key(a)} = {toml_value(b)}\n"
-                                                   for a, b in v.items()))
+      tail.append(
+        f"\n[{toml_key(k)}]\n" + "".join(f"{toml_key(a)} = {toml_value(b)}\n" for a, b in v.items())
+      )
     elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
       for x in v:
-        tail.append(f"\n[[{toml_key(k)}]]\n" + "".join(f"{toml_key(a)} = {toml_value(b)}\n"
-                                                       for a, b in x.items()))
+        tail.append(
+          f"\n[[{toml_key(k)}]]\n" + "".join(f"{toml_key(a)} = {toml_value(b)}\n" for a, b in x.items())
+        )
     else:
       head.append(f"{toml_key(k)} = {toml_value(v)}\n")
   return "".join(head) + "".join(tail)
 
 
 def _unknown_key(known) -> st.SearchStrategy:
-  return st.one_of(st.sampled_from(["foo", "durations", "Duration", "psi0", "mass", "L", "J_w",
-                                    "alpha", "robot_", "kind ", "t"]),
-                   st.from_regex(r"[a-z][a-z0-9_]{2,7}", fullmatch=True),
-                   TEXT).filter(lambda k: k not in known)
+  return st.one_of(
+    st.sampled_from(
+      ["foo", "durations", "Duration", "psi0", "mass", "L", "J_w", "alpha", "robot_", "kind ", "t"]
+    ),
+    st.from_regex(r"[a-z][a-z0-9_]{2,7}", fullmatch=True),
+    TEXT,
+  ).filter(lambda k: k not in known)
 
 
 # --- 1. --set NAME=VALUE --------------------------------------------------------------
+
 
 @st.composite
 def set_options(draw):
@@ -476,17 +540,46 @@ def test_set_options(capfd, workdir, case):
 # --- 1b. RobotParams(**kw) with values of any type ------------------------------------
 
 ODD_VALUES = st.one_of(
-    st.none(), TEXT, st.binary(max_size=4), st.booleans(), NUMBERS, HUGE_INTS,
-    st.complex_numbers(max_magnitude=10), st.lists(st.floats(0.1, 1), max_size=2),
-    st.dictionaries(TEXT, st.integers(), max_size=1),
-    st.sampled_from([decimal.Decimal("0.5"), decimal.Decimal("NaN"), decimal.Decimal("sNaN"),
-                     decimal.Decimal("1e400"), fractions.Fraction(1, 3), datetime.date(2020, 1, 1),
-                     np.float16(0.5), np.float16(1e-8), np.float32(0.5), np.float32("nan"),
-                     np.float64(0.5), np.longdouble("1e4000"), np.longdouble(0.5),
-                     np.int8(-1), np.int64(3), np.uint64(2**64 - 1), np.uint8(0), np.bool_(True),
-                     np.complex64(1), np.str_("1"), np.array(0.5), np.array([0.5]),
-                     np.array(np.nan), np.datetime64("2020-01-01"), np.timedelta64(1, "s"),
-                     float("-0.0")]))
+  st.none(),
+  TEXT,
+  st.binary(max_size=4),
+  st.booleans(),
+  NUMBERS,
+  HUGE_INTS,
+  st.complex_numbers(max_magnitude=10),
+  st.lists(st.floats(0.1, 1), max_size=2),
+  st.dictionaries(TEXT, st.integers(), max_size=1),
+  st.sampled_from(
+    [
+      decimal.Decimal("0.5"),
+      decimal.Decimal("NaN"),
+      decimal.Decimal("sNaN"),
+      decimal.Decimal("1e400"),
+      fractions.Fraction(1, 3),
+      datetime.date(2020, 1, 1),
+      np.float16(0.5),
+      np.float16(1e-8),
+      np.float32(0.5),
+      np.float32("nan"),
+      np.float64(0.5),
+      np.longdouble("1e4000"),
+      np.longdouble(0.5),
+      np.int8(-1),
+      np.int64(3),
+      np.uint64(2**64 - 1),
+      np.uint8(0),
+      np.bool_(True),
+      np.complex64(1),
+      np.str_("1"),
+      np.array(0.5),
+      np.array([0.5]),
+      np.array(np.nan),
+      np.datetime64("2020-01-01"),
+      np.timedelta64(1, "s"),
+      float("-0.0"),
+    ]
+  ),
+)
 
 
 @_settings(300)
@@ -516,6 +609,7 @@ def test_robot_params_of_any_type(kw):
 
 # --- 2. --params FILE.toml ------------------------------------------------------------
 
+
 @st.composite
 def param_entries(draw, expect: Expect, *, allow_robot_key: bool):
   """Keys and values of the top level or of the [robot] table of a parameter file."""
@@ -540,8 +634,11 @@ def param_entries(draw, expect: Expect, *, allow_robot_key: bool):
 @st.composite
 def param_files(draw, tmp_path_factory):
   expect = Expect()
-  layout = draw(st.sampled_from(["top", "top", "robot", "robot", "mixed", "robot_scalar",
-                                 "empty", "garbage", "missing", "folder"]))
+  layout = draw(
+    st.sampled_from(
+      ["top", "top", "robot", "robot", "mixed", "robot_scalar", "empty", "garbage", "missing", "folder"]
+    )
+  )
   if layout == "top":
     doc = draw(param_entries(expect, allow_robot_key=False))
   elif layout == "robot":
@@ -557,8 +654,7 @@ def param_files(draw, tmp_path_factory):
       if k != "robot":
         expect.bad(field(k))
   elif layout == "robot_scalar":
-    doc = {"robot": draw(st.one_of(NUMBERS, st.booleans(), TEXT, st.lists(st.integers(0, 2),
-                                                                          max_size=2)))}
+    doc = {"robot": draw(st.one_of(NUMBERS, st.booleans(), TEXT, st.lists(st.integers(0, 2), max_size=2)))}
     expect.bad(field("robot"))
   else:
     doc = {}
@@ -570,8 +666,19 @@ def param_files(draw, tmp_path_factory):
   folder = tmp_path_factory.mktemp("params")
   path = folder / draw(st.sampled_from(["p.toml", "robot params.toml", "p"]))
   if layout == "garbage":
-    data = draw(st.sampled_from([b"M = \n", b"[robot\nM = 1\n", b"\xff\xfe\x00M", b"M = 1\nM = 2\n",
-                                 b"= 1\n", b"M = 0.6 0.7\n", b"[robot]\nM = 1\n[robot]\n"]))
+    data = draw(
+      st.sampled_from(
+        [
+          b"M = \n",
+          b"[robot\nM = 1\n",
+          b"\xff\xfe\x00M",
+          b"M = 1\nM = 2\n",
+          b"= 1\n",
+          b"M = 0.6 0.7\n",
+          b"[robot]\nM = 1\n[robot]\n",
+        ]
+      )
+    )
     expect.bad(path_name(path))
   if layout == "missing":
     expect.bad(path_name(path))
@@ -602,9 +709,15 @@ def test_params_files(capfd, workdir, tmp_path_factory, data):
 SCENARIO_KEYS = ("name", "description", "duration", "initial", "reference", "disturbance")
 MODERATE = st.floats(-2.0, 2.0)
 EXTREME = st.sampled_from([1e300, -1e300, 1e-300, FLOAT_MAX, 5e-324, 1e6])
-BAD_NUMBER = st.one_of(st.sampled_from([math.nan, math.inf, -math.inf]), st.booleans(), TEXT,
-                       st.lists(st.integers(0, 2), max_size=2), st.dates(),
-                       st.just({"x": 1}), HUGE_INTS)
+BAD_NUMBER = st.one_of(
+  st.sampled_from([math.nan, math.inf, -math.inf]),
+  st.booleans(),
+  TEXT,
+  st.lists(st.integers(0, 2), max_size=2),
+  st.dates(),
+  st.just({"x": 1}),
+  HUGE_INTS,
+)
 
 
 @st.composite
@@ -619,8 +732,9 @@ def durations(draw, expect: Expect, name: str = "duration"):
     return draw(st.sampled_from([1e-300, 5e-324, 1e-9, 1e-4, 0.00049]))
   if kind == "huge":  # a record of more than 4 GiB: refused before any allocation
     expect.memory = True
-    return draw(st.one_of(st.floats(7, 308).map(lambda e: 10.0 ** e),
-                          st.sampled_from([FLOAT_MAX, 10**20, 10**400, 1e9])))
+    return draw(
+      st.one_of(st.floats(7, 308).map(lambda e: 10.0**e), st.sampled_from([FLOAT_MAX, 10**20, 10**400, 1e9]))
+    )
   if kind == "nonpositive":
     return draw(st.sampled_from([0, 0.0, -0.0, -1, -1e300, -5e-324]))
   return draw(BAD_NUMBER)
@@ -667,11 +781,15 @@ def references(draw, expect: Expect):
     r["width"] = draw(st.floats(0.01, 3))
   for k in r:
     expect.vary(key(k))
-  fault = draw(st.sampled_from([None] * 4 + ["signal", "shape", "missing", "amplitude", "start",
-                                             "width", "unknown"]))
+  fault = draw(
+    st.sampled_from([None] * 4 + ["signal", "shape", "missing", "amplitude", "start", "width", "unknown"])
+  )
   if fault in ("signal", "shape"):
-    r[fault] = draw(st.one_of(TEXT, st.integers(0, 3), st.sampled_from(["Theta", "STEP", "pos"]))
-                    .filter(lambda v: v not in SIGNALS + SHAPES))
+    r[fault] = draw(
+      st.one_of(TEXT, st.integers(0, 3), st.sampled_from(["Theta", "STEP", "pos"])).filter(
+        lambda v: v not in SIGNALS + SHAPES
+      )
+    )
     expect.bad(key(fault))
   elif fault == "missing":
     gone = draw(st.sampled_from(["signal", "shape", "amplitude"]))
@@ -709,16 +827,26 @@ def disturbances(draw, expect: Expect):
   d["duration"] = draw(st.one_of(st.floats(1e-6, 3), st.sampled_from([1e-12, 1e9, 5e-324])))
   for k in d:
     expect.vary(key(k))
-  fault = draw(st.sampled_from([None] * 4 + ["kind", "vector", "missing_vector", "start",
-                                             "duration", "missing_duration", "unknown"]))
+  fault = draw(
+    st.sampled_from(
+      [None] * 4 + ["kind", "vector", "missing_vector", "start", "duration", "missing_duration", "unknown"]
+    )
+  )
   if fault == "kind":
-    d["kind"] = draw(st.one_of(TEXT, st.integers(0, 2), st.just("Push"))
-                     .filter(lambda v: v not in ("push", "voltage")))
+    d["kind"] = draw(
+      st.one_of(TEXT, st.integers(0, 2), st.just("Push")).filter(lambda v: v not in ("push", "voltage"))
+    )
     expect.bad(key("kind"))
   elif fault == "vector":
-    d[vec] = draw(st.one_of(st.lists(st.floats(-1, 1), max_size=4).filter(lambda v: len(v) != 2),
-                            st.tuples(BAD_NUMBER, st.floats(-1, 1)).map(list), NUMBERS, TEXT,
-                            st.just({"x": 1.0, "y": 0.0})))
+    d[vec] = draw(
+      st.one_of(
+        st.lists(st.floats(-1, 1), max_size=4).filter(lambda v: len(v) != 2),
+        st.tuples(BAD_NUMBER, st.floats(-1, 1)).map(list),
+        NUMBERS,
+        TEXT,
+        st.just({"x": 1.0, "y": 0.0}),
+      )
+    )
     expect.bad(key(vec))
   elif fault == "missing_vector":
     del d[vec]
@@ -756,8 +884,11 @@ def scenario_files(draw, tmp_path_factory):
   expect = Expect()
   doc = {}
   if draw(st.booleans()):
-    name = draw(st.one_of(st.from_regex(r"[a-z][a-z0-9_ -]{0,10}", fullmatch=True), TEXT,
-                          st.sampled_from(["", 5, True, ["x"]])))
+    name = draw(
+      st.one_of(
+        st.from_regex(r"[a-z][a-z0-9_ -]{0,10}", fullmatch=True), TEXT, st.sampled_from(["", 5, True, ["x"]])
+      )
+    )
     doc["name"] = name
     if not isinstance(name, str) or not name:
       expect.bad(key("name"))
@@ -767,7 +898,7 @@ def scenario_files(draw, tmp_path_factory):
     if not isinstance(desc, str):
       expect.bad(key("description"))
   if draw(st.integers(0, 12)) == 0:
-    expect.bad(key("duration"))      # missing
+    expect.bad(key("duration"))  # missing
   else:
     doc["duration"] = draw(durations(expect))
   if draw(st.booleans()):
@@ -803,9 +934,11 @@ def test_scenario_files(capfd, workdir, tmp_path_factory, data):
 
 # --- 4. the options of twsbr run ------------------------------------------------------
 
+
 def _choice_values(options):
   cases = st.sampled_from(options).flatmap(
-      lambda o: st.sampled_from([o, o.upper(), o.title(), f" {o}", f"{o} ", o.swapcase()]))
+    lambda o: st.sampled_from([o, o.upper(), o.title(), f" {o}", f"{o} ", o.swapcase()])
+  )
   return st.one_of(cases, cases, ARG_TEXT, st.sampled_from(["", "-", "--json", "lqr,mpc"]))
 
 
@@ -821,14 +954,16 @@ def _positive_text(value: str) -> bool | None:
   return None  # maybe
 
 
-TS_TEXT = st.one_of(st.sampled_from(["0.1", "0.05", "0.02", "0.01", "0.005", "0.001", "0.0005",
-                                     "1", "0.2"]),
-                    CLI_NUMBER_TEXT, LOG_UNIFORM.map(repr))
-DT_TEXT = st.one_of(st.sampled_from(["0.0005", "0.001", "0.002", "0.005", "0.01", "0.00025"]),
-                    st.sampled_from(["1e-300", "5e-324", "2.2e-308", "1e-12", "1e-9", "1e300", "1",
-                                     "0.05", "0"]),
-                    CLI_NUMBER_TEXT.filter(lambda t: (_float_or_none(t) or 1) >= 1e-2
-                                           or (_float_or_none(t) or 1) < 1e-8))
+TS_TEXT = st.one_of(
+  st.sampled_from(["0.1", "0.05", "0.02", "0.01", "0.005", "0.001", "0.0005", "1", "0.2"]),
+  CLI_NUMBER_TEXT,
+  LOG_UNIFORM.map(repr),
+)
+DT_TEXT = st.one_of(
+  st.sampled_from(["0.0005", "0.001", "0.002", "0.005", "0.01", "0.00025"]),
+  st.sampled_from(["1e-300", "5e-324", "2.2e-308", "1e-12", "1e-9", "1e300", "1", "0.05", "0"]),
+  CLI_NUMBER_TEXT.filter(lambda t: (_float_or_none(t) or 1) >= 1e-2 or (_float_or_none(t) or 1) < 1e-8),
+)
 U_TEXT = st.one_of(st.sampled_from(["8", "1", "0.5", "1e-300", "5e-324", "1e300"]), CLI_NUMBER_TEXT)
 
 
@@ -847,8 +982,11 @@ def run_options(draw, short: Path, tmp_path_factory):
   if scenario == "short":
     argv += ["--scenario", str(short)]
   elif scenario == "name":
-    v = draw(st.one_of(st.sampled_from(["TILT", "Tilt", " tilt", "tilt.toml", "nope"]), ARG_TEXT)
-             .filter(lambda v: not v.startswith("-")))
+    v = draw(
+      st.one_of(st.sampled_from(["TILT", "Tilt", " tilt", "tilt.toml", "nope"]), ARG_TEXT).filter(
+        lambda v: not v.startswith("-")
+      )
+    )
     argv += ["--scenario", v]
     expect.bad(option("--scenario"))
   elif scenario == "missing":
@@ -857,9 +995,12 @@ def run_options(draw, short: Path, tmp_path_factory):
   else:
     argv += ["--scenario", str(short.parent)]
     expect.bad(option("--scenario") + path_name(short.parent))
-  for opt, options in (("--controller", ("lqr", "mpc")), ("--plant", ("mujoco", "analytic")),
-                       ("--integrator", ("euler", "implicitfast", "implicit", "rk4")),
-                       ("--motor", ("affine", "callback", "dcmotor"))):
+  for opt, options in (
+    ("--controller", ("lqr", "mpc")),
+    ("--plant", ("mujoco", "analytic")),
+    ("--integrator", ("euler", "implicitfast", "implicit", "rk4")),
+    ("--motor", ("affine", "callback", "dcmotor")),
+  ):
     if draw(st.booleans()):
       v = draw(_choice_values(options))
       argv += [opt, v]
@@ -921,22 +1062,26 @@ def test_run_options(capfd, workdir, short_scenario, tmp_path_factory, data):
 
 # --- 4b. the other commands -----------------------------------------------------------
 
+
 @st.composite
 def other_commands(draw):
   expect = Expect()
-  command = draw(st.sampled_from(["params", "params", "scenarios", "scenarios", "nope", "Run",
-                                  "param"]))
+  command = draw(st.sampled_from(["params", "params", "scenarios", "scenarios", "nope", "Run", "param"]))
   argv = [command]
   if command not in ("params", "scenarios"):
     expect.bad([re.escape(repr(command)), token(command)])
-  extras = draw(st.lists(st.sampled_from(["--json", "--json", "--bogus", "x", "--set", "--params",
-                                          "-h?", "--version"]), max_size=2))
+  extras = draw(
+    st.lists(
+      st.sampled_from(["--json", "--json", "--bogus", "x", "--set", "--params", "-h?", "--version"]),
+      max_size=2,
+    )
+  )
   for e in extras:
     argv.append(e)
     needles = option("-h") if e == "-h?" else option(e) + [re.escape(e)]
     if command == "scenarios" or e not in ("--json", "--set", "--params"):
       expect.bad(needles)
-    elif e in ("--set", "--params"):   # the option's value is missing or the next option
+    elif e in ("--set", "--params"):  # the option's value is missing or the next option
       expect.bad(needles)
   return argv, expect
 
@@ -953,6 +1098,7 @@ def test_other_commands(capfd, workdir, case):
 
 
 # --- 4c. report / recover of any file -------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def real_log(tmp_path_factory, short_scenario):
@@ -975,7 +1121,7 @@ def log_files(draw, real: bytes):
       i = draw(st.integers(0, len(data) - 1))
       data[i] ^= draw(st.integers(1, 255))
   if kind in ("cut", "flip_cut"):
-    data = data[:draw(st.integers(0, len(data)))]
+    data = data[: draw(st.integers(0, len(data)))]
   return bytes(data)
 
 
@@ -1017,8 +1163,9 @@ def logged_runs(draw, tmp_path_factory):
   elif initial == "fall":
     doc["initial"] = {"psi": 0.95, "dpsi": 10.0}
   if draw(st.booleans()):
-    doc["disturbance"] = [{"kind": "push", "force": [draw(st.floats(-3, 3)), 0.0],
-                           "start": 0.05, "duration": 0.05}]
+    doc["disturbance"] = [
+      {"kind": "push", "force": [draw(st.floats(-3, 3)), 0.0], "start": 0.05, "duration": 0.05}
+    ]
   scenario = folder / f"{draw(NAMES)}.toml"
   scenario.write_text(toml_doc(doc, True))
   log = folder / f"{draw(NAMES)}.mcap"
@@ -1052,23 +1199,29 @@ def _subprocess_cases(folder: Path) -> dict[str, tuple[list[str], list[str]]]:
   (folder / "bad.toml").write_text("duration = \n")
   (folder / "random.mcap").write_bytes(bytes(range(256)) * 3)
   return {
-      "set_not_a_number": (["params", "--set", "M=abc"], ["--set M"]),
-      "set_nan_run": (["run", "--scenario", "tilt", "--set", "R=nan"], ["'R'"]),
-      "params_nan": (["params", "--params", str(folder / "nan.toml")], ["'M'"]),
-      "params_huge_int": (["params", "--params", str(folder / "huge_int.toml")], ["'M'"]),
-      "scenario_bad_toml": (["run", "--scenario", str(folder / "bad.toml")], ["bad.toml"]),
-      "scenario_huge_duration": (["run", "--scenario", str(folder / "huge_duration.toml")],
-                                 ["duration"]),
-      "timestep_denormal": (["run", "--timestep", "5e-324"], ["timestep"]),
-      "report_random": (["report", str(folder / "random.mcap")], ["random.mcap"]),
-      "mpc_long_period": (["run", "--scenario", "tilt", "--controller", "mpc", "--Ts", "5"],
-                          ["Ts"]),
+    "set_not_a_number": (["params", "--set", "M=abc"], ["--set M"]),
+    "set_nan_run": (["run", "--scenario", "tilt", "--set", "R=nan"], ["'R'"]),
+    "params_nan": (["params", "--params", str(folder / "nan.toml")], ["'M'"]),
+    "params_huge_int": (["params", "--params", str(folder / "huge_int.toml")], ["'M'"]),
+    "scenario_bad_toml": (["run", "--scenario", str(folder / "bad.toml")], ["bad.toml"]),
+    "scenario_huge_duration": (["run", "--scenario", str(folder / "huge_duration.toml")], ["duration"]),
+    "timestep_denormal": (["run", "--timestep", "5e-324"], ["timestep"]),
+    "report_random": (["report", str(folder / "random.mcap")], ["random.mcap"]),
+    "mpc_long_period": (["run", "--scenario", "tilt", "--controller", "mpc", "--Ts", "5"], ["Ts"]),
   }
 
 
-SUBPROCESS_CASES = ("set_not_a_number", "set_nan_run", "params_nan", "params_huge_int",
-                    "scenario_bad_toml", "scenario_huge_duration", "timestep_denormal",
-                    "report_random", "mpc_long_period")
+SUBPROCESS_CASES = (
+  "set_not_a_number",
+  "set_nan_run",
+  "params_nan",
+  "params_huge_int",
+  "scenario_bad_toml",
+  "scenario_huge_duration",
+  "timestep_denormal",
+  "report_random",
+  "mpc_long_period",
+)
 
 
 @pytest.fixture(scope="module")
@@ -1077,9 +1230,17 @@ def subprocess_results(tmp_path_factory):
   assert SCRIPT.is_file(), f"console script not installed next to {sys.executable}"
   folder = tmp_path_factory.mktemp("script")
   cases = _subprocess_cases(folder)
-  procs = {name: subprocess.Popen([str(SCRIPT), *argv], cwd=folder, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True, errors="backslashreplace")
-           for name, (argv, _) in cases.items()}
+  procs = {
+    name: subprocess.Popen(
+      [str(SCRIPT), *argv],
+      cwd=folder,
+      stdout=subprocess.PIPE,
+      stderr=subprocess.PIPE,
+      text=True,
+      errors="backslashreplace",
+    )
+    for name, (argv, _) in cases.items()
+  }
   results = {}
   for name, p in procs.items():
     try:
@@ -1107,6 +1268,7 @@ def test_console_script_bad_input_is_one_line(subprocess_results, name):
 
 # --- regressions: the defects this file found -----------------------------------------
 
+
 def _one_line_naming(capfd, workdir, argv, files, *needles):
   res = invoke(capfd, workdir, argv, files)
   check(res, Expect(invalid=[[re.escape(n) for n in needles]]))
@@ -1119,8 +1281,7 @@ def test_regression_huge_toml_integer_parameter(capfd, workdir, tmp_path):
   large to convert to float (validators.positive calls math.isfinite on it)."""
   path = tmp_path / "p.toml"
   path.write_text("M = 1" + "0" * 400 + "\n")
-  _one_line_naming(capfd, workdir, ["params", "--params", str(path)], {path: path.read_bytes()},
-                   "'M'")
+  _one_line_naming(capfd, workdir, ["params", "--params", str(path)], {path: path.read_bytes()}, "'M'")
 
 
 def test_regression_huge_integer_in_robot_params():
@@ -1134,8 +1295,7 @@ def test_regression_huge_toml_integer_duration(capfd, workdir, tmp_path):
   in validators.positive (math.isfinite of a huge int)."""
   path = tmp_path / "s.toml"
   path.write_text("duration = 1" + "0" * 400 + "\n")
-  _one_line_naming(capfd, workdir, ["run", "--scenario", str(path)], {path: path.read_bytes()},
-                   "duration")
+  _one_line_naming(capfd, workdir, ["run", "--scenario", str(path)], {path: path.read_bytes()}, "duration")
 
 
 def test_regression_duration_near_float_max(capfd, workdir, tmp_path):
@@ -1181,13 +1341,13 @@ def test_regression_report_of_a_run_standing_still_warns(capfd, workdir, tmp_pat
   check(res, Expect(codes=(0,)), command="report")
 
 
-@pytest.mark.parametrize("scenario_name, log_name", [("\udcffx.toml", "run.mcap"),
-                                                     ("x.toml", "\udcffrun.mcap")])
+@pytest.mark.parametrize(
+  "scenario_name, log_name", [("\udcffx.toml", "run.mcap"), ("x.toml", "\udcffrun.mcap")]
+)
 def test_regression_report_with_a_non_utf8_name(capfd, workdir, tmp_path, scenario_name, log_name):
   """``twsbr run --scenario $'\\xffx.toml' --log run.mcap && twsbr report run.mcap``
   (or a log named $'\\xffrun.mcap'): TypeError traceback from matplotlib's
   set_text, the plot title holds the lone surrogate of the file name."""
-  log = _logged(capfd, workdir, tmp_path, scenario_name,
-                "duration = 0.2\n[initial]\npsi = 0.1\n", log_name)
+  log = _logged(capfd, workdir, tmp_path, scenario_name, "duration = 0.2\n[initial]\npsi = 0.1\n", log_name)
   res = invoke(capfd, workdir, ["report", str(log)])
   check(res, Expect(codes=(0,)), command="report")

@@ -3,7 +3,7 @@
 Input: the bytes of a file handed to :func:`twsbr_mj.log.reader.read_log` and
 :func:`twsbr_mj.log.recover.recover`. The seed corpus is real logs (written by
 ``make_seeds``); libFuzzer mutates them. The invariant: each call returns a
-result or raises :class:`twsbr_mj.errors.InputError` (a one-line error); any
+result or raises :class:`twsbr_mj.core.errors.InputError` (a one-line error); any
 other exception is a crash, and libFuzzer's ``-timeout`` catches a hang.
 
 Run: ``python tests/fuzz/fuzz_log.py CORPUS_DIR -max_total_time=60 -timeout=10``
@@ -17,7 +17,7 @@ import tempfile
 import atheris
 
 with atheris.instrument_imports(include=["twsbr_mj", "mcap", "mcap_protobuf"]):
-  from twsbr_mj.errors import InputError
+  from twsbr_mj.core.errors import InputError
   from twsbr_mj.log.reader import read_log
   from twsbr_mj.log.recover import recover
 
@@ -52,16 +52,19 @@ def one_input(data: bytes) -> None:
 def make_seeds(folder: str) -> None:
   """Real logs of short runs as the seed corpus: a complete one, a .part cut
   mid-chunk, one of the analytic plant, a fallen one."""
-  from twsbr_mj import scenarios, sim
   from twsbr_mj.controllers.lqr import LQRController
   from twsbr_mj.log.writer import McapLogger
-  from twsbr_mj.mjmodel import RobotModel
+  from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.sim import runner as sim
+  from twsbr_mj.sim import scenarios
+
   os.makedirs(folder, exist_ok=True)
   robot = RobotModel()
   ctrl = LQRController(robot.params)
-  cases = {"complete": (scenarios.load("pulse").with_changes(duration=0.3), None),
-           "analytic": (scenarios.load("tilt").with_changes(duration=0.2),
-                        sim.make_plant(robot, "analytic"))}
+  cases = {
+    "complete": (scenarios.load("pulse").with_changes(duration=0.3), None),
+    "analytic": (scenarios.load("tilt").with_changes(duration=0.2), sim.make_plant(robot, "analytic")),
+  }
   for name, (sc, plant) in cases.items():
     path = os.path.join(folder, f"{name}.mcap")
     if os.path.exists(path):
@@ -70,7 +73,7 @@ def make_seeds(folder: str) -> None:
       sim.run(robot, ctrl, sc, plant=plant, observers=[lg])
   whole = open(os.path.join(folder, "complete.mcap"), "rb").read()
   with open(os.path.join(folder, "cut.mcap.part"), "wb") as f:
-    f.write(whole[:len(whole) * 2 // 3])
+    f.write(whole[: len(whole) * 2 // 3])
 
 
 if __name__ == "__main__":

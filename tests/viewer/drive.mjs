@@ -16,7 +16,7 @@
 // the Topics list (name, schema, message count as the app shows them), for every
 // plot panel of the imported layout the points per series (the app's own
 // "Download plot data as CSV"), and the 3D panel's screenshots at the given times.
-// The assertions are in tests/test_viewer.py. The driver waits on what the app
+// The assertions are in tests/viewer/test_viewer.py. The driver waits on what the app
 // shows (a layout's panel titles, the topic counts, the time field, the 3D
 // panel's pixels settling), not on fixed delays, except where noted.
 import { spawn } from "node:child_process";

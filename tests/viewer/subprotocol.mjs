@@ -3,7 +3,7 @@
 // (foxglove-sdk 0.30) speaks its successor "foxglove.sdk.v1" only, with the
 // same messages for what Studio 1.48 uses (serverInfo, advertise, subscribe,
 // binary message data). This relay renames the subprotocol and passes every
-// frame through unchanged, both ways. Test harness only (tests/test_viewer.py).
+// frame through unchanged, both ways. Test harness only (tests/viewer/test_viewer.py).
 import { WebSocket, WebSocketServer } from "ws";
 
 export function startRelay(upstreamUrl) {

@@ -18,8 +18,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from twsbr_mj.cli_args import (EXIT_OK, Checked, UsageError, folder_option, output_dir)
-from twsbr_mj import validators
+from twsbr_mj.cli.options import EXIT_OK, Checked
+from twsbr_mj.core import validators
+from twsbr_mj.core.errors import UsageError
+from twsbr_mj.core.validators import folder_option, output_dir
 
 DEFAULT_OUT = Path("out/campaign")
 ACTIONS = ("report", "replay")
@@ -39,31 +41,63 @@ def _episode(name: str, value) -> int:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-  p.usage = ("twsbr campaign SPEC.toml|robustness|push|pulse [--out DIR] [--smoke] "
-             "[--workers N | --scheduler ADDRESS] [--batch N] [--quiet] [--no-report]\n"
-             "       twsbr campaign report DIR [--no-figures]\n"
-             "       twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]")
-  p.add_argument("what", metavar="SPEC|NAME|report|replay",
-                 help="a campaign file or built-in name (robustness, push, pulse) to run; or "
-                      "report / replay followed by the campaign's folder")
+  p.usage = (
+    "twsbr campaign SPEC.toml|robustness|push|pulse [--out DIR] [--smoke] "
+    "[--workers N | --scheduler ADDRESS] [--batch N] [--quiet] [--no-report]\n"
+    "       twsbr campaign report DIR [--no-figures]\n"
+    "       twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]"
+  )
+  p.add_argument(
+    "what",
+    metavar="SPEC|NAME|report|replay",
+    help="a campaign file or built-in name (robustness, push, pulse) to run; or "
+    "report / replay followed by the campaign's folder",
+  )
   p.add_argument("folder", nargs="?", metavar="DIR", help="the campaign folder (report, replay)")
-  p.add_argument("--out", default=None, action=Checked, check=folder_option,
-                 help=f"output folder (default {DEFAULT_OUT}/NAME, NAME_smoke with --smoke)")
+  p.add_argument(
+    "--out",
+    default=None,
+    action=Checked,
+    check=folder_option,
+    help=f"output folder (default {DEFAULT_OUT}/NAME, NAME_smoke with --smoke)",
+  )
   p.add_argument("--smoke", action="store_true", help="the spec's [smoke] size (CI)")
-  p.add_argument("--workers", type=int, default=None, action=Checked, check=_positive_int,
-                 help="size of the local Dask cluster (default: the machine's cores)")
-  p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                 help="run on an existing Dask cluster (tcp://HOST:PORT) instead of a local one")
-  p.add_argument("--batch", type=int, default=None, action=Checked, check=_positive_int,
-                 help="episodes per Dask task (default: the spec's batch, else 4)")
+  p.add_argument(
+    "--workers",
+    type=int,
+    default=None,
+    action=Checked,
+    check=_positive_int,
+    help="size of the local Dask cluster (default: the machine's cores)",
+  )
+  p.add_argument(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="run on an existing Dask cluster (tcp://HOST:PORT) instead of a local one",
+  )
+  p.add_argument(
+    "--batch",
+    type=int,
+    default=None,
+    action=Checked,
+    check=_positive_int,
+    help="episodes per Dask task (default: the spec's batch, else 4)",
+  )
   p.add_argument("--quiet", action="store_true", help="no progress bar")
-  p.add_argument("--flush-seconds", type=float, default=5.0, action=Checked, check=_seconds,
-                 help="the longest a finished row waits in the driver's memory before it is "
-                      "written (default 5)")
+  p.add_argument(
+    "--flush-seconds",
+    type=float,
+    default=5.0,
+    action=Checked,
+    check=_seconds,
+    help="the longest a finished row waits in the driver's memory before it is written (default 5)",
+  )
   p.add_argument("--no-report", action="store_true", help="do not write the report at the end")
   p.add_argument("--no-figures", action="store_true", help="report without PNG figures")
-  p.add_argument("--episode", type=int, default=None, action=Checked, check=_episode,
-                 help="replay: the episode index")
+  p.add_argument(
+    "--episode", type=int, default=None, action=Checked, check=_episode, help="replay: the episode index"
+  )
   p.add_argument("--log", default=None, metavar="FILE.mcap", help="replay: write an MCAP log")
   p.add_argument("--force", action="store_true", help="replay: let --log replace a file")
 
@@ -71,8 +105,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _refuse(args, options: dict[str, bool], what: str) -> None:
   given = [opt for opt, on in options.items() if on]
   if given:
-    raise UsageError(f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} not apply to "
-                     f"twsbr campaign {what}")
+    raise UsageError(
+      f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} not apply to twsbr campaign {what}"
+    )
 
 
 def _folder(args, what: str) -> Path:
@@ -86,22 +121,30 @@ def _folder(args, what: str) -> Path:
 
 def _report(out: Path, *, figures: bool) -> None:
   from twsbr_mj.campaign.report import format_report, write_report
+
   summary, paths = write_report(out, figures=figures)
   print(format_report(summary))
   print(f"report: {out / 'report'} ({len(paths)} files)")
 
 
 def cmd(args) -> int:
-  run_only = {"--smoke": args.smoke, "--workers": args.workers is not None,
-              "--scheduler": args.scheduler is not None, "--batch": args.batch is not None,
-              "--quiet": args.quiet, "--flush-seconds": args.flush_seconds != 5.0, "--no-report": args.no_report, "--out": args.out is not None}
-  replay_only = {"--episode": args.episode is not None, "--log": args.log is not None,
-                 "--force": args.force}
+  run_only = {
+    "--smoke": args.smoke,
+    "--workers": args.workers is not None,
+    "--scheduler": args.scheduler is not None,
+    "--batch": args.batch is not None,
+    "--quiet": args.quiet,
+    "--flush-seconds": args.flush_seconds != 5.0,
+    "--no-report": args.no_report,
+    "--out": args.out is not None,
+  }
+  replay_only = {"--episode": args.episode is not None, "--log": args.log is not None, "--force": args.force}
   if args.what == "report":
     _refuse(args, {**run_only, **replay_only}, "report")
     out = _folder(args, "report")
     from twsbr_mj.campaign import dataset
-    dataset.read_record(out)   # a folder that is no campaign: one line
+
+    dataset.read_record(out)  # a folder that is no campaign: one line
     _report(out, figures=not args.no_figures)
     return EXIT_OK
   if args.what == "replay":
@@ -111,41 +154,62 @@ def cmd(args) -> int:
   if args.folder is not None:
     raise UsageError(f"unexpected argument {args.folder!r}: give the output folder with --out")
   if args.workers is not None and args.scheduler is not None:
-    raise UsageError("--workers sizes the local cluster; with --scheduler the cluster's workers "
-                     "are used: give one of them")
+    raise UsageError(
+      "--workers sizes the local cluster; with --scheduler the cluster's workers are used: give one of them"
+    )
   return _run(args)
 
 
 def _run(args) -> int:
   from twsbr_mj.campaign import spec as specs
+
   spec = specs.load(args.what, smoke=args.smoke)
   out = Path(args.out) if args.out else DEFAULT_OUT / (spec.name + ("_smoke" if args.smoke else ""))
   output_dir("--out", out)
   from twsbr_mj.campaign import dataset, engine
-  dataset.open_folder(out, spec)   # a different spec there: refused before a cluster starts
+
+  dataset.open_folder(out, spec)  # a different spec there: refused before a cluster starts
   from twsbr_mj.campaign.progress import Progress
+
   progress = Progress(enabled=False if args.quiet else None)
   where = args.scheduler or f"a local cluster of {args.workers or 'all'} workers"
-  print(f"campaign {spec.name!r}: {spec.n_episodes} episodes ({spec.samples} samples x "
-        f"{len(spec.cells)} cells x {len(spec.controllers)} controllers) on {where}; rows in "
-        f"{out}", file=sys.stderr, flush=True)
-  from twsbr_mj.interrupt import StopOnSignal
+  print(
+    f"campaign {spec.name!r}: {spec.n_episodes} episodes ({spec.samples} samples x "
+    f"{len(spec.cells)} cells x {len(spec.controllers)} controllers) on {where}; rows in "
+    f"{out}",
+    file=sys.stderr,
+    flush=True,
+  )
+  from twsbr_mj.sim.interrupt import StopOnSignal
+
   try:
     with StopOnSignal() as stop:
-      outcome = engine.run(spec, out, workers=args.workers, scheduler=args.scheduler,
-                           batch=args.batch, on_progress=progress,
-                           flush_seconds=args.flush_seconds, stop=stop)
-  except OSError as e:   # the scheduler cannot be reached
+      outcome = engine.run(
+        spec,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        batch=args.batch,
+        on_progress=progress,
+        flush_seconds=args.flush_seconds,
+        stop=stop,
+      )
+  except OSError as e:  # the scheduler cannot be reached
     raise UsageError(f"--scheduler {args.scheduler!r}: {e}") from None
   finally:
     progress.close()
-  print(f"campaign {spec.name!r}: {outcome.status}; ran {outcome.ran} episodes "
-        f"({outcome.skipped} already done), {outcome.falls} falls, {outcome.errors} "
-        f"invalid/error; {outcome.wall_s:.1f} s on {outcome.workers} workers, the episodes took "
-        f"{outcome.episode_s:.1f} s summed", file=sys.stderr)
+  print(
+    f"campaign {spec.name!r}: {outcome.status}; ran {outcome.ran} episodes "
+    f"({outcome.skipped} already done), {outcome.falls} falls, {outcome.errors} "
+    f"invalid/error; {outcome.wall_s:.1f} s on {outcome.workers} workers, the episodes took "
+    f"{outcome.episode_s:.1f} s summed",
+    file=sys.stderr,
+  )
   if outcome.status != "complete":
-    print(f"twsbr campaign: interrupted by {stop.name or 'a signal'}; rerun the same command to "
-          f"resume ({out})", file=sys.stderr)
+    print(
+      f"twsbr campaign: interrupted by {stop.name or 'a signal'}; rerun the same command to resume ({out})",
+      file=sys.stderr,
+    )
     return stop.exit_code or EXIT_INTERRUPTED
   if not args.no_report:
     _report(out, figures=not args.no_figures)
@@ -160,9 +224,12 @@ def _replay(args) -> int:
   if log is not None and log.exists() and not args.force:
     raise UsageError(f"--log {args.log!r} exists; --force replaces it")
   from twsbr_mj.campaign.replay import replay
+
   row, stored, diffs = replay(out, args.episode, log=log, force=args.force)
-  print(f"episode {row['episode']}: {row['controller']} on {row['cell_label']} (sample "
-        f"{row['sample']}): {row['status']}" + (f" - {row['message']}" if row['message'] else ""))
+  print(
+    f"episode {row['episode']}: {row['controller']} on {row['cell_label']} (sample "
+    f"{row['sample']}): {row['status']}" + (f" - {row['message']}" if row["message"] else "")
+  )
   print(f"max|psi| {row['max_abs_psi']:.6g} rad, max|u| {row['max_abs_u']:.6g} V")
   if log is not None:
     print(f"log: {log}")

@@ -27,8 +27,9 @@ import json
 import os
 import time
 import uuid
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.schema import SCHEMA_VERSION, arrow_schema
@@ -42,10 +43,12 @@ EPISODES = "episodes.parquet"
 def schema_for(spec: CampaignSpec):
   """The Arrow schema of ``spec``'s rows, with the spec in its metadata."""
   names = list(spec.factors) + [n for n in spec.sweep if n not in spec.factors]
-  meta = {b"twsbr.schema_version": str(SCHEMA_VERSION).encode(),
-          b"twsbr.campaign": json.dumps(spec.identity(), sort_keys=True).encode(),
-          b"twsbr.digest": spec.digest().encode(),
-          b"twsbr.factors": json.dumps(names).encode()}
+  meta = {
+    b"twsbr.schema_version": str(SCHEMA_VERSION).encode(),
+    b"twsbr.campaign": json.dumps(spec.identity(), sort_keys=True).encode(),
+    b"twsbr.digest": spec.digest().encode(),
+    b"twsbr.factors": json.dumps(names).encode(),
+  }
   return arrow_schema(names, metadata=meta)
 
 
@@ -59,23 +62,33 @@ def open_folder(out: Path, spec: CampaignSpec) -> dict[str, Any]:
   out = Path(out)
   if out.exists() and not out.is_dir():
     raise CampaignError(f"--out {str(out)!r} is a file, not a folder")
-  record = {"format": "twsbr-campaign", "schema_version": SCHEMA_VERSION,
-            "digest": spec.digest(), "episodes": spec.n_episodes, "identity": spec.identity()}
+  record = {
+    "format": "twsbr-campaign",
+    "schema_version": SCHEMA_VERSION,
+    "digest": spec.digest(),
+    "episodes": spec.n_episodes,
+    "identity": spec.identity(),
+  }
   path = out / SPEC_FILE
   if path.exists():
     try:
       old = json.loads(path.read_text())
     except (OSError, ValueError) as e:
-      raise CampaignError(f"--out {str(out)!r}: {SPEC_FILE} is unreadable ({e}); remove the "
-                          f"folder or choose another") from None
+      raise CampaignError(
+        f"--out {str(out)!r}: {SPEC_FILE} is unreadable ({e}); remove the folder or choose another"
+      ) from None
     if old.get("digest") != record["digest"]:
       diff = difference(old.get("identity", {}), record["identity"]) or "the spec differs"
-      raise CampaignError(f"--out {str(out)!r} holds another campaign: {diff}; rerun the same "
-                          f"spec to resume, or choose another --out")
+      raise CampaignError(
+        f"--out {str(out)!r} holds another campaign: {diff}; rerun the same "
+        f"spec to resume, or choose another --out"
+      )
     return old
   if out.exists() and any(out.iterdir()):
-    raise CampaignError(f"--out {str(out)!r} is a folder that holds no campaign ({SPEC_FILE} "
-                        f"missing) and is not empty; choose another")
+    raise CampaignError(
+      f"--out {str(out)!r} is a folder that holds no campaign ({SPEC_FILE} "
+      f"missing) and is not empty; choose another"
+    )
   (out / PARTS).mkdir(parents=True, exist_ok=True)
   tmp = path.with_suffix(".json.tmp")
   tmp.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
@@ -106,6 +119,7 @@ def done_mask(out: Path, n_episodes: int):
   """A bool array (n_episodes,): True for the episodes that have a row."""
   import numpy as np
   import pyarrow.parquet as pq
+
   mask = np.zeros(n_episodes, dtype=bool)
   files = [Path(out) / EPISODES] if is_complete(out) else part_files(out)
   for f in files:
@@ -129,9 +143,9 @@ class RowWriter:
   :meth:`flush`. Memory: at most ``flush_rows`` rows plus one bit per episode.
   """
 
-  def __init__(self, out: Path, spec: CampaignSpec, *, flush_rows: int = 1024,
-               flush_seconds: float = 5.0):
+  def __init__(self, out: Path, spec: CampaignSpec, *, flush_rows: int = 1024, flush_seconds: float = 5.0):
     import numpy as np
+
     self.out = Path(out)
     self.schema = schema_for(spec)
     self.flush_rows = int(flush_rows)
@@ -154,8 +168,9 @@ class RowWriter:
         self.written[k] = True
         self._rows.append(r)
         taken.append(r)
-    if (len(self._rows) >= self.flush_rows
-        or (self._rows and time.monotonic() - self._last >= self.flush_seconds)):
+    if len(self._rows) >= self.flush_rows or (
+      self._rows and time.monotonic() - self._last >= self.flush_seconds
+    ):
       self.flush()
     return taken
 
@@ -163,6 +178,7 @@ class RowWriter:
     """Write the buffered rows as one part (atomic); None if there were none."""
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     self._last = time.monotonic()
     if not self._rows:
       return None
@@ -188,6 +204,7 @@ def finalise(out: Path, spec: CampaignSpec) -> Path:
   every episode present, none twice.
   """
   import pyarrow.parquet as pq
+
   out = Path(out)
   final = out / EPISODES
   if not final.exists():
@@ -195,8 +212,10 @@ def finalise(out: Path, spec: CampaignSpec) -> Path:
     mask = done_mask(out, spec.n_episodes)
     rows = sum(pq.ParquetFile(f).metadata.num_rows for f in files)
     if rows != spec.n_episodes or not mask.all():
-      raise CampaignError(f"{str(out)!r}: the parts hold {rows} rows for {int(mask.sum())} of "
-                          f"{spec.n_episodes} episodes; cannot finalise")
+      raise CampaignError(
+        f"{str(out)!r}: the parts hold {rows} rows for {int(mask.sum())} of "
+        f"{spec.n_episodes} episodes; cannot finalise"
+      )
     schema = schema_for(spec)
     tmp = out / (EPISODES + ".tmp")
     with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
@@ -211,6 +230,7 @@ def finalise(out: Path, spec: CampaignSpec) -> Path:
 def read_rows(out: Path, columns: Sequence[str] | None = None):
   """Every row of the folder (complete or not) as a pyarrow Table, sorted by episode."""
   import pyarrow.parquet as pq
+
   out = Path(out)
   if is_complete(out):
     table = pq.read_table(out / EPISODES, columns=columns)

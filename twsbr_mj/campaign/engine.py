@@ -27,16 +27,16 @@ import logging
 import os
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from twsbr_mj.campaign import dataset
 from twsbr_mj.campaign.episode import identity_row, run_batch
 from twsbr_mj.campaign.spec import CampaignSpec
 
 DEFAULT_BATCH = 4
-WINDOW_PER_WORKER = 4   # tasks in flight per worker thread: keeps every worker fed
-POLL_SECONDS = 0.5      # how often a stop request is checked while tasks run
+WINDOW_PER_WORKER = 4  # tasks in flight per worker thread: keeps every worker fed
+POLL_SECONDS = 0.5  # how often a stop request is checked while tasks run
 # The local cluster's workers run without Dask's statistical profiler (a stack
 # sample of every task every 10 ms: CPU taken from the episodes on a small
 # machine; benchmarks/campaign_scaling.py measures it). A cluster you start
@@ -50,13 +50,13 @@ class Outcome:
 
   status: str
   out: Path
-  episodes: int            # in the campaign
-  ran: int                 # episodes run by this call
-  skipped: int             # episodes that already had a row (resume)
-  falls: int               # among those run now
-  errors: int              # rows with status error/invalid among those run now
-  wall_s: float            # this call, cluster start to last row written
-  episode_s: float         # the summed wall time of the episodes run now
+  episodes: int  # in the campaign
+  ran: int  # episodes run by this call
+  skipped: int  # episodes that already had a row (resume)
+  falls: int  # among those run now
+  errors: int  # rows with status error/invalid among those run now
+  wall_s: float  # this call, cluster start to last row written
+  episode_s: float  # the summed wall time of the episodes run now
   workers: int
   tasks: int
 
@@ -82,16 +82,23 @@ def batches(todo, size: int):
 
 def _client(workers: int | None, scheduler: str | None):
   from distributed import Client, LocalCluster
+
   if scheduler:
     return Client(scheduler, timeout="20s"), None
   n = workers or os.cpu_count() or 1
   import dask
+
   with warnings.catch_warnings(), dask.config.set(LOCAL_WORKER_CONFIG):
     # the scheduler's HTTP endpoint moves to a free port when 8787 is taken: not our concern
     warnings.filterwarnings("ignore", message="Port .* is already in use")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR,
-                           preload=["twsbr_mj.campaign.worker_setup"])
+    cluster = LocalCluster(
+      n_workers=n,
+      threads_per_worker=1,
+      processes=True,
+      dashboard_address=None,
+      silence_logs=logging.ERROR,
+      preload=["twsbr_mj.campaign.worker_setup"],
+    )
   return Client(cluster), cluster
 
 
@@ -102,10 +109,17 @@ def _failed_rows(spec: CampaignSpec, episodes, why: str) -> list[dict]:
   return rows
 
 
-def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
-        scheduler: str | None = None, batch: int | None = None,
-        on_progress: Callable[[int, int, int], None] | None = None,
-        flush_seconds: float = 5.0, stop: Callable[[], bool] | None = None) -> Outcome:
+def run(
+  spec: CampaignSpec,
+  out: Path,
+  *,
+  workers: int | None = None,
+  scheduler: str | None = None,
+  batch: int | None = None,
+  on_progress: Callable[[int, int, int], None] | None = None,
+  flush_seconds: float = 5.0,
+  stop: Callable[[], bool] | None = None,
+) -> Outcome:
   """Run ``spec``'s missing episodes into ``out`` and finalise it.
 
   Args:
@@ -117,24 +131,26 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
     flush_seconds: the longest a finished row waits in memory.
     stop: optional callable; once it returns True (checked as each task
       ends) no task is submitted, the rows that arrived are written and the
-      run ends "interrupted" (:class:`twsbr_mj.interrupt.StopOnSignal`).
+      run ends "interrupted" (:class:`twsbr_mj.sim.interrupt.StopOnSignal`).
       A task that fails after that is dropped, not written as an error
       (Ctrl-C reaches the local workers too): a rerun runs it.
   """
   from distributed import wait
+
   t0 = time.perf_counter()
   out = Path(out)
   dataset.open_folder(out, spec)
   dataset.clean_temporaries(out)
   total = spec.n_episodes
   if dataset.is_complete(out):
-    dataset.finalise(out, spec)   # removes parts a kill during the last removal left
+    dataset.finalise(out, spec)  # removes parts a kill during the last removal left
     return Outcome("complete", out, total, 0, total, 0, 0, time.perf_counter() - t0, 0.0, 0, 0)
   mask = dataset.done_mask(out, total)
   skipped = int(mask.sum())
   writer = dataset.RowWriter(out, spec, flush_seconds=flush_seconds)
   writer.mark_done(mask)
   import numpy as np
+
   todo = np.flatnonzero(~mask)
   size = batch or spec.batch or DEFAULT_BATCH
   n_tasks = 0
@@ -158,8 +174,9 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
       def submit(eps):
         nonlocal n_tasks
         n_tasks += 1
-        f = client.submit(run_batch, identity, digest, eps, pure=False,
-                          key=f"twsbr-episodes-{digest}-{eps[0]}-{eps[-1]}")
+        f = client.submit(
+          run_batch, identity, digest, eps, pure=False, key=f"twsbr-episodes-{digest}-{eps[0]}-{eps[-1]}"
+        )
         owner[f.key] = eps
         return f
 
@@ -168,7 +185,7 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
         if stop is not None and stop():
           status = "interrupted"
           break
-        try:   # a timeout, so that a stop request is seen while every worker is busy or gone
+        try:  # a timeout, so that a stop request is seen while every worker is busy or gone
           finished, _ = wait(inflight, timeout=POLL_SECONDS, return_when="FIRST_COMPLETED")
         except TimeoutError:
           continue
@@ -178,8 +195,11 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
           try:
             rows = fut.result()
           except Exception as e:  # noqa: BLE001 - a task that killed its workers: rows with the cause
-            rows = ([] if stop is not None and stop()
-                    else _failed_rows(spec, eps, f"task failed: {type(e).__name__}: {e}"))
+            rows = (
+              []
+              if stop is not None and stop()
+              else _failed_rows(spec, eps, f"task failed: {type(e).__name__}: {e}")
+            )
           fut.release()
           taken = writer.add(rows)
           ran += len(taken)
@@ -195,7 +215,7 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
           nxt = next(pending, None)
           if nxt is not None:
             inflight.add(submit(nxt))
-    if not writer.written.all():   # stopped between the last task and the next submission
+    if not writer.written.all():  # stopped between the last task and the next submission
       status = "interrupted"
   except KeyboardInterrupt:
     status = "interrupted"
@@ -214,8 +234,9 @@ def run(spec: CampaignSpec, out: Path, *, workers: int | None = None,
             pass
   if status == "complete":
     dataset.finalise(out, spec)
-  return Outcome(status, out, total, ran, skipped, falls, errors, time.perf_counter() - t0,
-                 episode_s, n_workers, n_tasks)
+  return Outcome(
+    status, out, total, ran, skipped, falls, errors, time.perf_counter() - t0, episode_s, n_workers, n_tasks
+  )
 
 
 def _take(it, n: int) -> list:

@@ -1,6 +1,6 @@
 """One campaign episode: (spec, index) -> one dataset row.
 
-The robot of a sample is the nominal :class:`~twsbr_mj.params.RobotParams`
+The robot of a sample is the nominal :class:`~twsbr_mj.robot.params.RobotParams`
 with the sample's factors applied; the controllers and estimators are
 designed on the *nominal* robot, as on a real robot whose true parameters are
 unknown (that is what a robustness campaign measures). Everything an episode
@@ -20,15 +20,16 @@ import math
 import os
 import socket
 import time
-from typing import Any, Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 from twsbr_mj.campaign import factors as fx
 from twsbr_mj.campaign.schema import FIELD, FIELDS, METRIC_NAMES
 from twsbr_mj.campaign.spec import CampaignSpec, from_identity
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import RobotParams
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.params import RobotParams
 
-BOUND_TOL = 1e-6   # relative tolerance of the violation flags
+BOUND_TOL = 1e-6  # relative tolerance of the violation flags
 _DEFAULTS = {"int64": 0, "float64": math.nan, "string": "", "bool": False}
 
 
@@ -53,10 +54,17 @@ def identity_row(spec: CampaignSpec, episode: int) -> dict[str, Any]:
   labels, the noise seed, the factor values and the worker."""
   sample, cell, entry = spec.locate(episode)
   row = blank_row()
-  row.update(episode=int(episode), sample=int(sample), cell=int(cell.index),
-             cell_label=cell.label, controller=entry.key, scenario=cell.scenario.name,
-             sensing=cell.sensing.label, noise_seed=fx.noise_seed(spec.seed, sample),
-             worker=f"{socket.gethostname()}:{os.getpid()}")
+  row.update(
+    episode=int(episode),
+    sample=int(sample),
+    cell=int(cell.index),
+    cell_label=cell.label,
+    controller=entry.key,
+    scenario=cell.scenario.name,
+    sensing=cell.sensing.label,
+    noise_seed=fx.noise_seed(spec.seed, sample),
+    worker=f"{socket.gethostname()}:{os.getpid()}",
+  )
   row.update({n.replace(".", "_"): float(v) for n, v in sample_values(spec, sample, cell).items()})
   return row
 
@@ -87,9 +95,13 @@ def _bounds(row: dict, controller) -> None:
     row["violates_psi"] = bool(row["max_abs_psi"] > psi_bound * (1 + BOUND_TOL))
 
 
-def run_episode(spec: CampaignSpec, episode: int, *,
-                observers_for: Callable[[Any], Sequence] | None = None,
-                robot_cache: dict | None = None) -> dict[str, Any]:
+def run_episode(
+  spec: CampaignSpec,
+  episode: int,
+  *,
+  observers_for: Callable[[Any], Sequence] | None = None,
+  robot_cache: dict | None = None,
+) -> dict[str, Any]:
   """Run episode ``episode`` of ``spec`` and return its row (:mod:`.schema`).
 
   ``observers_for``: optional ``f(robot) -> observers`` of the run (the
@@ -97,10 +109,10 @@ def run_episode(spec: CampaignSpec, episode: int, *,
   ``robot_cache``: sample -> compiled robot, shared by the episodes of one
   task (one compile per sample).
   """
-  from twsbr_mj import sim
   from twsbr_mj.controllers import catalog
-  from twsbr_mj.mjmodel import RobotModel
-  from twsbr_mj.record import MetricOptions
+  from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.sim import runner as sim
+  from twsbr_mj.sim.record import MetricOptions
 
   t0 = time.perf_counter()
   row = identity_row(spec, episode)
@@ -113,7 +125,7 @@ def run_episode(spec: CampaignSpec, episode: int, *,
       if robot is None:
         robot = RobotModel(params)
         if robot_cache is not None:
-          if len(robot_cache) > 8:   # episodes are sample-major: few robots per task
+          if len(robot_cache) > 8:  # episodes are sample-major: few robots per task
             robot_cache.clear()
           robot_cache[params] = robot
     except InputError as e:
@@ -125,21 +137,32 @@ def run_episode(spec: CampaignSpec, episode: int, *,
     loop: dict[str, Any] = {}
     if not se.profile.ideal or se.delay:
       from twsbr_mj import estimators
-      loop = {"sensing": se.profile, "estimator": estimators.make(se.estimator, nominal, se.profile),
-              "delay": se.delay, "seed": row["noise_seed"]}
+
+      loop = {
+        "sensing": se.profile,
+        "estimator": estimators.make(se.estimator, nominal, se.profile),
+        "delay": se.delay,
+        "seed": row["noise_seed"],
+      }
     preview = getattr(controller, "preview", 0)
-    rec = sim.run(robot, controller, scenario, plant=sim.make_plant(robot, spec.plant),
-                  observers=observers_for(robot) if observers_for else (), metrics=MetricOptions(
-                      u_limit=getattr(controller, "u_limit", None), lead=preview * controller.Ts),
-                  **loop)
+    rec = sim.run(
+      robot,
+      controller,
+      scenario,
+      plant=sim.make_plant(robot, spec.plant),
+      observers=observers_for(robot) if observers_for else (),
+      metrics=MetricOptions(u_limit=getattr(controller, "u_limit", None), lead=preview * controller.Ts),
+      **loop,
+    )
     m = rec.metrics()
     if rec.settings.n_meas:
       from twsbr_mj.sensing.quality import estimation_error
+
       m.update(estimation_error(rec))
     row.update(status=rec.status.value, message=rec.message, end_time=float(rec.end_time))
     _fill_metrics(row, m)
     _bounds(row, controller)
-  except InputError as e:   # e.g. a sampled robot the controller cannot be run on
+  except InputError as e:  # e.g. a sampled robot the controller cannot be run on
     row.update(status="invalid", message=" ".join(str(e).splitlines()))
   except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
     row.update(status="error", message=f"{type(e).__name__}: {' '.join(str(e).splitlines())}")

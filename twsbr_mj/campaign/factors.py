@@ -3,7 +3,7 @@
 A factor is a *target* (a dotted name) and, when sampled, a *distribution*:
 
 targets
-  ``robot.<field>``   a :class:`~twsbr_mj.params.RobotParams` field (``robot.M``)
+  ``robot.<field>``   a :class:`~twsbr_mj.robot.params.RobotParams` field (``robot.M``)
   ``initial.<state>`` an entry of the initial state (``initial.psi`` [rad])
   ``push.force``      the forward force of every push of the scenario [N]
   ``push.start``, ``push.duration``        [s]
@@ -30,19 +30,18 @@ from __future__ import annotations
 import dataclasses
 import math
 import zlib
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
-from twsbr_mj import validators
-from twsbr_mj.conventions import STATE_NAMES
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import RobotParams
-from twsbr_mj.scenarios import DISTURBANCES, SIGNALS, Scenario
+from twsbr_mj.core import validators
+from twsbr_mj.core.conventions import STATE_NAMES
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.params import RobotParams
+from twsbr_mj.sim.scenarios import DISTURBANCES, SIGNALS, Scenario
 
 DISTRIBUTIONS = ("uniform", "relative", "normal")
-_DIST_FIELDS = {"uniform": ("low", "high"), "relative": ("spread",),
-                "normal": ("mean", "std", "low", "high")}
-_DISTURBANCE_FIELDS = {"push": ("force", "start", "duration"),
-                       "voltage": ("offset", "start", "duration")}
+_DIST_FIELDS = {"uniform": ("low", "high"), "relative": ("spread",), "normal": ("mean", "std", "low", "high")}
+_DISTURBANCE_FIELDS = {"push": ("force", "start", "duration"), "voltage": ("offset", "start", "duration")}
 _REFERENCE_FIELDS = ("amplitude", "start", "width")
 
 
@@ -90,13 +89,13 @@ def parse_target(name: Any) -> Target:
     return Target(name, "initial", parts[1])
   if head in DISTURBANCES and len(parts) == 2 and parts[1] in _DISTURBANCE_FIELDS[head]:
     return Target(name, head, parts[1])
-  if (head == "reference" and len(parts) == 3 and parts[1] in SIGNALS
-      and parts[2] in _REFERENCE_FIELDS):
+  if head == "reference" and len(parts) == 3 and parts[1] in SIGNALS and parts[2] in _REFERENCE_FIELDS:
     return Target(name, "reference", parts[2], signal=parts[1])
   raise CampaignError(
-      f"unknown factor {name!r}; factors are robot.<{'|'.join(robot_fields)}>, "
-      f"initial.<{'|'.join(STATE_NAMES)}>, push.<force|start|duration>, "
-      f"voltage.<offset|start|duration>, reference.<{'|'.join(SIGNALS)}>.<amplitude|start|width>")
+    f"unknown factor {name!r}; factors are robot.<{'|'.join(robot_fields)}>, "
+    f"initial.<{'|'.join(STATE_NAMES)}>, push.<force|start|duration>, "
+    f"voltage.<offset|start|duration>, reference.<{'|'.join(SIGNALS)}>.<amplitude|start|width>"
+  )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,34 +130,35 @@ class Distribution:
     if self.dist == "relative":
       return nominal * (1 - self.spread + 2 * self.spread * u)
     from scipy.special import ndtr, ndtri
+
     lo, hi = self.support(nominal)
     a = 0.0 if lo == -math.inf else float(ndtr((lo - self.mean) / self.std))
     b = 1.0 if hi == math.inf else float(ndtr((hi - self.mean) / self.std))
     q = a + (b - a) * u
-    q = min(max(q, 1e-300), 1 - 1e-16)   # the open ends of the CDF
+    q = min(max(q, 1e-300), 1 - 1e-16)  # the open ends of the CDF
     return float(min(max(self.mean + self.std * float(ndtri(q)), lo), hi))
 
 
 def parse_distribution(where: str, table: Any) -> Distribution:
   """A :class:`Distribution` from its TOML inline table, checked."""
   if not isinstance(table, Mapping):
-    raise CampaignError(f"{where} must be a table such as {{dist = \"relative\", spread = 0.2}}, "
-                        f"got {table!r}")
+    raise CampaignError(f'{where} must be a table such as {{dist = "relative", spread = 0.2}}, got {table!r}')
   dist = validators.choice(f"{where}.dist", table.get("dist"), DISTRIBUTIONS, error=CampaignError)
   allowed = _DIST_FIELDS[dist]
   for key in table:
     if key != "dist" and key not in allowed:
-      raise CampaignError(f"{where}: unknown field {key!r} for a {dist} distribution; fields: "
-                          f"{', '.join(allowed)}")
-  values = {k: validators.finite(f"{where}.{k}", table[k], error=CampaignError)
-            for k in allowed if k in table}
+      raise CampaignError(
+        f"{where}: unknown field {key!r} for a {dist} distribution; fields: {', '.join(allowed)}"
+      )
+  values = {
+    k: validators.finite(f"{where}.{k}", table[k], error=CampaignError) for k in allowed if k in table
+  }
   required = {"uniform": ("low", "high"), "relative": ("spread",), "normal": ("mean", "std")}[dist]
   for key in required:
     if key not in values:
       raise CampaignError(f"{where}: missing field {key!r} for a {dist} distribution")
   if dist == "relative":
-    validators.in_range(f"{where}.spread", values["spread"], 0.0, 1.0, lo_open=True,
-                        error=CampaignError)
+    validators.in_range(f"{where}.spread", values["spread"], 0.0, 1.0, lo_open=True, error=CampaignError)
   if dist == "normal":
     validators.positive(f"{where}.std", values["std"], error=CampaignError)
   lo, hi = values.get("low"), values.get("high")
@@ -195,8 +195,10 @@ def check_support(where: str, target: Target, dist: Distribution, nominal_value:
   if bad:
     need = f"> {b:g}" if open_ else f">= {b:g}"
     hint = " (give a normal distribution low = ...)" if dist.dist == "normal" else ""
-    raise CampaignError(f"{where}: {dist.dist} distribution {dist.as_dict()} reaches "
-                        f"{target.name} = {lo:g}, but {target.name} must be {need}{hint}")
+    raise CampaignError(
+      f"{where}: {dist.dist} distribution {dist.as_dict()} reaches "
+      f"{target.name} = {lo:g}, but {target.name} must be {need}{hint}"
+    )
 
 
 def quantile(master_seed: int, sample: int, name: str) -> float:
@@ -205,6 +207,7 @@ def quantile(master_seed: int, sample: int, name: str) -> float:
   Its own stream per (master seed, sample, factor): see the module docstring.
   """
   import numpy as np
+
   key = zlib.crc32(name.encode())
   return float(np.random.default_rng([master_seed, sample, key]).random())
 
@@ -212,15 +215,16 @@ def quantile(master_seed: int, sample: int, name: str) -> float:
 def noise_seed(master_seed: int, sample: int) -> int:
   """The sensor-noise seed of ``sample`` (0 <= seed < 2**31)."""
   import numpy as np
-  return int(np.random.default_rng([master_seed, sample, zlib.crc32(b"sensing.seed")])
-             .integers(2**31))
+
+  return int(np.random.default_rng([master_seed, sample, zlib.crc32(b"sensing.seed")]).integers(2**31))
 
 
-def apply(values: Mapping[str, float], params: RobotParams,
-          scenario: Scenario) -> tuple[RobotParams, Scenario]:
+def apply(
+  values: Mapping[str, float], params: RobotParams, scenario: Scenario
+) -> tuple[RobotParams, Scenario]:
   """The robot and scenario with the factors' ``values`` (name -> value) set.
 
-  Raises :class:`~twsbr_mj.errors.InputError` (from the parameter or
+  Raises :class:`~twsbr_mj.core.errors.InputError` (from the parameter or
   scenario checks) for a combination that is invalid.
   """
   robot = {}
@@ -234,9 +238,9 @@ def apply(values: Mapping[str, float], params: RobotParams,
     elif t.kind == "initial":
       initial[STATE_NAMES.index(t.field)] = value
     elif t.kind == "reference":
-      refs = [dataclasses.replace(r, **{t.field: value}) if r.signal == t.signal else r
-              for r in refs]
+      refs = [dataclasses.replace(r, **{t.field: value}) if r.signal == t.signal else r for r in refs]
     else:
+
       def change(d):
         if d.kind != t.kind:
           return d
@@ -244,9 +248,9 @@ def apply(values: Mapping[str, float], params: RobotParams,
           v = (value, d.value[1]) if t.kind == "push" else (value, value)
           return dataclasses.replace(d, value=v)
         return dataclasses.replace(d, **{t.field: value})
+
       dists = [change(d) for d in dists]
   if robot:
     params = params.replace(**robot)
-  scenario = scenario.with_changes(initial=tuple(initial), references=tuple(refs),
-                                   disturbances=tuple(dists))
+  scenario = scenario.with_changes(initial=tuple(initial), references=tuple(refs), disturbances=tuple(dists))
   return params, scenario

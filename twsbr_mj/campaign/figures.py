@@ -24,12 +24,13 @@ from typing import Any
 import numpy as np
 
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
-MAX_PANELS = 24        # max|psi| panels per figure (cells beyond are left out, said in the title)
+MAX_PANELS = 24  # max|psi| panels per figure (cells beyond are left out, said in the title)
 
 
 def _figure(w: float, h: float, layout: str | None = "constrained"):
   from matplotlib.backends.backend_agg import FigureCanvasAgg
   from matplotlib.figure import Figure
+
   fig = Figure(figsize=(w, h), layout=layout)
   FigureCanvasAgg(fig)
   return fig
@@ -50,6 +51,7 @@ def _slug(s: str) -> str:
 
 def _colors(keys: list[str]) -> dict[str, Any]:
   import matplotlib
+
   cmap = matplotlib.colormaps["tab10"]
   return {k: cmap(i % 10) for i, k in enumerate(keys)}
 
@@ -81,9 +83,16 @@ def survival_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
         n = [p["n"] for p in s["points"]]
         c = color[s["controller"]]
         # each its marker, the first drawn widest: equal curves stay visible
-        ax.plot(v, p, ls="-", marker=_MARKERS[i % len(_MARKERS)], color=c,
-                lw=max(1.0, 3.2 - 0.6 * i), ms=max(3.0, 8.0 - 1.5 * i),
-                label=f"{labels.get(s['controller'], s['controller'])} (n={min(n)}..{max(n)})")
+        ax.plot(
+          v,
+          p,
+          ls="-",
+          marker=_MARKERS[i % len(_MARKERS)],
+          color=c,
+          lw=max(1.0, 3.2 - 0.6 * i),
+          ms=max(3.0, 8.0 - 1.5 * i),
+          label=f"{labels.get(s['controller'], s['controller'])} (n={min(n)}..{max(n)})",
+        )
         ax.fill_between(v, lo, hi, color=c, alpha=0.15, lw=0)
       ax.set_ylim(-0.03, 1.03)
       ax.set_xlabel(_axis_label(f))
@@ -98,17 +107,25 @@ def survival_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
   return paths
 
 
-_STATE_UNITS = {"theta": "rad", "psi": "rad", "dtheta": "rad/s", "dpsi": "rad/s", "phi": "rad",
-                "dphi": "rad/s"}
+_STATE_UNITS = {
+  "theta": "rad",
+  "psi": "rad",
+  "dtheta": "rad/s",
+  "dpsi": "rad/s",
+  "phi": "rad",
+  "dphi": "rad/s",
+}
 _SIGNAL_UNITS = {"theta": "rad", "position": "m", "phi": "rad"}
 _EVENT_UNITS = {"push.force": "N", "voltage.offset": "V"}
 
 
 def factor_unit(factor: str) -> str:
   """The unit of a factor (:mod:`.factors` targets); robot fields from
-  :class:`~twsbr_mj.params.RobotParams`' own declarations; "" if unknown."""
+  :class:`~twsbr_mj.robot.params.RobotParams`' own declarations; "" if unknown."""
   import dataclasses
-  from twsbr_mj.params import RobotParams
+
+  from twsbr_mj.robot.params import RobotParams
+
   parts = factor.split(".")
   if parts[0] == "robot" and len(parts) == 2:
     units = {f.name: f.metadata.get("unit", "") for f in dataclasses.fields(RobotParams)}
@@ -132,6 +149,7 @@ def sensitivity_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
   factor, the fall rate by bin (95 % Wilson bars) when the cell has falls,
   else the median max|psi| by bin."""
   from matplotlib.ticker import MaxNLocator
+
   keys = [c["key"] for c in summary["controllers"]]
   labels = {c["key"]: c["label"] for c in summary["controllers"]}
   color = _colors(keys)
@@ -144,29 +162,29 @@ def sensitivity_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
     # a plain layout (constrained layout costs more than the drawing here)
     fig = _figure(max(5.0, 2.7 * len(factors)), 3.4, layout=None)
     axes = fig.subplots(1, len(factors), squeeze=False, sharey=True)[0]
-    fig.subplots_adjust(left=0.28 / max(1, len(factors)) + 0.02, right=0.99, bottom=0.3,
-                        top=0.84, wspace=0.08)
+    fig.subplots_adjust(
+      left=0.28 / max(1, len(factors)) + 0.02, right=0.99, bottom=0.3, top=0.84, wspace=0.08
+    )
     for j, (ax, f) in enumerate(zip(axes, factors)):
       ks = [s for s in items if s["factor"] == f]
-      edges = sorted({x["lo"] for s in ks for x in s["bins"]}
-                     | {x["hi"] for s in ks for x in s["bins"]})
+      edges = sorted({x["lo"] for s in ks for x in s["bins"]} | {x["hi"] for s in ks for x in s["bins"]})
       span = max(edges[-1] - edges[0], 1e-12) if edges else 1.0
       for i, s in enumerate(ks):
         b = s["bins"]
         if not b:
           continue
         mid = np.array([(x["lo"] + x["hi"]) / 2 for x in b])
-        mid = mid + (i - (len(ks) - 1) / 2) * 0.015 * span   # offset: bars side by side
+        mid = mid + (i - (len(ks) - 1) / 2) * 0.015 * span  # offset: bars side by side
         c = color[s["controller"]]
         lab = labels.get(s["controller"], s["controller"]) if j == 0 else None
         if falls:
           p = np.array([_nan(x["p"]) for x in b])
-          err = np.array([[_nan(x["p"]) - _nan(x["p_lo"]) for x in b],
-                          [_nan(x["p_hi"]) - _nan(x["p"]) for x in b]])
+          err = np.array(
+            [[_nan(x["p"]) - _nan(x["p_lo"]) for x in b], [_nan(x["p_hi"]) - _nan(x["p"]) for x in b]]
+          )
           ax.errorbar(mid, p, yerr=err, fmt="o-", color=c, lw=1.0, ms=3, capsize=2, label=lab)
         else:
-          ax.plot(mid, [_nan(x["metric_p50"]) for x in b], "o-", color=c, lw=1.0, ms=3,
-                  label=lab)
+          ax.plot(mid, [_nan(x["metric_p50"]) for x in b], "o-", color=c, lw=1.0, ms=3, label=lab)
       for e in edges:
         ax.axvline(e, color="0.85", lw=0.6, zorder=0)
       ax.grid(True, lw=0.3, axis="y")
@@ -175,11 +193,13 @@ def sensitivity_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
       ax.tick_params(labelsize=7)
     if falls:
       axes[0].set_ylim(-0.03, 1.03)
-    axes[0].set_ylabel("fall rate (95 % Wilson)" if falls else "median max|psi| [rad]",
-                       fontsize=8)
+    axes[0].set_ylabel("fall rate (95 % Wilson)" if falls else "median max|psi| [rad]", fontsize=8)
     fig.legend(loc="lower center", ncol=min(4, len(keys)), fontsize=7, frameon=False)
-    fig.suptitle(f"{summary['campaign']['name']}: sensitivity, cell {cell}: "
-                 f"{items[0]['cell_label']} (equal-count bins; outcomes only)", fontsize=9)
+    fig.suptitle(
+      f"{summary['campaign']['name']}: sensitivity, cell {cell}: "
+      f"{items[0]['cell_label']} (equal-count bins; outcomes only)",
+      fontsize=9,
+    )
     path = rdir / f"sensitivity_cell{cell}.png"
     fig.savefig(path, dpi=110)
     paths.append(path)
@@ -190,6 +210,7 @@ def psi_distribution_figure(summary: dict[str, Any], table, rdir: Path) -> Path 
   """max|psi| per controller and cell (module docstring); None without outcomes."""
   import pyarrow as pa
   import pyarrow.compute as pc
+
   keys = [c["key"] for c in summary["controllers"]]
   color = _colors(keys)
   outcome = pc.is_in(table.column("status"), value_set=pa.array(["completed", "fell"]))
@@ -217,16 +238,28 @@ def psi_distribution_figure(summary: dict[str, Any], table, rdir: Path) -> Path 
       b = bound_a[sel]
       if np.isfinite(b).any():
         bb = float(b[np.isfinite(b)][0])
-        ax.hlines(bb, i - 0.4, i + 0.4, colors="r", linestyles=":", lw=1.2,
-                  label="psi bound" if "psi bound" not in
-                  ax.get_legend_handles_labels()[1] else None)
+        ax.hlines(
+          bb,
+          i - 0.4,
+          i + 0.4,
+          colors="r",
+          linestyles=":",
+          lw=1.2,
+          label="psi bound" if "psi bound" not in ax.get_legend_handles_labels()[1] else None,
+        )
     if data:
-      bp = ax.boxplot(data, positions=pos, widths=0.6, showfliers=False, patch_artist=True,
-                      medianprops={"color": "k", "lw": 1.2})
+      bp = ax.boxplot(
+        data,
+        positions=pos,
+        widths=0.6,
+        showfliers=False,
+        patch_artist=True,
+        medianprops={"color": "k", "lw": 1.2},
+      )
       for patch, c in zip(bp["boxes"], cols):
         patch.set_facecolor(c)
         patch.set_alpha(0.35)
-      rng = np.random.default_rng(0)     # fixed jitter: the same figure every time
+      rng = np.random.default_rng(0)  # fixed jitter: the same figure every time
       for x, d, c in zip(pos, data, cols):
         ax.plot(x + rng.uniform(-0.15, 0.15, d.size), d, ".", color=c, ms=3, alpha=0.7)
     ax.set_xticks(pos, present, rotation=20, fontsize=7)
@@ -237,8 +270,9 @@ def psi_distribution_figure(summary: dict[str, Any], table, rdir: Path) -> Path 
     if ax.get_legend_handles_labels()[1]:
       ax.legend(fontsize=7, loc="best")
   more = "" if len(shown) == len(cells) else f" (first {len(shown)} of {len(cells)} cells)"
-  fig.suptitle(f"{summary['campaign']['name']}: max|psi| per episode (completed + fell; "
-               f"1 rad = fell){more}", fontsize=10)
+  fig.suptitle(
+    f"{summary['campaign']['name']}: max|psi| per episode (completed + fell; 1 rad = fell){more}", fontsize=10
+  )
   path = rdir / "max_abs_psi.png"
   fig.savefig(path, dpi=110)
   return path

@@ -10,7 +10,7 @@ import sys
 import time
 
 WIDTH = 24
-MIN_INTERVAL = 0.2   # s between redraws
+MIN_INTERVAL = 0.2  # s between redraws
 
 
 def _duration(s: float) -> str:
@@ -47,8 +47,10 @@ class Progress:
     rate = ran / dt if dt > 0 and ran > 0 else float("nan")
     eta = (total - done) / rate if rate == rate and rate > 0 else float("nan")
     shown_rate = f"{rate:.2f} ep/s" if rate == rate else "-- ep/s"
-    return (f"[{bar}] {done}/{total} episodes  falls {falls}  {shown_rate}  "
-            f"ETA {_duration(eta if done < total else 0.0)}")
+    return (
+      f"[{bar}] {done}/{total} episodes  falls {falls}  {shown_rate}  "
+      f"ETA {_duration(eta if done < total else 0.0)}"
+    )
 
   def __call__(self, done: int, total: int, falls: int) -> None:
     now = time.monotonic()

@@ -23,6 +23,7 @@ from twsbr_mj.campaign.spec import from_identity
 def stored_row(out: Path, episode: int) -> dict[str, Any] | None:
   """The dataset's row of ``episode`` (None if it has none yet)."""
   import pyarrow.compute as pc
+
   table = dataset.read_rows(out)
   hit = table.filter(pc.equal(table.column("episode"), episode))
   return hit.to_pylist()[0] if hit.num_rows else None
@@ -38,14 +39,18 @@ def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
   """The deterministic columns and factors whose values differ, as
   'column: stored A, replayed B' (empty: bit-identical)."""
   skip = {f.name for f in FIELDS if not f.deterministic}
-  return [f"{c}: stored {stored[c]!r}, replayed {new.get(c)!r}"
-          for c in stored if c not in skip and not _same(stored[c], new.get(c))]
+  return [
+    f"{c}: stored {stored[c]!r}, replayed {new.get(c)!r}"
+    for c in stored
+    if c not in skip and not _same(stored[c], new.get(c))
+  ]
 
 
 def replay(out: Path, episode: int, *, log: Path | None = None, force: bool = False):
   """Rerun ``episode`` of the campaign in ``out``; returns (row, stored row
   or None, differences). ``log``: write the run to this MCAP file."""
   from twsbr_mj.campaign.episode import run_episode
+
   record = dataset.read_record(out)
   spec = from_identity(record["identity"])
   if not 0 <= episode < spec.n_episodes:
@@ -57,6 +62,7 @@ def replay(out: Path, episode: int, *, log: Path | None = None, force: bool = Fa
     if log is None:
       return ()
     from twsbr_mj.log.writer import McapLogger
+
     loggers.append(McapLogger(log, robot=robot, force=force))
     return tuple(loggers)
 

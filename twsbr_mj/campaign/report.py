@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from twsbr_mj import jsonio
 from twsbr_mj.campaign import stats
 from twsbr_mj.campaign.schema import factor_columns
-from twsbr_mj.tables import format_table
+from twsbr_mj.core import jsonio
+from twsbr_mj.core.tables import format_table
 
 REPORT_DIR = "report"
 SUMMARY_FILE = "summary.json"
@@ -42,15 +42,31 @@ TEXT_FILE = "report.txt"
 FORMAT = "twsbr-campaign-report"
 VERSION = 1
 OUTCOMES = ("completed", "fell")
-VIOLATIONS = (("violates_u", "u_bound"), ("violates_psi_ctrl", "psi_bound"),
-              ("violates_psi", "psi_bound"))
+VIOLATIONS = (("violates_u", "u_bound"), ("violates_psi_ctrl", "psi_bound"), ("violates_psi", "psi_bound"))
 QUANTILE_METRICS = ("max_abs_psi", "max_abs_psi_ctrl", "rms_theta", "abs_final_pos_error_m")
-PAIR_ALL_MAX = 4          # every pair up to this many controllers, else each vs the first
+PAIR_ALL_MAX = 4  # every pair up to this many controllers, else each vs the first
 SENS_BINS = 4
-COLUMNS = ("episode", "sample", "cell", "cell_label", "controller", "scenario", "sensing",
-           "status", "u_bound", "psi_bound", "violates_u", "violates_psi_ctrl", "violates_psi",
-           "max_abs_psi", "max_abs_psi_ctrl", "rms_theta", "final_pos_error_m",
-           "compute_median_us", "compute_p99_us")
+COLUMNS = (
+  "episode",
+  "sample",
+  "cell",
+  "cell_label",
+  "controller",
+  "scenario",
+  "sensing",
+  "status",
+  "u_bound",
+  "psi_bound",
+  "violates_u",
+  "violates_psi_ctrl",
+  "violates_psi",
+  "max_abs_psi",
+  "max_abs_psi_ctrl",
+  "rms_theta",
+  "final_pos_error_m",
+  "compute_median_us",
+  "compute_p99_us",
+)
 
 
 def _arrays(table) -> dict[str, np.ndarray]:
@@ -58,6 +74,7 @@ def _arrays(table) -> dict[str, np.ndarray]:
   ``abs_final_pos_error_m`` = |final_pos_error_m| [m] and the masks
   ``_outcome`` (completed or fell) and ``_fell``."""
   import pyarrow as pa
+
   out = {}
   for name in table.column_names:
     col = table.column(name)
@@ -85,8 +102,10 @@ def _rate(k: int, n: int) -> dict[str, Any]:
 
 def _controllers(identity: dict, present) -> list[dict[str, str]]:
   """The spec's controllers in its order (then any in the rows but not the spec)."""
-  out = [{"key": c["key"], "label": c.get("label", c["key"]), "kind": c.get("kind", "")}
-         for c in identity.get("controllers", [])]
+  out = [
+    {"key": c["key"], "label": c.get("label", c["key"]), "kind": c.get("kind", "")}
+    for c in identity.get("controllers", [])
+  ]
   known = {c["key"] for c in out}
   out += [{"key": k, "label": k, "kind": ""} for k in sorted(set(present) - known)]
   return [c for c in out if c["key"] in set(present)]
@@ -99,9 +118,12 @@ def _cell_stats(a: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
   fell = status.astype(str) == "fell"
   n_out = int(outcome.sum())
   entry: dict[str, Any] = {
-      "episodes": int(sel.sum()), "status": {str(k): int(v) for k, v in zip(names, counts)},
-      "outcomes": n_out, "not_outcome": int(sel.sum()) - n_out,
-      "falls": _rate(int(fell.sum()), n_out)}
+    "episodes": int(sel.sum()),
+    "status": {str(k): int(v) for k, v in zip(names, counts)},
+    "outcomes": n_out,
+    "not_outcome": int(sel.sum()) - n_out,
+    "falls": _rate(int(fell.sum()), n_out),
+  }
   viol = {}
   for col, bound in VIOLATIONS:
     b = a[bound][sel].astype(float)[outcome]
@@ -113,12 +135,13 @@ def _cell_stats(a: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
     else:
       viol[col] = None
   entry["violations"] = viol
-  entry["quantiles"] = {m: stats.quantiles(a[m][sel].astype(float)[outcome])
-                        for m in QUANTILE_METRICS}
+  entry["quantiles"] = {m: stats.quantiles(a[m][sel].astype(float)[outcome]) for m in QUANTILE_METRICS}
   cm = a["compute_median_us"][sel].astype(float)[outcome]
   cp = a["compute_p99_us"][sel].astype(float)[outcome]
-  entry["compute_us"] = {"median_p50": stats.quantile(cm, 0.5),
-                         "p99_max": float(np.nanmax(cp)) if np.isfinite(cp).any() else math.nan}
+  entry["compute_us"] = {
+    "median_p50": stats.quantile(cm, 0.5),
+    "p99_max": float(np.nanmax(cp)) if np.isfinite(cp).any() else math.nan,
+  }
   return entry
 
 
@@ -158,29 +181,47 @@ def summarise(table, record: dict) -> dict[str, Any]:
   cells = []
   for c in sorted(set(int(v) for v in a["cell"])):
     i = int(np.flatnonzero(a["cell"] == c)[0])
-    sw = {n: float(a[col][i]) for n, col in zip(sweep_names, factor_columns(sweep_names))
-          if col in a}
-    cells.append({"cell": c, "label": str(a["cell_label"][i]), "scenario": str(a["scenario"][i]),
-                  "sensing": str(a["sensing"][i]), "sweep": sw})
+    sw = {n: float(a[col][i]) for n, col in zip(sweep_names, factor_columns(sweep_names)) if col in a}
+    cells.append(
+      {
+        "cell": c,
+        "label": str(a["cell_label"][i]),
+        "scenario": str(a["scenario"][i]),
+        "sensing": str(a["sensing"][i]),
+        "sweep": sw,
+      }
+    )
   statuses = np.unique(a["status"].astype(str), return_counts=True) if table.num_rows else ([], [])
   expected = _expected_episodes(identity)
   summary: dict[str, Any] = {
-      "format": FORMAT, "version": VERSION,
-      "campaign": {"name": identity.get("name", ""), "description": identity.get("description", ""),
-                   "digest": record.get("digest", ""), "samples": identity.get("samples"),
-                   "seed": identity.get("seed"), "smoke": identity.get("smoke", False),
-                   "episodes_expected": expected, "episodes_present": int(table.num_rows),
-                   "complete": int(table.num_rows) == expected,
-                   "status": {str(k): int(v) for k, v in zip(*statuses)},
-                   "factors": factor_names, "sampled": sampled, "sweep": identity.get("sweep", {})},
-      "controllers": controllers, "cells": cells}
+    "format": FORMAT,
+    "version": VERSION,
+    "campaign": {
+      "name": identity.get("name", ""),
+      "description": identity.get("description", ""),
+      "digest": record.get("digest", ""),
+      "samples": identity.get("samples"),
+      "seed": identity.get("seed"),
+      "smoke": identity.get("smoke", False),
+      "episodes_expected": expected,
+      "episodes_present": int(table.num_rows),
+      "complete": int(table.num_rows) == expected,
+      "status": {str(k): int(v) for k, v in zip(*statuses)},
+      "factors": factor_names,
+      "sampled": sampled,
+      "sweep": identity.get("sweep", {}),
+    },
+    "controllers": controllers,
+    "cells": cells,
+  }
   per_cell = []
   for cell in cells:
     for k in keys:
       sel = (a["cell"] == cell["cell"]) & (a["controller"] == k)
       if sel.any():
-        per_cell.append({"cell": cell["cell"], "cell_label": cell["label"], "controller": k}
-                        | _cell_stats(a, sel))
+        per_cell.append(
+          {"cell": cell["cell"], "cell_label": cell["label"], "controller": k} | _cell_stats(a, sel)
+        )
   summary["per_cell"] = per_cell
   summary["survival"] = _survival(a, cells, keys, sweep_names)
   summary["sensitivity"] = _sensitivity(a, cells, keys, sampled)
@@ -215,12 +256,25 @@ def _survival(a, cells, keys, sweep_names) -> list[dict[str, Any]]:
           n_out = int(np.isin(st, OUTCOMES).sum())
           if not sel.any():
             continue
-          points.append({"value": cell["sweep"].get(f, math.nan), "cell": cell["cell"],
-                         "not_outcome": int(sel.sum()) - n_out}
-                        | _rate(int((st == "fell").sum()), n_out))
+          points.append(
+            {
+              "value": cell["sweep"].get(f, math.nan),
+              "cell": cell["cell"],
+              "not_outcome": int(sel.sum()) - n_out,
+            }
+            | _rate(int((st == "fell").sum()), n_out)
+          )
         if points:
-          out.append({"factor": f, "scenario": scenario, "sensing": sensing,
-                      "fixed": dict(others), "controller": k, "points": points})
+          out.append(
+            {
+              "factor": f,
+              "scenario": scenario,
+              "sensing": sensing,
+              "fixed": dict(others),
+              "controller": k,
+              "points": points,
+            }
+          )
   return out
 
 
@@ -239,10 +293,17 @@ def _sensitivity(a, cells, keys, sampled) -> list[dict[str, Any]]:
         sel = in_cell & (a["controller"] == k)
         if not sel.any():
           continue
-        bins = stats.binned(a[col][sel], a["_fell"][sel],
-                            a["max_abs_psi"][sel], edges=edges)
-        out.append({"cell": cell["cell"], "cell_label": cell["label"], "factor": f,
-                    "controller": k, "mode": "equal_count", "bins": bins})
+        bins = stats.binned(a[col][sel], a["_fell"][sel], a["max_abs_psi"][sel], edges=edges)
+        out.append(
+          {
+            "cell": cell["cell"],
+            "cell_label": cell["label"],
+            "factor": f,
+            "controller": k,
+            "mode": "equal_count",
+            "bins": bins,
+          }
+        )
   return out
 
 
@@ -258,10 +319,19 @@ def _paired(a, cells, keys) -> list[dict[str, Any]]:
         continue
       ra = np.array([ia[s] for s in common])
       rb = np.array([ib[s] for s in common])
-      out.append({"cell": cell["cell"], "cell_label": cell["label"], "a": ka, "b": kb,
-                  "n": len(common), "falls": stats.paired_falls(fell_all[ra], fell_all[rb]),
-                  "max_abs_psi": stats.paired_difference(a["max_abs_psi"][ra].astype(float),
-                                                         a["max_abs_psi"][rb].astype(float))})
+      out.append(
+        {
+          "cell": cell["cell"],
+          "cell_label": cell["label"],
+          "a": ka,
+          "b": kb,
+          "n": len(common),
+          "falls": stats.paired_falls(fell_all[ra], fell_all[rb]),
+          "max_abs_psi": stats.paired_difference(
+            a["max_abs_psi"][ra].astype(float), a["max_abs_psi"][rb].astype(float)
+          ),
+        }
+      )
   return out
 
 
@@ -289,12 +359,15 @@ def format_report(summary: dict[str, Any]) -> str:
   """The summary as plain-text tables (``twsbr campaign report``)."""
   c = summary["campaign"]
   labels = {x["key"]: x["label"] for x in summary["controllers"]}
-  lines = [f"campaign {c['name']} ({c['digest']}): {c['episodes_present']} of "
-           f"{c['episodes_expected']} episodes"
-           + ("" if c["complete"] else " (PARTIAL: statistics of the rows present)"),
-           "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(c["status"].items())),
-           "falls: k/n outcomes (completed + fell), % with 95 % Wilson interval; other statuses "
-           "counted in 'other', never dropped", ""]
+  lines = [
+    f"campaign {c['name']} ({c['digest']}): {c['episodes_present']} of "
+    f"{c['episodes_expected']} episodes"
+    + ("" if c["complete"] else " (PARTIAL: statistics of the rows present)"),
+    "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(c["status"].items())),
+    "falls: k/n outcomes (completed + fell), % with 95 % Wilson interval; other statuses "
+    "counted in 'other', never dropped",
+    "",
+  ]
   for cell in summary["cells"]:
     rows = [r for r in summary["per_cell"] if r["cell"] == cell["cell"]]
     lines.append(f"== cell {cell['cell']}: {cell['label']}")
@@ -302,40 +375,66 @@ def format_report(summary: dict[str, Any]) -> str:
     for r in rows:
       st = r["status"]
       other = {k: v for k, v in st.items() if k not in OUTCOMES}
-      t1.append({"ctrl": r["controller"], "episodes": r["episodes"], "falls": _ci(r["falls"]),
-                 "other": ", ".join(f"{k} {v}" for k, v in sorted(other.items())) or "0",
-                 "vu": _ci(r["violations"]["violates_u"]),
-                 "vpc": _ci(r["violations"]["violates_psi_ctrl"]),
-                 "vp": _ci(r["violations"]["violates_psi"])})
-    lines.append(format_table(t1, [("ctrl", "controller", "s"), ("episodes", "episodes", "d"),
-                                   ("falls", "falls", "s"), ("other", "other", "s"),
-                                   ("vu", "|u|>u_bound", "s"),
-                                   ("vpc", "|psi|>bound @Ts", "s"),
-                                   ("vp", "|psi|>bound every step", "s")]))
+      t1.append(
+        {
+          "ctrl": r["controller"],
+          "episodes": r["episodes"],
+          "falls": _ci(r["falls"]),
+          "other": ", ".join(f"{k} {v}" for k, v in sorted(other.items())) or "0",
+          "vu": _ci(r["violations"]["violates_u"]),
+          "vpc": _ci(r["violations"]["violates_psi_ctrl"]),
+          "vp": _ci(r["violations"]["violates_psi"]),
+        }
+      )
+    lines.append(
+      format_table(
+        t1,
+        [
+          ("ctrl", "controller", "s"),
+          ("episodes", "episodes", "d"),
+          ("falls", "falls", "s"),
+          ("other", "other", "s"),
+          ("vu", "|u|>u_bound", "s"),
+          ("vpc", "|psi|>bound @Ts", "s"),
+          ("vp", "|psi|>bound every step", "s"),
+        ],
+      )
+    )
     t2 = []
     for r in rows:
       q = r["quantiles"]
-      t2.append({"ctrl": r["controller"],
-                 "psi": " / ".join(_num(q["max_abs_psi"][k]) for k in ("p50", "p95", "max")),
-                 "rms": " / ".join(_num(q["rms_theta"][k]) for k in ("p50", "p95", "max")),
-                 "pos": " / ".join(_num(q["abs_final_pos_error_m"][k]) for k in
-                                   ("p50", "p95", "max")),
-                 "cm": _num(r["compute_us"]["median_p50"], ".1f"),
-                 "cp": _num(r["compute_us"]["p99_max"], ".1f")})
+      t2.append(
+        {
+          "ctrl": r["controller"],
+          "psi": " / ".join(_num(q["max_abs_psi"][k]) for k in ("p50", "p95", "max")),
+          "rms": " / ".join(_num(q["rms_theta"][k]) for k in ("p50", "p95", "max")),
+          "pos": " / ".join(_num(q["abs_final_pos_error_m"][k]) for k in ("p50", "p95", "max")),
+          "cm": _num(r["compute_us"]["median_p50"], ".1f"),
+          "cp": _num(r["compute_us"]["p99_max"], ".1f"),
+        }
+      )
     lines.append("")
-    lines.append(format_table(t2, [("ctrl", "controller", "s"),
-                                   ("psi", "max|psi| p50/p95/max [rad]", "s"),
-                                   ("rms", "rms e_theta p50/p95/max [rad]", "s"),
-                                   ("pos", "|final pos err| p50/p95/max [m]", "s"),
-                                   ("cm", "ctrl median p50 [us]", "s"),
-                                   ("cp", "ctrl p99 max [us]", "s")]))
+    lines.append(
+      format_table(
+        t2,
+        [
+          ("ctrl", "controller", "s"),
+          ("psi", "max|psi| p50/p95/max [rad]", "s"),
+          ("rms", "rms e_theta p50/p95/max [rad]", "s"),
+          ("pos", "|final pos err| p50/p95/max [m]", "s"),
+          ("cm", "ctrl median p50 [us]", "s"),
+          ("cp", "ctrl p99 max [us]", "s"),
+        ],
+      )
+    )
     lines.append("")
   if summary["survival"]:
     lines.append("== survival: fall probability vs the swept factor (95 % Wilson)")
     groups: dict[tuple, list] = {}
     for s in summary["survival"]:
-      groups.setdefault((s["factor"], s["scenario"], s["sensing"],
-                         json.dumps(s["fixed"], sort_keys=True)), []).append(s)
+      groups.setdefault(
+        (s["factor"], s["scenario"], s["sensing"], json.dumps(s["fixed"], sort_keys=True)), []
+      ).append(s)
     for (f, sc, se, fixed), series in groups.items():
       values = sorted({p["value"] for s in series for p in s["points"]})
       rows = []
@@ -346,12 +445,14 @@ def format_report(summary: dict[str, Any]) -> str:
         rows.append(row)
       fx = "" if fixed == "{}" else f" {fixed}"
       lines.append(f"-- {f}: {sc} {se}{fx}")
-      lines.append(format_table(rows, [("value", f, "g")]
-                                + [(s["controller"], s["controller"], "s") for s in series]))
+      lines.append(
+        format_table(rows, [("value", f, "g")] + [(s["controller"], s["controller"], "s") for s in series])
+      )
       lines.append("")
   if summary["sensitivity"]:
-    lines.append("== sensitivity: falls k/n and median max|psi| [rad] by equal-count bin of "
-                 "each sampled factor")
+    lines.append(
+      "== sensitivity: falls k/n and median max|psi| [rad] by equal-count bin of each sampled factor"
+    )
     by_cell: dict[int, list] = {}
     for s in summary["sensitivity"]:
       by_cell.setdefault(s["cell"], []).append(s)
@@ -366,30 +467,49 @@ def format_report(summary: dict[str, Any]) -> str:
           row = {"factor": f, "bin": f"{b0['lo']:.4g}..{b0['hi']:.4g}"}
           for k in keys:
             b = per.get(k, [])
-            row[k] = (f"{b[i]['falls']}/{b[i]['n']} {_num(b[i]['metric_p50'])}"
-                      if len(b) > i else "-")
+            row[k] = f"{b[i]['falls']}/{b[i]['n']} {_num(b[i]['metric_p50'])}" if len(b) > i else "-"
           rows.append(row)
       lines.append(f"-- cell {cell}: {items[0]['cell_label']}")
-      lines.append(format_table(rows, [("factor", "factor", "s"), ("bin", "bin", "s")]
-                                + [(k, k, "s") for k in keys]))
+      lines.append(
+        format_table(rows, [("factor", "factor", "s"), ("bin", "bin", "s")] + [(k, k, "s") for k in keys])
+      )
       lines.append("")
   if summary["paired"]:
-    lines.append("== paired: the same samples (robot, initial state, noise) for A and B; "
-                 "falls: A only / B only, exact McNemar p; d = max|psi|_A - max|psi|_B [rad], "
-                 "median with sign-test 95 % CI")
+    lines.append(
+      "== paired: the same samples (robot, initial state, noise) for A and B; "
+      "falls: A only / B only, exact McNemar p; d = max|psi|_A - max|psi|_B [rad], "
+      "median with sign-test 95 % CI"
+    )
     rows = []
     for p in summary["paired"]:
       d = p["max_abs_psi"]
-      rows.append({"cell": p["cell"], "a": p["a"], "b": p["b"], "n": p["n"],
-                   "disc": f"{p['falls']['a_only']} / {p['falls']['b_only']}",
-                   "pv": _num(p["falls"]["p_value"], ".3g"),
-                   "d": f"{_num(d['median_diff'], '+.4f')} [{_num(d['lo'], '+.4f')}, "
-                        f"{_num(d['hi'], '+.4f')}]",
-                   "less": _pct(d["frac_a_less"])})
-    lines.append(format_table(rows, [("cell", "cell", "d"), ("a", "A", "s"), ("b", "B", "s"),
-                                     ("n", "n", "d"), ("disc", "falls A/B only", "s"),
-                                     ("pv", "McNemar p", "s"), ("d", "median d [CI]", "s"),
-                                     ("less", "A<B %", "s")]))
+      rows.append(
+        {
+          "cell": p["cell"],
+          "a": p["a"],
+          "b": p["b"],
+          "n": p["n"],
+          "disc": f"{p['falls']['a_only']} / {p['falls']['b_only']}",
+          "pv": _num(p["falls"]["p_value"], ".3g"),
+          "d": f"{_num(d['median_diff'], '+.4f')} [{_num(d['lo'], '+.4f')}, {_num(d['hi'], '+.4f')}]",
+          "less": _pct(d["frac_a_less"]),
+        }
+      )
+    lines.append(
+      format_table(
+        rows,
+        [
+          ("cell", "cell", "d"),
+          ("a", "A", "s"),
+          ("b", "B", "s"),
+          ("n", "n", "d"),
+          ("disc", "falls A/B only", "s"),
+          ("pv", "McNemar p", "s"),
+          ("d", "median d [CI]", "s"),
+          ("less", "A<B %", "s"),
+        ],
+      )
+    )
     lines.append("")
   lines.append("controllers: " + "; ".join(f"{k} = {v}" for k, v in labels.items()))
   return "\n".join(lines) + "\n"
@@ -401,6 +521,7 @@ def write_report(out: Path, *, figures: bool = True) -> tuple[dict[str, Any], li
   Returns (summary, paths written). Raises CampaignError for a folder that
   is no campaign or holds no rows yet."""
   from twsbr_mj.campaign.dataset import read_record, read_rows
+
   out = Path(out)
   record = read_record(out)
   table = read_rows(out)
@@ -419,5 +540,6 @@ def write_report(out: Path, *, figures: bool = True) -> tuple[dict[str, Any], li
   paths.append(tpath)
   if figures:
     from twsbr_mj.campaign import figures as figs
+
     paths += figs.write_figures(summary, table, rdir)
   return summary, paths

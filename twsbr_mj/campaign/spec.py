@@ -8,7 +8,7 @@ Schema (every key but ``controller`` optional)::
   seed = 0                               # master seed
   plant = "mujoco"                       # or "analytic"
   scenarios = ["paper_case1", "paper_case2"]   # built-in names or .toml paths
-  # or [[scenario]] tables in the scenario schema (twsbr_mj.scenarios)
+  # or [[scenario]] tables in the scenario schema (twsbr_mj.sim.scenarios)
   sensing = ["ideal"]                    # profile names/paths, or tables:
   # [[sensing]] profile = "nxt", estimator = "kf", delay = 0.0
   batch = 8                              # episodes per Dask task (not part of the results)
@@ -47,22 +47,42 @@ import hashlib
 import itertools
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
-from twsbr_mj import validators
-from twsbr_mj.campaign.factors import (CampaignError, Distribution, Target, check_support,
-                                       nominal, parse_distribution, parse_target)
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import RobotParams, read_toml
+from twsbr_mj.campaign.factors import (
+  CampaignError,
+  Distribution,
+  check_support,
+  nominal,
+  parse_distribution,
+  parse_target,
+)
+from twsbr_mj.core import choices, validators
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.params import RobotParams, read_toml
 
 SPEC_VERSION = 1
-TOP_FIELDS = ("name", "description", "samples", "seed", "plant", "scenarios", "scenario",
-              "sensing", "batch", "controller", "factors", "sweep", "smoke")
+TOP_FIELDS = (
+  "name",
+  "description",
+  "samples",
+  "seed",
+  "plant",
+  "scenarios",
+  "scenario",
+  "sensing",
+  "batch",
+  "controller",
+  "factors",
+  "sweep",
+  "smoke",
+)
 SMOKE_FIELDS = ("samples", "sweep")
 CONTROLLER_FIELDS = ("key", "kind", "label")
 SENSING_FIELDS = ("profile", "estimator", "delay")
-PLANTS = ("mujoco", "analytic")
+PLANTS = choices.PLANTS
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
 BUILTIN = ("robustness", "push", "pulse")
 MAX_EPISODES = 10_000_000
@@ -83,7 +103,7 @@ class ControllerEntry:
 class SensingEntry:
   """What the controllers see: a profile, its estimator, a delay [s]."""
 
-  profile: Any          # twsbr_mj.sensing.profile.SensingProfile
+  profile: Any  # twsbr_mj.sensing.profile.SensingProfile
   estimator: str
   delay: float
 
@@ -103,7 +123,7 @@ class Cell:
   """One scenario x sensing x sweep point; ``sweep`` maps factor -> value."""
 
   index: int
-  scenario: Any          # twsbr_mj.scenarios.Scenario (before the factors)
+  scenario: Any  # twsbr_mj.sim.scenarios.Scenario (before the factors)
   sensing: SensingEntry
   sweep: Mapping[str, float]
 
@@ -160,13 +180,20 @@ class CampaignSpec:
   # --- identity ---------------------------------------------------------------
   def identity(self) -> dict[str, Any]:
     """Everything the rows depend on, as plain JSON data (not ``batch``)."""
-    return {"version": SPEC_VERSION, "name": self.name, "description": self.description,
-            "samples": self.samples, "seed": self.seed, "plant": self.plant,
-            "scenarios": [s.as_dict() for s in self.scenarios],
-            "sensing": [s.as_dict() for s in self.sensing],
-            "controllers": [c.as_dict() for c in self.controllers],
-            "factors": {k: d.as_dict() for k, d in self.factors.items()},
-            "sweep": {k: list(v) for k, v in self.sweep.items()}, "smoke": self.smoke}
+    return {
+      "version": SPEC_VERSION,
+      "name": self.name,
+      "description": self.description,
+      "samples": self.samples,
+      "seed": self.seed,
+      "plant": self.plant,
+      "scenarios": [s.as_dict() for s in self.scenarios],
+      "sensing": [s.as_dict() for s in self.sensing],
+      "controllers": [c.as_dict() for c in self.controllers],
+      "factors": {k: d.as_dict() for k, d in self.factors.items()},
+      "sweep": {k: list(v) for k, v in self.sweep.items()},
+      "smoke": self.smoke,
+    }
 
   def digest(self) -> str:
     text = json.dumps(self.identity(), sort_keys=True, separators=(",", ":"))
@@ -205,6 +232,7 @@ def _show(v: Any) -> str:
 
 # --- loading -----------------------------------------------------------------
 
+
 def _keys(where: str, table: Any, allowed: Sequence[str]) -> Mapping[str, Any]:
   if not isinstance(table, Mapping):
     raise CampaignError(f"{where} must be a table, got {validators.show(table)}")
@@ -223,7 +251,8 @@ def _list(where: str, value: Any) -> list:
 
 
 def _scenarios(data: Mapping[str, Any], base: Path) -> tuple:
-  from twsbr_mj import scenarios
+  from twsbr_mj.sim import scenarios
+
   if "scenarios" in data and "scenario" in data:
     raise CampaignError("give either scenarios = [...] or [[scenario]] tables, not both")
   entries = _list("scenarios", data.get("scenarios", data.get("scenario", ["tilt"])))
@@ -237,8 +266,7 @@ def _scenarios(data: Mapping[str, Any], base: Path) -> tuple:
       elif isinstance(e, Mapping):
         out.append(scenarios.from_dict(e, default_name=f"scenario{i}"))
       else:
-        raise CampaignError(f"must be a scenario name, a .toml path or a table, got "
-                            f"{validators.show(e)}")
+        raise CampaignError(f"must be a scenario name, a .toml path or a table, got {validators.show(e)}")
     except InputError as err:
       raise CampaignError(f"{where}: {err}") from None
   names = [s.name for s in out]
@@ -251,6 +279,7 @@ def _scenarios(data: Mapping[str, Any], base: Path) -> tuple:
 def _sensing(data: Mapping[str, Any], base: Path) -> tuple[SensingEntry, ...]:
   from twsbr_mj import estimators
   from twsbr_mj.sensing import profile as profiles
+
   out = []
   for i, e in enumerate(_list("sensing", data.get("sensing", ["ideal"]))):
     where = f"sensing[{i}]"
@@ -266,15 +295,18 @@ def _sensing(data: Mapping[str, Any], base: Path) -> tuple[SensingEntry, ...]:
       est = e.get("estimator", "none" if prof.ideal else "kf")
       est = validators.choice(f"{where}.estimator", est, estimators.ESTIMATORS, error=CampaignError)
       if est == "none" and not prof.ideal:
-        raise CampaignError(f"{where}.estimator: profile {prof.name!r} measures, it does not give "
-                            f"the state; choose kf or complementary")
+        raise CampaignError(
+          f"{where}.estimator: profile {prof.name!r} measures, it does not give "
+          f"the state; choose kf or complementary"
+        )
       estimators.make(est, RobotParams(), prof)
     except CampaignError:
       raise
     except InputError as err:
       raise CampaignError(f"{where}: {err}") from None
-    delay = validators.non_negative(f"{where}.delay", e.get("delay", 0.0), unit="seconds",
-                                    error=CampaignError)
+    delay = validators.non_negative(
+      f"{where}.delay", e.get("delay", 0.0), unit="seconds", error=CampaignError
+    )
     out.append(SensingEntry(prof, est, delay))
   labels = [s.label for s in out]
   dup = next((n for n in labels if labels.count(n) > 1), None)
@@ -285,6 +317,7 @@ def _sensing(data: Mapping[str, Any], base: Path) -> tuple[SensingEntry, ...]:
 
 def _controllers(data: Mapping[str, Any]) -> tuple[ControllerEntry, ...]:
   from twsbr_mj.controllers import catalog
+
   entries = data.get("controller")
   if entries is None:
     raise CampaignError("missing [[controller]]: a campaign needs at least one controller")
@@ -296,13 +329,12 @@ def _controllers(data: Mapping[str, Any]) -> tuple[ControllerEntry, ...]:
     kind = validators.choice(f"{where}.kind", e.get("kind"), catalog.KINDS, error=CampaignError)
     key = e.get("key", kind)
     if not isinstance(key, str) or not key or not key.replace("_", "").isalnum():
-      raise CampaignError(f"{where}.key must be a name of letters, digits and _, got "
-                          f"{validators.show(key)}")
+      raise CampaignError(f"{where}.key must be a name of letters, digits and _, got {validators.show(key)}")
     label = e.get("label", key)
     if not isinstance(label, str):
       raise CampaignError(f"{where}.label must be a string, got {validators.show(label)}")
     options = {k: v for k, v in e.items() if k not in CONTROLLER_FIELDS}
-    try:   # built once on the nominal robot: a bad option is refused now
+    try:  # built once on the nominal robot: a bad option is refused now
       catalog.build(kind, RobotParams(), options, where=f"{where} ({key})")
     except InputError as err:
       raise CampaignError(str(err)) from None
@@ -326,17 +358,20 @@ def _sweep(where: str, table: Any) -> dict[str, tuple[float, ...]]:
   for name, values in _table(where, table).items():
     parse_target(name)
     vals = _list(f"{where}.{name!r}", values)
-    out[name] = tuple(validators.finite(f"{where}.{name!r}[{j}]", v, error=CampaignError)
-                      for j, v in enumerate(vals))
+    out[name] = tuple(
+      validators.finite(f"{where}.{name!r}[{j}]", v, error=CampaignError) for j, v in enumerate(vals)
+    )
     if len(set(out[name])) != len(out[name]):
       raise CampaignError(f"{where}.{name!r}: a value appears twice in {list(out[name])}")
   return out
 
 
-def _check_factor_ranges(spec_factors: Mapping[str, Distribution],
-                         sweep: Mapping[str, Sequence[float]], scenarios: Sequence) -> None:
+def _check_factor_ranges(
+  spec_factors: Mapping[str, Distribution], sweep: Mapping[str, Sequence[float]], scenarios: Sequence
+) -> None:
   """Each factor's support against its target, and its extremes applied."""
   from twsbr_mj.campaign.factors import apply
+
   params = RobotParams()
   for sc in scenarios:
     for name in list(spec_factors) + [n for n in sweep if n not in spec_factors]:
@@ -344,9 +379,11 @@ def _check_factor_ranges(spec_factors: Mapping[str, Distribution],
       where = f"factors.{name!r}" if name in spec_factors else f"sweep.{name!r}"
       nom = nominal(target, params, sc)
       if nom is None:
-        raise CampaignError(f"{where}: scenario {sc.name!r} has no "
-                            f"{target.kind if target.kind != 'reference' else target.signal + ' reference'}"
-                            f" for {name} to change")
+        raise CampaignError(
+          f"{where}: scenario {sc.name!r} has no "
+          f"{target.kind if target.kind != 'reference' else target.signal + ' reference'}"
+          f" for {name} to change"
+        )
       if name in spec_factors:
         dist = spec_factors[name]
         check_support(where, target, dist, nom)
@@ -356,18 +393,19 @@ def _check_factor_ranges(spec_factors: Mapping[str, Distribution],
         bound = target.lower_bound()
         for v in extremes:
           if bound is not None and (v <= bound[0] if bound[1] else v < bound[0]):
-            raise CampaignError(f"{where}: {name} = {v:g} is invalid: it must be "
-                                f"{'>' if bound[1] else '>='} {bound[0]:g}")
+            raise CampaignError(
+              f"{where}: {name} = {v:g} is invalid: it must be {'>' if bound[1] else '>='} {bound[0]:g}"
+            )
       for v in extremes:
         try:
           apply({name: v}, params, sc)
         except InputError as err:
-          raise CampaignError(f"{where}: {name} = {v:g} in scenario {sc.name!r} is invalid: "
-                              f"{err}") from None
+          raise CampaignError(f"{where}: {name} = {v:g} in scenario {sc.name!r} is invalid: {err}") from None
 
 
-def from_dict(data: Mapping[str, Any], *, default_name: str = "campaign", smoke: bool = False,
-              base: Path | None = None) -> CampaignSpec:
+def from_dict(
+  data: Mapping[str, Any], *, default_name: str = "campaign", smoke: bool = False, base: Path | None = None
+) -> CampaignSpec:
   """A validated :class:`CampaignSpec` from the TOML schema (module docstring).
 
   ``smoke``: apply the ``[smoke]`` table (CI size). ``base``: the folder
@@ -389,8 +427,9 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "campaign", smoke:
   batch = data.get("batch")
   if batch is not None:
     batch = validators.positive_int("batch", batch, error=CampaignError)
-  factors = {n: parse_distribution(f"factors.{n!r}", d)
-             for n, d in _table("factors", data.get("factors", {})).items()}
+  factors = {
+    n: parse_distribution(f"factors.{n!r}", d) for n, d in _table("factors", data.get("factors", {})).items()
+  }
   for n in factors:
     parse_target(n)
   sweep = _sweep("sweep", data.get("sweep", {}))
@@ -409,13 +448,26 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "campaign", smoke:
       sweep.update(changed)
   scen = _scenarios(data, base)
   _check_factor_ranges(factors, sweep, scen)
-  spec = CampaignSpec(name=name, description=desc, samples=samples, seed=seed, plant=plant,
-                      scenarios=scen, sensing=_sensing(data, base), controllers=_controllers(data),
-                      factors=factors, sweep=sweep, batch=batch, smoke=smoke)
+  spec = CampaignSpec(
+    name=name,
+    description=desc,
+    samples=samples,
+    seed=seed,
+    plant=plant,
+    scenarios=scen,
+    sensing=_sensing(data, base),
+    controllers=_controllers(data),
+    factors=factors,
+    sweep=sweep,
+    batch=batch,
+    smoke=smoke,
+  )
   if spec.n_episodes > MAX_EPISODES:
-    raise CampaignError(f"the campaign has {spec.n_episodes} episodes (samples {samples} x "
-                        f"{len(spec.cells)} cells x {len(spec.controllers)} controllers); the "
-                        f"limit is {MAX_EPISODES}")
+    raise CampaignError(
+      f"the campaign has {spec.n_episodes} episodes (samples {samples} x "
+      f"{len(spec.cells)} cells x {len(spec.controllers)} controllers); the "
+      f"limit is {MAX_EPISODES}"
+    )
   return spec
 
 
@@ -427,8 +479,9 @@ def load(name_or_path: str | Path, *, smoke: bool = False) -> CampaignSpec:
   else:
     path = Path(key)
     if path.suffix != ".toml" and not path.exists():
-      raise CampaignError(f"unknown campaign {key!r}; built-in: {', '.join(BUILTIN)}; or give a "
-                          f"path to a .toml file")
+      raise CampaignError(
+        f"unknown campaign {key!r}; built-in: {', '.join(BUILTIN)}; or give a path to a .toml file"
+      )
   data = read_toml(path, f"campaign file {key!r}", CampaignError)
   try:
     return from_dict(data, default_name=path.stem, smoke=smoke, base=path.parent)
@@ -440,19 +493,35 @@ def from_identity(identity: Mapping[str, Any]) -> CampaignSpec:
   """The spec an output folder's ``campaign.json`` identity describes
   (replay, resume): scenarios, profiles and controllers as recorded."""
   data: dict[str, Any] = {
-      "name": identity["name"], "description": identity["description"],
-      "samples": identity["samples"], "seed": identity["seed"], "plant": identity["plant"],
-      "scenario": [_scenario_table(s) for s in identity["scenarios"]],
-      "controller": [{"key": c["key"], "kind": c["kind"], "label": c["label"], **c["options"]}
-                     for c in identity["controllers"]],
-      "factors": identity["factors"], "sweep": identity["sweep"]}
+    "name": identity["name"],
+    "description": identity["description"],
+    "samples": identity["samples"],
+    "seed": identity["seed"],
+    "plant": identity["plant"],
+    "scenario": [_scenario_table(s) for s in identity["scenarios"]],
+    "controller": [
+      {"key": c["key"], "kind": c["kind"], "label": c["label"], **c["options"]}
+      for c in identity["controllers"]
+    ],
+    "factors": identity["factors"],
+    "sweep": identity["sweep"],
+  }
   spec = from_dict(data, default_name=identity["name"])
   from twsbr_mj.sensing import profile as profiles
-  sensing = tuple(SensingEntry(profiles.from_dict(s["profile"]), s["estimator"], float(s["delay"]))
-                  for s in identity["sensing"])
+
+  sensing = tuple(
+    SensingEntry(profiles.from_dict(s["profile"]), s["estimator"], float(s["delay"]))
+    for s in identity["sensing"]
+  )
   return dataclasses.replace(spec, sensing=sensing, smoke=bool(identity["smoke"]))
 
 
 def _scenario_table(d: Mapping[str, Any]) -> dict[str, Any]:
-  return {"name": d["name"], "description": d["description"], "duration": d["duration"],
-          "initial": d["initial"], "reference": d["reference"], "disturbance": d["disturbance"]}
+  return {
+    "name": d["name"],
+    "description": d["description"],
+    "duration": d["duration"],
+    "initial": d["initial"],
+    "reference": d["reference"],
+    "disturbance": d["disturbance"],
+  }

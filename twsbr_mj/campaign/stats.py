@@ -21,12 +21,12 @@ the sample is too small to give.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from fractions import Fraction
-from typing import Sequence
 
 import numpy as np
 
-Z95 = 1.959963984540054   # the standard normal's 97.5 % quantile
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 BIN_MODES = ("equal_count", "equal_width")
 
 
@@ -92,7 +92,7 @@ def _binom_cdf_half(k: int, n: int) -> Fraction:
   if k >= n:
     return Fraction(1)
   s, c = 0, 1
-  for i in range(k + 1):      # c = comb(n, i), updated in place
+  for i in range(k + 1):  # c = comb(n, i), updated in place
     s += c
     c = c * (n - i) // (i + 1)
   return Fraction(s, 1 << n)
@@ -126,8 +126,14 @@ def paired_falls(fell_a, fell_b) -> dict[str, float | int]:
     raise ValueError(f"paired_falls: shapes {a.shape} and {b.shape} differ")
   a_only = int(np.sum(a & ~b))
   b_only = int(np.sum(~a & b))
-  return {"n": int(a.size), "both": int(np.sum(a & b)), "neither": int(np.sum(~a & ~b)),
-          "a_only": a_only, "b_only": b_only, "p_value": mcnemar_exact(a_only, b_only)}
+  return {
+    "n": int(a.size),
+    "both": int(np.sum(a & b)),
+    "neither": int(np.sum(~a & ~b)),
+    "a_only": a_only,
+    "b_only": b_only,
+    "p_value": mcnemar_exact(a_only, b_only),
+  }
 
 
 def sign_ci_ranks(n: int, conf: float = 0.95) -> tuple[int, int] | None:
@@ -136,10 +142,10 @@ def sign_ci_ranks(n: int, conf: float = 0.95) -> tuple[int, int] | None:
   with P(Binomial(n, 1/2) <= r - 1) <= (1 - conf) / 2. None when n is too
   small for any such interval (n < 6 at 95 %)."""
   alpha = Fraction(1 - conf).limit_denominator(10**9) / 2
-  bound = alpha * (1 << n)        # compare integer sums of comb(n, i)
+  bound = alpha * (1 << n)  # compare integer sums of comb(n, i)
   r, s, c = 0, 0, 1
   while r < n:
-    s += c                        # s = sum_{i <= r} comb(n, i)
+    s += c  # s = sum_{i <= r} comb(n, i)
     if s > bound:
       break
     c = c * (n - r) // (r + 1)
@@ -168,10 +174,14 @@ def paired_difference(a, b, *, conf: float = 0.95) -> dict[str, float | int | st
   d = np.sort(a[ok] - b[ok])
   n = int(d.size)
   out: dict[str, float | int | str] = {
-      "n": n, "median_diff": quantile(d, 0.5) if n else math.nan, "lo": math.nan,
-      "hi": math.nan, "coverage": math.nan,
-      "frac_a_less": float(np.mean(a[ok] < b[ok])) if n else math.nan,
-      "method": "sign-test order-statistic CI"}
+    "n": n,
+    "median_diff": quantile(d, 0.5) if n else math.nan,
+    "lo": math.nan,
+    "hi": math.nan,
+    "coverage": math.nan,
+    "frac_a_less": float(np.mean(a[ok] < b[ok])) if n else math.nan,
+    "method": "sign-test order-statistic CI",
+  }
   ranks = sign_ci_ranks(n, conf) if n else None
   if ranks is not None:
     r, s = ranks
@@ -216,8 +226,9 @@ def bin_index(x, edges) -> np.ndarray:
   return idx
 
 
-def binned(x, fell, metric, *, bins: int = 4, mode: str = "equal_count",
-           edges=None) -> list[dict[str, float | int]]:
+def binned(
+  x, fell, metric, *, bins: int = 4, mode: str = "equal_count", edges=None
+) -> list[dict[str, float | int]]:
   """Fall rate and median metric by bin of a factor (sensitivity).
 
   Args:
@@ -239,6 +250,16 @@ def binned(x, fell, metric, *, bins: int = 4, mode: str = "equal_count",
     sel = idx == i
     n, k = int(sel.sum()), int(fell[sel].sum())
     p, lo, hi = wilson(k, n)
-    out.append({"lo": float(e[i]), "hi": float(e[i + 1]), "n": n, "falls": k, "p": p,
-                "p_lo": lo, "p_hi": hi, "metric_p50": quantile(metric[sel], 0.5)})
+    out.append(
+      {
+        "lo": float(e[i]),
+        "hi": float(e[i + 1]),
+        "n": n,
+        "falls": k,
+        "p": p,
+        "p_lo": lo,
+        "p_hi": hi,
+        "metric_p50": quantile(metric[sel], 0.5),
+      }
+    )
   return out

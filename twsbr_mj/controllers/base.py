@@ -1,7 +1,7 @@
 """What a controller is: a plain object called once per control period.
 
 A controller never keeps simulation time, never steps physics and never logs:
-the runner (:mod:`twsbr_mj.sim`) owns the loop, the clock and the records.
+the runner (:mod:`twsbr_mj.sim.runner`) owns the loop, the clock and the records.
 
 Protocol::
 
@@ -23,11 +23,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from twsbr_mj import validators
-from twsbr_mj.errors import InputError
+from twsbr_mj.core import choices, validators
+from twsbr_mj.core.errors import InputError
 
 # The paper's control period [s]: every controller's and command's default Ts.
-DEFAULT_TS = 0.1
+DEFAULT_TS = choices.DEFAULT_TS
 
 
 class DesignError(InputError):
@@ -91,7 +91,7 @@ def reference_state(ref_y: np.ndarray) -> np.ndarray:
 
 def check_positive(name: str, value, *, allow_none: bool = False):
   """A positive finite scalar option as a float (None passes if ``allow_none``);
-  otherwise a :class:`DesignError` naming it (:func:`twsbr_mj.validators.positive`)."""
+  otherwise a :class:`DesignError` naming it (:func:`twsbr_mj.core.validators.positive`)."""
   if value is None and allow_none:
     return None
   return validators.positive(name, value, error=DesignError)
@@ -112,8 +112,9 @@ def check_weight(name: str, value, size: int) -> np.ndarray:
   elif w.shape == (size,):
     w = np.diag(w)
   elif w.shape != (size, size):
-    raise DesignError(f"{name} must be a scalar, a ({size},) diagonal or a ({size}, {size}) "
-                      f"matrix; got shape {w.shape}")
+    raise DesignError(
+      f"{name} must be a scalar, a ({size},) diagonal or a ({size}, {size}) matrix; got shape {w.shape}"
+    )
   if not np.all(np.isfinite(w)):
     raise DesignError(f"{name} must be finite, got {value!r}")
   if not np.allclose(w, w.T):

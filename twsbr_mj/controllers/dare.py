@@ -86,13 +86,17 @@ def controllable_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
   try:
     Pc = scipy.linalg.solve_discrete_are(Ac, Bc, Qc, R)
   except (np.linalg.LinAlgError, ValueError) as e:
-    raise DesignError(f"the Riccati equation on the controllable subspace has no stabilising "
-                      f"solution ({e})") from None
+    raise DesignError(
+      f"the Riccati equation on the controllable subspace has no stabilising solution ({e})"
+    ) from None
   Pc = (Pc + Pc.T) / 2
   Kc = np.linalg.solve(R + Bc.T @ Pc @ Bc, Bc.T @ Pc @ Ac)
   radius = float(np.abs(np.linalg.eigvals(Ac - Bc @ Kc)).max())
   if not np.isfinite(radius) or radius >= 1.0:
-    raise DesignError(f"the Riccati solution on the controllable subspace does not stabilise "
-                      f"it (closed-loop spectral radius {radius:.4g})")
-  return DARESolution(P=Tc @ Pc @ Tc.T, K=Kc @ Tc.T, basis=Tc,
-                      n_uncontrollable=A.shape[0] - nc, radius=radius)
+    raise DesignError(
+      f"the Riccati solution on the controllable subspace does not stabilise "
+      f"it (closed-loop spectral radius {radius:.4g})"
+    )
+  return DARESolution(
+    P=Tc @ Pc @ Tc.T, K=Kc @ Tc.T, basis=Tc, n_uncontrollable=A.shape[0] - nc, radius=radius
+  )

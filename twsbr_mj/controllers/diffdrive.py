@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from twsbr_mj import validators
+from twsbr_mj.core import validators
 
 
 class DifferentialDrive:
@@ -32,8 +32,7 @@ class DifferentialDrive:
     self.inner = inner
     self.Ts = inner.Ts
     self.preview = getattr(inner, "preview", 0)
-    self.name = (f"{getattr(inner, 'name', 'controller')} + {amplitude:g} sin({frequency:g} t) V "
-                 "differential")
+    self.name = f"{getattr(inner, 'name', 'controller')} + {amplitude:g} sin({frequency:g} t) V differential"
 
   def reset(self) -> None:
     self.inner.reset()

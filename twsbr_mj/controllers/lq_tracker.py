@@ -29,19 +29,20 @@ import time
 
 import numpy as np
 
-from twsbr_mj import analytic, validators
-from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, DesignError, clip_input,
-                                       reference_state)
+from twsbr_mj.controllers.base import DEFAULT_TS, ControlInfo, DesignError, clip_input, reference_state
 from twsbr_mj.controllers.lqr import design_lqr
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
-from twsbr_mj.params import RobotParams
+from twsbr_mj.core import validators
+from twsbr_mj.robot import analytic
+from twsbr_mj.robot.params import RobotParams
 
 # rows of the full state that an output reference [theta, psi, phi] sets (reference_state)
-_OUTPUT_TO_STATE = np.stack([reference_state(e) for e in np.eye(3)], axis=1)   # (6, 3)
+_OUTPUT_TO_STATE = np.stack([reference_state(e) for e in np.eye(3)], axis=1)  # (6, 3)
 
 
-def preview_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, S: np.ndarray,
-                  K: np.ndarray, preview: int) -> np.ndarray:
+def preview_gains(
+  A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, S: np.ndarray, K: np.ndarray, preview: int
+) -> np.ndarray:
   """The feedforward gains F (preview, nu, nx): u_k = -K x_k + sum_j F[j-1] r_{k+j}.
 
   A (nx, nx), B (nx, nu) the discrete model; Q (nx, nx), R (nu, nu) the
@@ -50,10 +51,10 @@ def preview_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, S:
   """
   nx = A.shape[0]
   Ac = A - B @ K
-  G = np.linalg.solve(R + B.T @ S @ B, B.T)                     # (nu, nx)
-  tail = np.linalg.solve(np.eye(nx) - Ac.T, Q)                  # v for a constant reference
+  G = np.linalg.solve(R + B.T @ S @ B, B.T)  # (nu, nx)
+  tail = np.linalg.solve(np.eye(nx) - Ac.T, Q)  # v for a constant reference
   F = np.empty((preview, B.shape[1], nx))
-  M = G.copy()                                                  # G (Ac')^(j-1)
+  M = G.copy()  # G (Ac')^(j-1)
   for j in range(preview):
     F[j] = M @ (tail if j == preview - 1 else Q)
     M = M @ Ac.T
@@ -73,9 +74,17 @@ class LQTracker:
   Bad options raise :class:`~twsbr_mj.controllers.base.DesignError`.
   """
 
-  def __init__(self, params: RobotParams | None = None, *, Ts: float = DEFAULT_TS,
-               preview: int = DEFAULT_P, Q=None, R=None, weights: str = "paper",
-               u_limit: float | None = None):
+  def __init__(
+    self,
+    params: RobotParams | None = None,
+    *,
+    Ts: float = DEFAULT_TS,
+    preview: int = DEFAULT_P,
+    Q=None,
+    R=None,
+    weights: str = "paper",
+    u_limit: float | None = None,
+  ):
     self.params = params if params is not None else RobotParams()
     self.Ts = validators.seconds("Ts", Ts, error=DesignError)
     self.preview = validators.positive_int("preview", preview, minimum=0, error=DesignError)
@@ -86,8 +95,7 @@ class LQTracker:
     self.K = d.K
     F = preview_gains(Ad, Bd, d.Q, d.R, d.S, d.K, self.preview)  # (N, 2, 6)
     # on the output references: (2, 3N), applied to ref[1:].ravel()
-    self.F = (np.concatenate([f @ _OUTPUT_TO_STATE for f in F], axis=1) if self.preview
-              else np.zeros((2, 0)))
+    self.F = np.concatenate([f @ _OUTPUT_TO_STATE for f in F], axis=1) if self.preview else np.zeros((2, 0))
 
   @property
   def name(self) -> str:
@@ -96,10 +104,16 @@ class LQTracker:
     return f"LQ tracker (preview {self.preview}{bryson}){lim}"
 
   def settings(self) -> dict:
-    return {"type": "lq_tracker", "Ts": self.Ts, "preview": self.preview,
-            "Q": self.design.Q.diagonal().tolist(), "R": self.design.R.diagonal().tolist(),
-            "weights": self.design.weights, "design": self.design.label,
-            "u_limit": self.u_limit}
+    return {
+      "type": "lq_tracker",
+      "Ts": self.Ts,
+      "preview": self.preview,
+      "Q": self.design.Q.diagonal().tolist(),
+      "R": self.design.R.diagonal().tolist(),
+      "weights": self.design.weights,
+      "design": self.design.label,
+      "u_limit": self.u_limit,
+    }
 
   def reset(self) -> None:
     pass  # stateless
@@ -107,7 +121,7 @@ class LQTracker:
   def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
     t0 = time.perf_counter()
     if self.preview:
-      u = self.F @ ref[1:self.preview + 1].ravel() - self.K @ x
+      u = self.F @ ref[1 : self.preview + 1].ravel() - self.K @ x
     else:
       u = -self.K @ (x - reference_state(ref[0]))
     u, sat = clip_input(u, self.u_limit)

@@ -24,10 +24,18 @@ import warnings
 import control
 import numpy as np
 
-from twsbr_mj import analytic, validators
-from twsbr_mj.controllers.base import (DEFAULT_TS, ControlInfo, DesignError, check_weight,
-                                       clip_input, reference_state)
-from twsbr_mj.params import RobotParams, describe_changes
+from twsbr_mj.controllers.base import (
+  DEFAULT_TS,
+  ControlInfo,
+  DesignError,
+  check_weight,
+  clip_input,
+  reference_state,
+)
+from twsbr_mj.core import validators
+from twsbr_mj.core.choices import LQR_DESIGNS, LQR_WEIGHTS
+from twsbr_mj.robot import analytic
+from twsbr_mj.robot.params import RobotParams, describe_changes
 
 # Paper's structure Q = diag(q_theta, q_psi, 1, 1, q_phi, 1), R = r I, with the
 # exponents inferred from the printed gains (SEED_NOTES.md). q_psi is not
@@ -35,8 +43,8 @@ from twsbr_mj.params import RobotParams, describe_changes
 DEFAULT_Q_DIAG = (800.0, 1.0, 1.0, 1.0, 1e4, 1.0)
 DEFAULT_R = 1e3
 
-WEIGHTS = ("paper", "bryson")
-DESIGNS = ("dlqr", "continuous")   # the CLI's names for continuous=False / True
+WEIGHTS = LQR_WEIGHTS
+DESIGNS = LQR_DESIGNS  # the CLI's names for continuous=False / True
 # Bryson's rule: the largest acceptable deviation of each state, in its own
 # unit [rad, rad, rad/s, rad/s, rad, rad/s]: theta 1.25 rad (5 cm of travel at
 # R = 4 cm), psi 0.01 rad (the paper's pitch interval), theta' 5 rad/s
@@ -46,8 +54,7 @@ BRYSON_STATE_MAX = (1.25, 0.01, 5.0, 0.5, 0.1, 1.0)
 BRYSON_U_MAX = 5.0
 
 
-def bryson_weights(state_max=BRYSON_STATE_MAX,
-                   u_max: float = BRYSON_U_MAX) -> tuple[np.ndarray, np.ndarray]:
+def bryson_weights(state_max=BRYSON_STATE_MAX, u_max: float = BRYSON_U_MAX) -> tuple[np.ndarray, np.ndarray]:
   """Bryson's per-unit weights: Q = diag(1 / state_max^2) (6, 6), R = I / u_max^2 (2, 2).
 
   state_max (6,) positive [state units], u_max [V] positive; otherwise a
@@ -69,8 +76,7 @@ def design_weights(weights: str = "paper", *, Q=None, R=None) -> tuple[np.ndarra
   weights = validators.choice("weights", weights, WEIGHTS, error=DesignError)
   if weights == "bryson":
     if Q is not None or R is not None:
-      raise DesignError("weights='bryson' sets Q and R itself; give Q, R only with "
-                        "weights='paper'")
+      raise DesignError("weights='bryson' sets Q and R itself; give Q, R only with weights='paper'")
     Q, R = bryson_weights()
   Q = check_weight("Q", DEFAULT_Q_DIAG if Q is None else Q, 6)
   R = check_weight("R", DEFAULT_R if R is None else R, 2)
@@ -98,8 +104,15 @@ class LQRDesign:
     return f"{how}, {'Bryson' if self.weights == 'bryson' else 'paper'} weights"
 
 
-def design_lqr(params: RobotParams, *, Ts: float = DEFAULT_TS, Q=None, R=None,
-               continuous: bool = False, weights: str = "paper") -> LQRDesign:
+def design_lqr(
+  params: RobotParams,
+  *,
+  Ts: float = DEFAULT_TS,
+  Q=None,
+  R=None,
+  continuous: bool = False,
+  weights: str = "paper",
+) -> LQRDesign:
   """The LQR gain for ``params``.
 
   Args:
@@ -117,7 +130,7 @@ def design_lqr(params: RobotParams, *, Ts: float = DEFAULT_TS, Q=None, R=None,
   (numerical failure, e.g. at Ts = 10 s where the unstable pole grows
   2e32-fold per period); the message names Ts, the fields that differ from
   the defaults and the solver's reason. The models' own refusals
-  (:func:`twsbr_mj.analytic.discretize`) pass through.
+  (:func:`twsbr_mj.robot.analytic.discretize`) pass through.
   """
   Ts = validators.seconds("Ts", Ts, error=DesignError)
   continuous = _flag("continuous", continuous)
@@ -139,23 +152,25 @@ def design_lqr(params: RobotParams, *, Ts: float = DEFAULT_TS, Q=None, R=None,
   if why is None:
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(S))):
       why = "the Riccati solver returned a gain that is not finite"
-    elif (np.max(E.real) > 1e-9 * max(1.0, np.max(np.abs(E)))) if continuous \
-        else (np.max(np.abs(E)) > 1 + 1e-9):
+    elif (
+      (np.max(E.real) > 1e-9 * max(1.0, np.max(np.abs(E)))) if continuous else (np.max(np.abs(E)) > 1 + 1e-9)
+    ):
       why = "the Riccati solver returned a gain whose closed loop is unstable"
     elif continuous:
       # the gain is applied once per period: it must stabilise the ZOH model at Ts
       Ad, Bd, _ = analytic.discretize(params, Ts)
       rho = float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ K))))
       if not rho < 1:
-        raise DesignError(f"the continuous LQR design ({weights} weights) applied at "
-                          f"Ts = {Ts:.6g} s is unstable (closed-loop spectral radius "
-                          f"{rho:.3g} >= 1): use the dlqr design or a shorter Ts")
+        raise DesignError(
+          f"the continuous LQR design ({weights} weights) applied at "
+          f"Ts = {Ts:.6g} s is unstable (closed-loop spectral radius "
+          f"{rho:.3g} >= 1): use the dlqr design or a shorter Ts"
+        )
   if why is not None:
     where = describe_changes(params, {} if continuous else {"Ts": f"{Ts:.6g} s"})
     grow = float(np.max(np.linalg.eigvals(analytic.linearize(params)[0]).real))
     if not continuous and grow * Ts > 3:
-      why += (f" (the unstable pole {grow:.3g} 1/s grows {math.exp(grow * Ts):.3g}-fold per "
-              f"control period)")
+      why += f" (the unstable pole {grow:.3g} 1/s grows {math.exp(grow * Ts):.3g}-fold per control period)"
     raise DesignError(f"LQR design failed for {where}: {why}")
   return LQRDesign(K=K, S=S, E=E, Q=Q, R=R, continuous=continuous, weights=weights)
 
@@ -180,13 +195,21 @@ class LQRController:
 
   preview = 0
 
-  def __init__(self, params: RobotParams | None = None, *, Ts: float = DEFAULT_TS, Q=None, R=None,
-               continuous: bool = False, weights: str = "paper", u_limit: float | None = None):
+  def __init__(
+    self,
+    params: RobotParams | None = None,
+    *,
+    Ts: float = DEFAULT_TS,
+    Q=None,
+    R=None,
+    continuous: bool = False,
+    weights: str = "paper",
+    u_limit: float | None = None,
+  ):
     self.params = params if params is not None else RobotParams()
     self.Ts = validators.seconds("Ts", Ts, error=DesignError)
     self.u_limit = validators.optional_positive("u_limit", u_limit, unit="V", error=DesignError)
-    self.design = design_lqr(self.params, Ts=self.Ts, Q=Q, R=R, continuous=continuous,
-                             weights=weights)
+    self.design = design_lqr(self.params, Ts=self.Ts, Q=Q, R=R, continuous=continuous, weights=weights)
     self.K = self.design.K
 
   @property
@@ -196,10 +219,16 @@ class LQRController:
     return f"LQR{' (continuous design)' if self.design.continuous else ''}{bryson}{lim}"
 
   def settings(self) -> dict:
-    return {"type": "lqr", "Ts": self.Ts, "Q": self.design.Q.diagonal().tolist(),
-            "R": self.design.R.diagonal().tolist(), "continuous": self.design.continuous,
-            "weights": self.design.weights, "design": self.design.label,
-            "u_limit": self.u_limit}
+    return {
+      "type": "lqr",
+      "Ts": self.Ts,
+      "Q": self.design.Q.diagonal().tolist(),
+      "R": self.design.R.diagonal().tolist(),
+      "continuous": self.design.continuous,
+      "weights": self.design.weights,
+      "design": self.design.label,
+      "u_limit": self.u_limit,
+    }
 
   def reset(self) -> None:
     pass  # stateless

@@ -43,25 +43,54 @@ from typing import NamedTuple
 
 import numpy as np
 
-from twsbr_mj import analytic
 from twsbr_mj.controllers.base import DEFAULT_TS, ControlInfo
-from twsbr_mj.controllers.mpc_formulation import (PSI_ROW, CondensedQP, build_condensed_qp,
-                                                  check_conditioning)
-from twsbr_mj.controllers.mpc_prediction import (augmented_model, prediction_matrices,
-                                                 prestabilised_prediction, velocity_prediction)
-from twsbr_mj.controllers.mpc_settings import (DEFAULT_INACCURATE_TOL, DEFAULT_M, DEFAULT_P,
-                                               DEFAULT_QY, DEFAULT_R_DU, DEFAULT_SOFT_WEIGHTS,
-                                               MPCSettings)
-from twsbr_mj.controllers.qp import (DEFAULT_BACKEND, DEFAULT_OSQP_SETTINGS, ClosedForm,
-                                     DirectSolver, ExactSoftSolver, make_stage)
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import RobotParams
+from twsbr_mj.controllers.mpc_formulation import PSI_ROW, CondensedQP, build_condensed_qp, check_conditioning
+from twsbr_mj.controllers.mpc_prediction import (
+  augmented_model,
+  prediction_matrices,
+  prestabilised_prediction,
+  velocity_prediction,
+)
+from twsbr_mj.controllers.mpc_settings import (
+  DEFAULT_INACCURATE_TOL,
+  DEFAULT_M,
+  DEFAULT_P,
+  DEFAULT_QY,
+  DEFAULT_R_DU,
+  DEFAULT_SOFT_WEIGHTS,
+  MPCSettings,
+)
+from twsbr_mj.controllers.qp import (
+  DEFAULT_BACKEND,
+  DEFAULT_OSQP_SETTINGS,
+  ClosedForm,
+  DirectSolver,
+  ExactSoftSolver,
+  make_stage,
+)
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot import analytic
+from twsbr_mj.robot.params import RobotParams
 
 __all__ = [
-    "DEFAULT_TS", "DEFAULT_P", "DEFAULT_M", "DEFAULT_QY", "DEFAULT_R_DU", "DEFAULT_SOFT_WEIGHTS",
-    "DEFAULT_INACCURATE_TOL", "DEFAULT_OSQP_SETTINGS", "PSI_ROW", "PSI_TOL", "CondensedQP",
-    "augmented_model", "prediction_matrices", "build_condensed_qp", "MPCSettings", "MPCState",
-    "MPCStep", "MPCController",
+  "DEFAULT_TS",
+  "DEFAULT_P",
+  "DEFAULT_M",
+  "DEFAULT_QY",
+  "DEFAULT_R_DU",
+  "DEFAULT_SOFT_WEIGHTS",
+  "DEFAULT_INACCURATE_TOL",
+  "DEFAULT_OSQP_SETTINGS",
+  "PSI_ROW",
+  "PSI_TOL",
+  "CondensedQP",
+  "augmented_model",
+  "prediction_matrices",
+  "build_condensed_qp",
+  "MPCSettings",
+  "MPCState",
+  "MPCStep",
+  "MPCController",
 ]
 
 # a hard-stage solution is accepted if its predicted pitch exceeds the bound
@@ -147,9 +176,16 @@ class MPCController:
       ``reset()`` ([] in closed form; with a pitch bound [hard, soft]).
   """
 
-  def __init__(self, params: RobotParams | None = None, *, config: MPCSettings | None = None,
-               model: tuple[np.ndarray, np.ndarray] | None = None, precondition: bool = True,
-               osqp_extension: bool = True, **options):
+  def __init__(
+    self,
+    params: RobotParams | None = None,
+    *,
+    config: MPCSettings | None = None,
+    model: tuple[np.ndarray, np.ndarray] | None = None,
+    precondition: bool = True,
+    osqp_extension: bool = True,
+    **options,
+  ):
     if config is not None and not isinstance(config, MPCSettings):
       raise TypeError(f"config must be an MPCSettings, got {type(config).__name__}")
     if config is None:
@@ -161,23 +197,30 @@ class MPCController:
     self.Ad, self.Bd, self.C = Ad, Bd, C = _prediction_model(self.params, cfg.Ts, model)
     Qy, R_du = np.array(cfg.Qy), np.array(cfg.R_du)
     if cfg.formulation == "prestabilised":
-      self.prediction = prestabilised_prediction(Ad, Bd, C, p=cfg.p, m=cfg.m, Qy=Qy, R_du=R_du,
-                                                 terminal_cost=cfg.terminal_cost)
+      self.prediction = prestabilised_prediction(
+        Ad, Bd, C, p=cfg.p, m=cfg.m, Qy=Qy, R_du=R_du, terminal_cost=cfg.terminal_cost
+      )
     else:
       self.prediction = velocity_prediction(Ad, Bd, C, p=cfg.p, m=cfg.m)
     build = functools.partial(
-        build_condensed_qp, self.prediction, Qy=Qy, R_du=R_du, R_u=np.array(cfg.R_u),
-        u_target=np.array(cfg.u_target), u_limit=cfg.u_limit, du_limit=cfg.du_limit,
-        psi_limit=cfg.predicted_psi_limit, soft_weights=cfg.soft_weights)
+      build_condensed_qp,
+      self.prediction,
+      Qy=Qy,
+      R_du=R_du,
+      R_u=np.array(cfg.R_u),
+      u_target=np.array(cfg.u_target),
+      u_limit=cfg.u_limit,
+      du_limit=cfg.du_limit,
+      psi_limit=cfg.predicted_psi_limit,
+      soft_weights=cfg.soft_weights,
+    )
     self.qp = build(soft=True)
     # the same QP with the pitch bound hard: the exact soft bound's first stage
     self.hard_qp = build(soft=False) if cfg.psi_limit is not None else None
-    self.condition = check_conditioning(self.qp, p=cfg.p, m=cfg.m, Ts=cfg.Ts,
-                                        limit=cfg.max_condition)
+    self.condition = check_conditioning(self.qp, p=cfg.p, m=cfg.m, Ts=cfg.Ts, limit=cfg.max_condition)
     self.closed_form = cfg.solver == "auto" and self.qp.A.shape[0] == 0
     self.backend = DEFAULT_BACKEND if cfg.solver == "auto" else cfg.solver
-    self.qp_solver = self._make_solver(precondition=precondition,
-                                       extension=osqp_extension)
+    self.qp_solver = self._make_solver(precondition=precondition, extension=osqp_extension)
     lay = self.qp.layout
     self._ix, self._ixp, self._ir, self._iup = lay.x, lay.x_prev, lay.ref, lay.u_prev
     self._w = np.zeros(lay.nw)  # scratch for w: all but the trailing 1 is rewritten each solve
@@ -193,16 +236,26 @@ class MPCController:
     cfg = self.config
     if self.closed_form:
       return ClosedForm(self.qp)
-    stage = functools.partial(make_stage, self.backend, daqp=cfg.daqp_settings,
-                              osqp=cfg.osqp_settings, inaccurate_tol=cfg.inaccurate_tol,
-                              precondition=precondition, extension=extension)
+    stage = functools.partial(
+      make_stage,
+      self.backend,
+      daqp=cfg.daqp_settings,
+      osqp=cfg.osqp_settings,
+      inaccurate_tol=cfg.inaccurate_tol,
+      precondition=precondition,
+      extension=extension,
+    )
     if cfg.psi_limit is None:
       return DirectSolver(stage(self.qp))
     hard = self.hard_qp
     rows = hard.rows["psi"]
-    return ExactSoftSolver(stage(hard, relax_rows=rows), stage(self.qp), psi_rows=rows,
-                           tol=PSI_TOL * cfg.predicted_psi_limit,
-                           linear_weight=cfg.soft_weights[0])
+    return ExactSoftSolver(
+      stage(hard, relax_rows=rows),
+      stage(self.qp),
+      psi_rows=rows,
+      tol=PSI_TOL * cfg.predicted_psi_limit,
+      linear_weight=cfg.soft_weights[0],
+    )
 
   # --- the protocol and its record ---------------------------------------------------
 
@@ -263,8 +316,7 @@ class MPCController:
       how = "closed form"
     else:
       how = self.backend + ("" if self.config.psi_limit is None else " + exact soft bound")
-    return {"type": "mpc", **self.config.as_dict(), "solved_by": how,
-            "hessian_condition": self.condition}
+    return {"type": "mpc", **self.config.as_dict(), "solved_by": how, "hessian_condition": self.condition}
 
   @property
   def penalty_escalations(self) -> int:
@@ -297,8 +349,9 @@ class MPCController:
     answer only within the solver's tolerance.
     """
     if ref.shape != self._ref_shape:
-      raise InputError(f"ref must have shape {self._ref_shape} (preview + 1 rows of "
-                       f"[theta, psi, phi]), got {ref.shape}")
+      raise InputError(
+        f"ref must have shape {self._ref_shape} (preview + 1 rows of [theta, psi, phi]), got {ref.shape}"
+      )
     cfg = self.config
     w = self._w
     w[self._ix] = x
@@ -309,8 +362,8 @@ class MPCController:
     res = self.qp_solver.solve(w)
     z = res.z
     if z is not None:
-      plan = z[:self._nv].reshape(cfg.m, analytic.NU)
-      du = np.dot(self._M0, w) + np.dot(self._Mv, z[:self._nv]) if self._feedback else plan[0]
+      plan = z[: self._nv].reshape(cfg.m, analytic.NU)
+      du = np.dot(self._M0, w) + np.dot(self._Mv, z[: self._nv]) if self._feedback else plan[0]
       next_move = 1
     else:
       # follow the previous plan from the row due now (velocity form: its
@@ -321,7 +374,7 @@ class MPCController:
       if self._feedback:
         v = np.zeros(self._nv)
         if plan is not None and j < cfg.m:
-          v[:self._nv - j * analytic.NU] = plan[j:].ravel()
+          v[: self._nv - j * analytic.NU] = plan[j:].ravel()
         du = np.dot(self._M0, w) + np.dot(self._Mv, v)
       else:
         du = plan[j] if plan is not None and j < cfg.m else _NO_INPUT
@@ -336,8 +389,9 @@ class MPCController:
     if lim is not None and (abs(u[0]) > lim or abs(u[1]) > lim):
       np.clip(u, -lim, lim, out=u)
       saturated = True
-    info = ControlInfo(status=res.status, solve_time=res.solve_time, iterations=res.iterations,
-                       saturated=saturated)
+    info = ControlInfo(
+      status=res.status, solve_time=res.solve_time, iterations=res.iterations, saturated=saturated
+    )
     # copies: the caller may reuse its x buffer and change the u it was given
     nxt = MPCState(np.array(x, dtype=float), u.copy(), plan, next_move)
     return MPCStep(u, info, plan, z, res.stage, nxt)

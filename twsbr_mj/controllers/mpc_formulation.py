@@ -34,10 +34,14 @@ import dataclasses
 
 import numpy as np
 
-from twsbr_mj.controllers.mpc_prediction import (ParameterLayout, Prediction,  # noqa: F401
-                                                 augmented_model, check_finite,
-                                                 prediction_matrices)
-from twsbr_mj.errors import InputError
+from twsbr_mj.controllers.mpc_prediction import (  # noqa: F401
+  ParameterLayout,
+  Prediction,
+  augmented_model,
+  check_finite,
+  prediction_matrices,
+)
+from twsbr_mj.core.errors import InputError
 
 # A bound this large means "no bound"; it is OSQP_INFTY (and DAQP's), so the
 # QP stages hand such rows to the solvers unchanged (twsbr_mj.controllers.qp
@@ -97,10 +101,19 @@ class CondensedQP:
     return "slack" in self.rows
 
 
-def build_condensed_qp(pred: Prediction, *, Qy: np.ndarray, R_du: np.ndarray, R_u: np.ndarray,
-                       u_target: np.ndarray, u_limit: float | None, du_limit: float | None,
-                       psi_limit: float | None, soft_weights: tuple[float, float],
-                       soft: bool = True) -> CondensedQP:
+def build_condensed_qp(
+  pred: Prediction,
+  *,
+  Qy: np.ndarray,
+  R_du: np.ndarray,
+  R_u: np.ndarray,
+  u_target: np.ndarray,
+  u_limit: float | None,
+  du_limit: float | None,
+  psi_limit: float | None,
+  soft_weights: tuple[float, float],
+  soft: bool = True,
+) -> CondensedQP:
   """Build the condensed QP of the module docstring (shapes in :class:`CondensedQP`).
 
   pred: the prediction; Qy (ny, ny), R_du and R_u (nu, nu), u_target (nu,)
@@ -119,29 +132,31 @@ def build_condensed_qp(pred: Prediction, *, Qy: np.ndarray, R_du: np.ndarray, R_
   ir, iup, i1 = lay.ref.start, lay.u_prev.start, lay.one
   soft = soft and psi_limit is not None
   nz = nv + (1 if soft else 0)
-  nb = pred.n_bounded * nu           # rows of the input and move bounds
+  nb = pred.n_bounded * nu  # rows of the input and move bounds
   # output errors E0 w + Yv v, inputs u(k+i) - u_target = (U0 + S D0) w + S Dv v
   E0 = pred.Y0.copy()
-  E0[:, ir:ir + p * ny] -= np.eye(p * ny)
+  E0[:, ir : ir + p * ny] -= np.eye(p * ny)
   S = np.kron(np.tril(np.ones((p, p))), np.eye(nu))
   SD0, SDv = S @ pred.D0, S @ pred.Dv
   U0 = np.zeros((p * nu, nw))
-  U0[:, iup:iup + nu] = np.tile(np.eye(nu), (p, 1))
+  U0[:, iup : iup + nu] = np.tile(np.eye(nu), (p, 1))
   Uu0 = U0 + SD0
   Uu0[:, i1] -= np.tile(u_target, p)
   Qbar = np.kron(np.eye(p), Qy)
   Rbar = np.kron(np.eye(p), R_du)
   Rubar = np.kron(np.eye(p), R_u)
-  with np.errstate(over="ignore", invalid="ignore"):   # checked just below
-    H = (pred.Yv.T @ Qbar @ pred.Yv + pred.Dv.T @ Rbar @ pred.Dv + SDv.T @ Rubar @ SDv)
-    g = (pred.Yv.T @ Qbar @ E0 + pred.Dv.T @ Rbar @ pred.D0 + SDv.T @ Rubar @ Uu0)
+  with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+    H = pred.Yv.T @ Qbar @ pred.Yv + pred.Dv.T @ Rbar @ pred.Dv + SDv.T @ Rubar @ SDv
+    g = pred.Yv.T @ Qbar @ E0 + pred.Dv.T @ Rbar @ pred.D0 + SDv.T @ Rubar @ Uu0
     if pred.terminal is not None:
       H = H + pred.Tv.T @ pred.terminal @ pred.Tv
       g = g + pred.Tv.T @ pred.terminal @ pred.T0
   if not (np.isfinite(H).all() and np.isfinite(g).all()):
-    raise InputError(f"p = {p}: the QP's cost overflows a double over this horizon; use a "
-                     f"shorter control period Ts, a shorter horizon or "
-                     f"formulation='prestabilised'")
+    raise InputError(
+      f"p = {p}: the QP's cost overflows a double over this horizon; use a "
+      f"shorter control period Ts, a shorter horizon or "
+      f"formulation='prestabilised'"
+    )
   P = np.zeros((nz, nz))
   P[:nv, :nv] = 2 * (H + H.T) / 2
   Gq = np.zeros((nz, nw))
@@ -206,9 +221,20 @@ def build_condensed_qp(pred: Prediction, *, Qy: np.ndarray, R_du: np.ndarray, R_
     Gl, Gu = np.vstack(Gl_rows), np.vstack(Gu_rows)
   else:
     A, Gl, Gu = np.zeros((0, nz)), np.zeros((0, nw)), np.zeros((0, nw))
-  return CondensedQP(P=P, A=A, Gq=Gq, Gl=Gl, Gu=Gu, Y0=pred.Y0, Phi=pred.Yv,
-                     M0=np.ascontiguousarray(pred.D0[:nu]), Mv=np.ascontiguousarray(pred.Dv[:nu]),
-                     rows=rows, layout=lay, formulation=pred.formulation)
+  return CondensedQP(
+    P=P,
+    A=A,
+    Gq=Gq,
+    Gl=Gl,
+    Gu=Gu,
+    Y0=pred.Y0,
+    Phi=pred.Yv,
+    M0=np.ascontiguousarray(pred.D0[:nu]),
+    Mv=np.ascontiguousarray(pred.Dv[:nu]),
+    rows=rows,
+    layout=lay,
+    formulation=pred.formulation,
+  )
 
 
 def psi_rows(p: int, ny: int) -> np.ndarray:
@@ -223,20 +249,19 @@ def unconstrained_gain(qp: CondensedQP) -> np.ndarray:
   """
   if qp.A.shape[0]:
     raise ValueError("unconstrained_gain: the QP has constraint rows")
-  return np.ascontiguousarray(-np.linalg.solve(qp.P, qp.Gq)[:qp.nv])
+  return np.ascontiguousarray(-np.linalg.solve(qp.P, qp.Gq)[: qp.nv])
 
 
 def hessian_condition(qp: CondensedQP) -> float:
   """Condition number of the Hessian over the decision variables v (the
   slack's diagonal entry is its own weight and left out); inf if singular."""
-  H = qp.P[:qp.nv, :qp.nv]
+  H = qp.P[: qp.nv, : qp.nv]
   if not np.isfinite(H).all():
     return float("inf")
   return float(np.linalg.cond(H))
 
 
-def check_conditioning(qp: CondensedQP, *, p: int, m: int, Ts: float,
-                       limit: float = MAX_CONDITION) -> float:
+def check_conditioning(qp: CondensedQP, *, p: int, m: int, Ts: float, limit: float = MAX_CONDITION) -> float:
   """The conditioning guard: refuse a QP no solver can honour in double precision.
 
   The velocity form's open-loop prediction multiplies the unstable pitch
@@ -250,15 +275,18 @@ def check_conditioning(qp: CondensedQP, *, p: int, m: int, Ts: float,
   try:
     if not np.isfinite(cond):
       raise np.linalg.LinAlgError("singular Hessian")
-    np.linalg.cholesky(qp.P[:qp.nv, :qp.nv])
+    np.linalg.cholesky(qp.P[: qp.nv, : qp.nv])
   except np.linalg.LinAlgError:
     cond = float("inf")
   if cond > limit:
-    remedy = ("use formulation='prestabilised' (well conditioned at any horizon) or a shorter "
-              "prediction horizon" if qp.formulation == "velocity" else
-              "use a shorter prediction horizon or larger R_du")
+    remedy = (
+      "use formulation='prestabilised' (well conditioned at any horizon) or a shorter prediction horizon"
+      if qp.formulation == "velocity"
+      else "use a shorter prediction horizon or larger R_du"
+    )
     raise InputError(
-        f"p = {p}, m = {m}: the {qp.formulation} QP's Hessian has condition number "
-        f"{cond:.1e} at Ts = {Ts:g} s, above {limit:.0e}: its minimiser is not determined in "
-        f"double precision; {remedy}")
+      f"p = {p}, m = {m}: the {qp.formulation} QP's Hessian has condition number "
+      f"{cond:.1e} at Ts = {Ts:g} s, above {limit:.0e}: its minimiser is not determined in "
+      f"double precision; {remedy}"
+    )
   return cond

@@ -36,9 +36,10 @@ import dataclasses
 import numpy as np
 
 from twsbr_mj.controllers.dare import controllable_dare
-from twsbr_mj.errors import InputError
+from twsbr_mj.core.choices import MPC_FORMULATIONS
+from twsbr_mj.core.errors import InputError
 
-FORMULATIONS = ("velocity", "prestabilised")
+FORMULATIONS = MPC_FORMULATIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,9 +136,9 @@ def prediction_matrices(Ae: np.ndarray, Be: np.ndarray, Ce: np.ndarray, p: int, 
   for _ in range(p):
     CA.append(CA[-1] @ Ae)
   for i in range(1, p + 1):
-    F[(i - 1) * ny:i * ny] = CA[i]
+    F[(i - 1) * ny : i * ny] = CA[i]
     for j in range(min(i, m)):
-      Phi[(i - 1) * ny:i * ny, j * nu:(j + 1) * nu] = CA[i - 1 - j] @ Be
+      Phi[(i - 1) * ny : i * ny, j * nu : (j + 1) * nu] = CA[i - 1 - j] @ Be
   return F, Phi
 
 
@@ -146,9 +147,11 @@ def check_finite(p: int, Ad: np.ndarray, *arrays: np.ndarray) -> None:
   if all(np.isfinite(a).all() for a in arrays):
     return
   growth = float(np.abs(np.linalg.eigvals(Ad)).max())
-  raise InputError(f"p = {p}: the predictions over the horizon overflow (the model's largest "
-                   f"pole grows {growth:.3g}-fold per control period); use a shorter control "
-                   f"period Ts, a shorter horizon or formulation='prestabilised'")
+  raise InputError(
+    f"p = {p}: the predictions over the horizon overflow (the model's largest "
+    f"pole grows {growth:.3g}-fold per control period); use a shorter control "
+    f"period Ts, a shorter horizon or formulation='prestabilised'"
+  )
 
 
 def _state_map(layout: ParameterLayout, C: np.ndarray) -> np.ndarray:
@@ -166,18 +169,17 @@ def _target(layout: ParameterLayout, i: int) -> np.ndarray:
   n, ny = layout.n, layout.ny
   R = np.zeros((n + ny, layout.nw))
   start = layout.ref.start + (i - 1) * ny
-  R[n:, start:start + ny] = np.eye(ny)
+  R[n:, start : start + ny] = np.eye(ny)
   return R
 
 
-def velocity_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int,
-                        m: int) -> Prediction:
+def velocity_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int, m: int) -> Prediction:
   """The paper's prediction: v = dU over m moves, u held after (module docstring)."""
   n, nu = Bd.shape
   ny = C.shape[0]
   layout = ParameterLayout(n=n, ny=ny, nu=nu, p=p)
   Ae, Be, Ce = augmented_model(Ad, Bd, C)
-  with np.errstate(over="ignore", invalid="ignore"):   # checked just below, with the reason
+  with np.errstate(over="ignore", invalid="ignore"):  # checked just below, with the reason
     F, Phi = prediction_matrices(Ae, Be, Ce, p, m)
     Y0 = F @ _state_map(layout, C)
   check_finite(p, Ad, Y0, Phi)
@@ -185,13 +187,31 @@ def velocity_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int
   Dv = np.zeros((p * nu, nv))
   Dv[:nv] = np.eye(nv)
   na = n + ny
-  return Prediction("velocity", layout, Y0=Y0, Yv=Phi, D0=np.zeros((p * nu, layout.nw)), Dv=Dv,
-                    T0=np.zeros((na, layout.nw)), Tv=np.zeros((na, nv)), terminal=None, n_bounded=m)
+  return Prediction(
+    "velocity",
+    layout,
+    Y0=Y0,
+    Yv=Phi,
+    D0=np.zeros((p * nu, layout.nw)),
+    Dv=Dv,
+    T0=np.zeros((na, layout.nw)),
+    Tv=np.zeros((na, nv)),
+    terminal=None,
+    n_bounded=m,
+  )
 
 
-def prestabilised_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p: int, m: int,
-                             Qy: np.ndarray, R_du: np.ndarray,
-                             terminal_cost: bool = True) -> Prediction:
+def prestabilised_prediction(
+  Ad: np.ndarray,
+  Bd: np.ndarray,
+  C: np.ndarray,
+  *,
+  p: int,
+  m: int,
+  Qy: np.ndarray,
+  R_du: np.ndarray,
+  terminal_cost: bool = True,
+) -> Prediction:
   """The dual-mode prediction: du = -K (x_a - [0; r]) + c, v = c over m steps.
 
   K and the terminal weight come from the velocity form's LQR with the MPC's
@@ -215,10 +235,10 @@ def prestabilised_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p
     target = np.hstack([_target(layout, i + 1), np.zeros((n + ny, nv))])
     du = -K @ (X - target)
     if i < m:
-      du[:, nw + i * nu:nw + (i + 1) * nu] += np.eye(nu)
+      du[:, nw + i * nu : nw + (i + 1) * nu] += np.eye(nu)
     X = Ae @ X + Be @ du
-    Y[i * ny:(i + 1) * ny] = Ce @ X
-    DU[i * nu:(i + 1) * nu] = du
+    Y[i * ny : (i + 1) * ny] = Ce @ X
+    DU[i * nu : (i + 1) * nu] = du
   E = X - np.hstack([_target(layout, p), np.zeros((n + ny, nv))])
   terminal = None
   if terminal_cost:
@@ -226,6 +246,16 @@ def prestabilised_prediction(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, *, p
     terminal = lqr.P - Q
     terminal = (terminal + terminal.T) / 2
   check_finite(p, Ad, Y, DU, E)
-  return Prediction("prestabilised", layout, Y0=Y[:, :nw], Yv=Y[:, nw:], D0=DU[:, :nw],
-                    Dv=DU[:, nw:], T0=E[:, :nw], Tv=E[:, nw:], terminal=terminal, n_bounded=p,
-                    gain=K)
+  return Prediction(
+    "prestabilised",
+    layout,
+    Y0=Y[:, :nw],
+    Yv=Y[:, nw:],
+    D0=DU[:, :nw],
+    Dv=DU[:, nw:],
+    T0=E[:, :nw],
+    Tv=E[:, nw:],
+    terminal=terminal,
+    n_bounded=p,
+    gain=K,
+  )

@@ -12,16 +12,18 @@ from __future__ import annotations
 
 import dataclasses
 import types
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from twsbr_mj import analytic, validators
 from twsbr_mj.controllers import qp
 from twsbr_mj.controllers.base import DEFAULT_TS, check_weight
 from twsbr_mj.controllers.mpc_formulation import MAX_CONDITION
 from twsbr_mj.controllers.mpc_prediction import FORMULATIONS
-from twsbr_mj.errors import InputError
+from twsbr_mj.core import validators
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot import analytic
 
 # The paper's settings (SEED_NOTES.md; also the MATLAB MPC Toolbox defaults);
 # DEFAULT_TS, the paper's control period, comes from controllers.base.
@@ -111,15 +113,15 @@ class MPCSettings:
     put("p", validators.positive_int("p", self.p))
     put("m", validators.positive_int("m", self.m))
     if self.m > self.p:
-      raise InputError(f"control horizon m = {self.m!r} must not exceed the prediction "
-                       f"horizon p = {self.p!r}")
+      raise InputError(
+        f"control horizon m = {self.m!r} must not exceed the prediction horizon p = {self.p!r}"
+      )
     put("Qy", _weight("Qy", self.Qy, analytic.NY))
     put("R_du", _weight("R_du", self.R_du, analytic.NU, definite=True))
     put("R_u", _weight("R_u", self.R_u, analytic.NU))
     put("u_target", _volts("u_target", self.u_target))
     put("u_limit", validators.optional_positive("u_limit", self.u_limit, unit="V"))
-    put("du_limit", validators.optional_positive("du_limit", self.du_limit,
-                                                 unit="V per period"))
+    put("du_limit", validators.optional_positive("du_limit", self.du_limit, unit="V per period"))
     put("psi_limit", validators.optional_positive("psi_limit", self.psi_limit, unit="rad"))
     backoff = validators.non_negative("psi_backoff", self.psi_backoff)
     if backoff >= 1:
@@ -129,8 +131,13 @@ class MPCSettings:
     if not isinstance(self.terminal_cost, bool):
       raise InputError(f"terminal_cost must be true or false, got {self.terminal_cost!r}")
     lin, quad = _pair("soft_weights", self.soft_weights)
-    put("soft_weights", (validators.non_negative("soft_weights[0] (linear)", lin),
-                         validators.positive("soft_weights[1] (quadratic)", quad)))
+    put(
+      "soft_weights",
+      (
+        validators.non_negative("soft_weights[0] (linear)", lin),
+        validators.positive("soft_weights[1] (quadratic)", quad),
+      ),
+    )
     put("solver", validators.choice("solver", self.solver, SOLVERS))
     put("osqp_settings", types.MappingProxyType(qp.osqp_settings(self.osqp_settings)))
     put("daqp_settings", types.MappingProxyType(qp.daqp_settings(self.daqp_settings)))
@@ -171,8 +178,7 @@ def _pair(name: str, value) -> tuple:
 def _volts(name: str, value) -> tuple[float, float]:
   if value is None:
     return (0.0, 0.0)
-  if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") \
-      or len(value) != analytic.NU:
+  if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != analytic.NU:
     raise InputError(f"{name} must be 2 finite volts [v_l, v_r], got {value!r}")
   return tuple(validators.finite(f"{name}[{i}]", v) for i, v in enumerate(value))
 

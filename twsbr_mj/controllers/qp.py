@@ -28,8 +28,8 @@ Which backend is the default was chosen by measurement
 from __future__ import annotations
 
 import enum
-import time
-from typing import Mapping, NamedTuple
+from collections.abc import Mapping
+from typing import NamedTuple
 
 import daqp
 import numpy as np
@@ -38,9 +38,10 @@ import scipy.sparse as sp
 
 from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.mpc_formulation import INF, CondensedQP, unconstrained_gain
-from twsbr_mj.errors import InputError
+from twsbr_mj.core.choices import QP_BACKENDS
+from twsbr_mj.core.errors import InputError
 
-BACKENDS = ("daqp", "osqp")
+BACKENDS = QP_BACKENDS
 # the backend of solver="auto" for a constrained QP (benchmarks/mpc_speed.py:
 # exact, and the fastest on every measured formulation and bound)
 DEFAULT_BACKEND = "daqp"
@@ -48,8 +49,15 @@ DEFAULT_BACKEND = "daqp"
 # OSQP settings chosen by measurement (benchmarks/mpc_speed.py): accuracy of
 # the applied input against a tight reference vs time per solve.
 DEFAULT_OSQP_SETTINGS = {
-    "eps_abs": 1e-7, "eps_rel": 1e-7, "rho": 3.0, "polishing": False, "scaling": 10,
-    "adaptive_rho": True, "max_iter": 4000, "warm_starting": True, "verbose": False,
+  "eps_abs": 1e-7,
+  "eps_rel": 1e-7,
+  "rho": 3.0,
+  "polishing": False,
+  "scaling": 10,
+  "adaptive_rho": True,
+  "max_iter": 4000,
+  "warm_starting": True,
+  "verbose": False,
 }
 # DAQP's feasibility tolerance is absolute, in the rows' own units (V, rad):
 # 1e-9 rad is far below any pitch bound and below the certificate's margin
@@ -62,8 +70,10 @@ if INF != osqp.constant("OSQP_INFTY"):
 
 _OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 _OSQP_INACCURATE = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-_OSQP_INFEASIBLE = {int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
-                    int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)}
+_OSQP_INFEASIBLE = {
+  int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE),
+  int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE),
+}
 _DAQP_INFEASIBLE = -1
 
 
@@ -93,18 +103,17 @@ def osqp_settings(overrides: Mapping | None, *, name: str = "osqp_settings") -> 
 def daqp_settings(overrides: Mapping | None, *, name: str = "daqp_settings") -> dict:
   """:data:`DEFAULT_DAQP_SETTINGS` updated with ``overrides``; an unknown
   setting name raises InputError."""
-  return _settings(DEFAULT_DAQP_SETTINGS, overrides, list(daqp.Model().settings), name=name,
-                   what="DAQP")
+  return _settings(DEFAULT_DAQP_SETTINGS, overrides, list(daqp.Model().settings), name=name, what="DAQP")
 
 
-def _settings(defaults: Mapping, overrides: Mapping | None, names: list[str], *, name: str,
-              what: str) -> dict:
+def _settings(
+  defaults: Mapping, overrides: Mapping | None, names: list[str], *, name: str, what: str
+) -> dict:
   settings = dict(defaults)
   if overrides is None:
     return settings
   if not isinstance(overrides, Mapping):
-    raise InputError(f"{name} must be a mapping of {what} setting names to values, "
-                     f"got {overrides!r}")
+    raise InputError(f"{name} must be a mapping of {what} setting names to values, got {overrides!r}")
   unknown = set(overrides) - set(names)
   if unknown:
     raise InputError(f"{name}: unknown {what} setting(s) {', '.join(sorted(map(str, unknown)))}")
@@ -135,7 +144,7 @@ class _Stage:
     self._unpaired = np.flatnonzero(~paired)
     self.G = np.ascontiguousarray(np.vstack([Gq, Gu, Gl[~paired]]))
     self.vec = np.zeros(self.G.shape[0])
-    self.q, self.u, self._lower = self.vec[:nz], self.vec[nz:nz + nc], self.vec[nz + nc:]
+    self.q, self.u, self._lower = self.vec[:nz], self.vec[nz : nz + nc], self.vec[nz + nc :]
     self.l = np.zeros(nc)
 
   def _fill(self, w: np.ndarray, relax: float) -> None:
@@ -167,8 +176,7 @@ class DAQPStage(_Stage):
   # no need to check the pitch rows after it
   exact = True
 
-  def __init__(self, qp: CondensedQP, settings: Mapping, *,
-               relax_rows: tuple[int, int] | None = None):
+  def __init__(self, qp: CondensedQP, settings: Mapping, *, relax_rows: tuple[int, int] | None = None):
     super().__init__(qp, relax_rows=relax_rows)
     self._vectors(qp.Gq, qp.Gl, qp.Gu)
     self.H = np.ascontiguousarray(qp.P)
@@ -179,8 +187,9 @@ class DAQPStage(_Stage):
   def setup(self) -> None:
     self.model = daqp.Model()
     self.model.settings = self.settings
-    exitflag, _ = self.model.setup(self.H, np.zeros(self.nz), self.A, np.full(self.nc, INF),
-                                   np.full(self.nc, -INF))
+    exitflag, _ = self.model.setup(
+      self.H, np.zeros(self.nz), self.A, np.full(self.nc, INF), np.full(self.nc, -INF)
+    )
     if exitflag < 0:
       raise ValueError(f"DAQP could not set up the QP (exit flag {exitflag})")
 
@@ -230,9 +239,16 @@ class OSQPStage(_Stage):
   # predictions cancel: the pitch rows are checked in radians after it
   exact = False
 
-  def __init__(self, qp: CondensedQP, settings: Mapping, *, inaccurate_tol: float = 1e-3,
-               relax_rows: tuple[int, int] | None = None, precondition: bool = True,
-               extension: bool = True):
+  def __init__(
+    self,
+    qp: CondensedQP,
+    settings: Mapping,
+    *,
+    inaccurate_tol: float = 1e-3,
+    relax_rows: tuple[int, int] | None = None,
+    precondition: bool = True,
+    extension: bool = True,
+  ):
     super().__init__(qp, relax_rows=relax_rows)
     nz = self.nz
     self.inaccurate_tol = inaccurate_tol
@@ -259,8 +275,9 @@ class OSQPStage(_Stage):
   def setup(self) -> None:
     """(Re)create the OSQP instance: forgets warm starts and adapted rho."""
     self.osqp = osqp.OSQP()
-    self.osqp.setup(self.Pv, np.zeros(self.nz), self.Av, np.full(self.nc, -INF),
-                    np.full(self.nc, INF), **self.settings)
+    self.osqp.setup(
+      self.Pv, np.zeros(self.nz), self.Av, np.full(self.nc, -INF), np.full(self.nc, INF), **self.settings
+    )
     # The wrapper's update()/solve() cost more than the solve itself on this
     # tiny QP (they copy, clamp and build a namespace); its extension object
     # takes the same vectors directly. The public API stays the fallback.
@@ -271,7 +288,7 @@ class OSQPStage(_Stage):
     """Set q's coefficient of z[index] to ``weight`` (in the preconditioned variables)."""
     one = self.qp.layout.one
     self._Gq[index, one] = weight
-    self.G[:self.nz, one] = self.T.T @ self._Gq[:, one]
+    self.G[: self.nz, one] = self.T.T @ self._Gq[:, one]
 
   def solve(self, w: np.ndarray, relax: float = 0.0) -> Outcome:
     self._fill(w, relax)
@@ -287,21 +304,30 @@ class OSQPStage(_Stage):
     self.iterations = int(info.iter)
     self.run_time = float(info.run_time)
     status = int(info.status_val)
-    if status == _OSQP_SOLVED or (status == _OSQP_INACCURATE
-                                  and info.prim_res <= self.inaccurate_tol
-                                  and info.dual_res <= self.inaccurate_tol):
+    if status == _OSQP_SOLVED or (
+      status == _OSQP_INACCURATE
+      and info.prim_res <= self.inaccurate_tol
+      and info.dual_res <= self.inaccurate_tol
+    ):
       np.dot(self.T, v, out=self.z)
       return Outcome.SOLVED if status == _OSQP_SOLVED else Outcome.INACCURATE
     return Outcome.INFEASIBLE if status in _OSQP_INFEASIBLE else Outcome.FAILED
 
 
 def _fast_api_ok(ext) -> bool:
-  return ext is not None and all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info",
-                                                           "solution"))
+  return ext is not None and all(hasattr(ext, a) for a in ("update_data_vec", "solve", "info", "solution"))
 
 
-def make_stage(backend: str, qp: CondensedQP, *, daqp: Mapping, osqp: Mapping,
-               inaccurate_tol: float, relax_rows=None, **osqp_knobs):
+def make_stage(
+  backend: str,
+  qp: CondensedQP,
+  *,
+  daqp: Mapping,
+  osqp: Mapping,
+  inaccurate_tol: float,
+  relax_rows=None,
+  **osqp_knobs,
+):
   """A stage of ``backend`` ("daqp" or "osqp") for ``qp``."""
   if backend == "daqp":
     return DAQPStage(qp, daqp, relax_rows=relax_rows)
@@ -309,6 +335,7 @@ def make_stage(backend: str, qp: CondensedQP, *, daqp: Mapping, osqp: Mapping,
 
 
 # --- from stages to one answer ---------------------------------------------------
+
 
 class QPResult(NamedTuple):
   """One period's answer (a NamedTuple: made once per period, cheaply).
@@ -362,8 +389,13 @@ class DirectSolver:
     out = stage.solve(w)
     status = _STATUS.get(out)
     z = stage.z.copy() if status is not None else None
-    return QPResult(z, status if status is not None else ControlStatus.FAILED,
-                    0 if status is not None else None, stage.iterations, stage.run_time)
+    return QPResult(
+      z,
+      status if status is not None else ControlStatus.FAILED,
+      0 if status is not None else None,
+      stage.iterations,
+      stage.run_time,
+    )
 
 
 class ExactSoftSolver:
@@ -393,8 +425,7 @@ class ExactSoftSolver:
   CERTIFY_MARGIN = 1e-3
   MAX_ESCALATIONS = 6
 
-  def __init__(self, hard, soft, *, psi_rows: tuple[int, int], tol: float,
-               linear_weight: float):
+  def __init__(self, hard, soft, *, psi_rows: tuple[int, int], tol: float, linear_weight: float):
     self.stages = (hard, soft)
     self.backend = hard.backend
     a, b = psi_rows
@@ -426,7 +457,7 @@ class ExactSoftSolver:
     iters, spent = hard.iterations, hard.run_time
     if out in _STATUS and self._rows_hold(hard):
       z = np.zeros(soft.nz)
-      z[:hard.nz] = hard.z
+      z[: hard.nz] = hard.z
       return QPResult(z, _STATUS[out], 0, iters, spent)
     for _ in range(self.MAX_ESCALATIONS + 1):
       out = soft.solve(w)
@@ -442,8 +473,8 @@ class ExactSoftSolver:
       iters += hard.iterations
       spent += hard.run_time
       if check == Outcome.INFEASIBLE or (check in _STATUS and not self._rows_hold(hard)):
-        return QPResult(soft.z.copy(), _STATUS[out], 1, iters, spent)   # certified
-      if check not in _STATUS:   # the certificate itself failed: the answer stands unproven
+        return QPResult(soft.z.copy(), _STATUS[out], 1, iters, spent)  # certified
+      if check not in _STATUS:  # the certificate itself failed: the answer stands unproven
         return QPResult(soft.z.copy(), ControlStatus.INACCURATE, 1, iters, spent)
       if self.escalations >= self.MAX_ESCALATIONS:
         break

@@ -9,18 +9,23 @@ integration with offset tracking. :func:`make` builds one by name.
 
 from __future__ import annotations
 
-ESTIMATORS = ("kf", "complementary", "none")
+from twsbr_mj.core import choices
+
+ESTIMATORS = choices.ESTIMATORS
 
 
 def make(name: str, params, profile):
   """An estimator by name ("kf", "complementary"; any case) for ``profile``;
   None for "none"."""
-  from twsbr_mj import validators
+  from twsbr_mj.core import validators
+
   name = validators.choice("estimator", name, ESTIMATORS)
   if name == "none":
     return None
   if name == "kf":
     from twsbr_mj.estimators.kalman import KalmanFilter
+
     return KalmanFilter(params, profile)
   from twsbr_mj.estimators.complementary import ComplementaryFilter
+
   return ComplementaryFilter(params, profile)

@@ -77,8 +77,7 @@ class LinearFilter:
     return self._stacked[n]
 
   def _info(self) -> EstimatorInfo:
-    return EstimatorInfo(bias=float(self.z[self.bias_index]) if self.bias_index is not None
-                         else 0.0)
+    return EstimatorInfo(bias=float(self.z[self.bias_index]) if self.bias_index is not None else 0.0)
 
   def update(self, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, EstimatorInfo]:
     """All N samples of a period in one product (module docstring)."""

@@ -28,7 +28,7 @@ import numpy as np
 from twsbr_mj.estimators.base import LinearFilter
 from twsbr_mj.sensing.profile import SensingProfile
 
-OFFSET_TC = 4.0   # s: time constant of the offset low-pass (a = 0.001 per 4 ms sample)
+OFFSET_TC = 4.0  # s: time constant of the offset low-pass (a = 0.001 per 4 ms sample)
 RATE_FILTER = 0.8  # A_D: low-pass on the encoder differences (NXTway-GS model, as recalled)
 
 
@@ -46,13 +46,15 @@ class ComplementaryFilter(LinearFilter):
   bias_index = 1
   # z = [psi, b, e, de_f, d, dd_f, dpsi]
 
-  def __init__(self, params, profile: SensingProfile, *, offset_tc: float = OFFSET_TC,
-               rate_filter: float = RATE_FILTER):
-    from twsbr_mj import validators
+  def __init__(
+    self, params, profile: SensingProfile, *, offset_tc: float = OFFSET_TC, rate_filter: float = RATE_FILTER
+  ):
+    from twsbr_mj.core import validators
+
     if profile.ideal:
-      from twsbr_mj.errors import InputError
-      raise InputError(f"a complementary filter needs sensors; sensing profile {profile.name!r} "
-                       f"has none")
+      from twsbr_mj.core.errors import InputError
+
+      raise InputError(f"a complementary filter needs sensors; sensing profile {profile.name!r} has none")
     self.params, self.profile = params, profile
     self.h = h = 1.0 / float(profile.rate)
     self.offset_tc = validators.positive("offset_tc", offset_tc, unit="seconds")
@@ -93,5 +95,4 @@ class ComplementaryFilter(LinearFilter):
     return np.array([ps, 0.0, th - ps, dth - dps, ph, dph, dps])
 
   def settings(self) -> dict:
-    return {"estimator": self.name, "h": self.h, "offset_tc": self.offset_tc,
-            "rate_filter": self.rate_filter}
+    return {"estimator": self.name, "h": self.h, "offset_tc": self.offset_tc, "rate_filter": self.rate_filter}

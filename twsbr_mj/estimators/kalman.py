@@ -1,7 +1,7 @@
 """A Kalman filter on the analytic linear model, with the gyro offset as a state.
 
 Model at the sensor rate h = 1/rate (the ZOH discretisation of
-:func:`twsbr_mj.analytic.linearize`), augmented with the gyro offset b::
+:func:`twsbr_mj.robot.analytic.linearize`), augmented with the gyro offset b::
 
     z = [x (6), b],   z_{j+1} = A z_j + B u_j + w_j,   y_j = C z_j + v_j
     y = [encoder_l, encoder_r, gyro] = [theta - psi - k phi, theta - psi + k phi, psi' + b],
@@ -30,13 +30,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from twsbr_mj import analytic
 from twsbr_mj.estimators.base import LinearFilter
+from twsbr_mj.robot import analytic
 from twsbr_mj.sensing.profile import SensingProfile
 
 NX, NZ, NY = 6, 7, 3
-ACCEL_NOISE = 0.5       # rad/s^2/sqrt(Hz): model error on the accelerations (tuned, docs/sensing.md)
-MIN_BIAS_WALK = 1e-4    # rad/s/sqrt(s): the filter's floor on the offset's random walk
+ACCEL_NOISE = 0.5  # rad/s^2/sqrt(Hz): model error on the accelerations (tuned, docs/sensing.md)
+MIN_BIAS_WALK = 1e-4  # rad/s/sqrt(s): the filter's floor on the offset's random walk
 
 
 def model(params, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -64,7 +64,7 @@ def process_noise(params, h: float, *, accel_noise: float, bias_walk: float) -> 
   G = np.zeros((NZ, 4))
   G[2, 0] = G[3, 1] = G[5, 2] = 1.0
   G[6, 3] = 1.0
-  Qc = np.diag([accel_noise ** 2] * 3 + [bias_walk ** 2])
+  Qc = np.diag([accel_noise**2] * 3 + [bias_walk**2])
   M = np.zeros((2 * NZ, 2 * NZ))
   M[:NZ, :NZ] = -Ac
   M[:NZ, NZ:] = G @ Qc @ G.T
@@ -85,18 +85,23 @@ def measurement_noise(profile: SensingProfile) -> np.ndarray:
 class _KalmanModel:
   """Shared construction: the model, the noise, the checks."""
 
-  def _build(self, params, profile: SensingProfile, accel_noise: float, bias_walk: float | None,
-             initial_bias_std: float | None):
+  def _build(
+    self,
+    params,
+    profile: SensingProfile,
+    accel_noise: float,
+    bias_walk: float | None,
+    initial_bias_std: float | None,
+  ):
     if profile.ideal:
-      from twsbr_mj.errors import InputError
+      from twsbr_mj.core.errors import InputError
+
       raise InputError(f"a Kalman filter needs sensors; sensing profile {profile.name!r} has none")
     self.params, self.profile = params, profile
     self.h = 1.0 / float(profile.rate)
     self.accel_noise = float(accel_noise)
-    self.bias_walk = float(max(profile.gyro.bias_walk, MIN_BIAS_WALK) if bias_walk is None
-                           else bias_walk)
-    self.initial_bias_std = float(profile.gyro.bias_std if initial_bias_std is None
-                                  else initial_bias_std)
+    self.bias_walk = float(max(profile.gyro.bias_walk, MIN_BIAS_WALK) if bias_walk is None else bias_walk)
+    self.initial_bias_std = float(profile.gyro.bias_std if initial_bias_std is None else initial_bias_std)
     self.A, self.B, self.C = model(params, self.h)
     self.Q = process_noise(params, self.h, accel_noise=self.accel_noise, bias_walk=self.bias_walk)
     self.R = measurement_noise(profile)
@@ -107,15 +112,20 @@ class _KalmanModel:
     return np.concatenate([x0, [self.bias_mean]])
 
   def settings(self) -> dict:
-    return {"estimator": self.name, "h": self.h, "accel_noise": self.accel_noise,
-            "bias_walk": self.bias_walk, "initial_bias_std": self.initial_bias_std}
+    return {
+      "estimator": self.name,
+      "h": self.h,
+      "accel_noise": self.accel_noise,
+      "bias_walk": self.bias_walk,
+      "initial_bias_std": self.initial_bias_std,
+    }
 
 
 class KalmanFilter(_KalmanModel, LinearFilter):
   """Steady-state Kalman filter (module docstring).
 
   Args:
-    params: the robot's :class:`~twsbr_mj.params.RobotParams`.
+    params: the robot's :class:`~twsbr_mj.robot.params.RobotParams`.
     profile: a sensing profile with encoders and a gyro.
     accel_noise: [rad/s^2/sqrt(Hz)] process noise on the accelerations.
     bias_walk: [rad/s/sqrt(s)] the offset walk the filter assumes (default:
@@ -125,18 +135,26 @@ class KalmanFilter(_KalmanModel, LinearFilter):
   name = "kf"
   bias_index = 6
 
-  def __init__(self, params, profile: SensingProfile, *, accel_noise: float = ACCEL_NOISE,
-               bias_walk: float | None = None, initial_bias_std: float | None = None):
+  def __init__(
+    self,
+    params,
+    profile: SensingProfile,
+    *,
+    accel_noise: float = ACCEL_NOISE,
+    bias_walk: float | None = None,
+    initial_bias_std: float | None = None,
+  ):
     import control
+
     self._build(params, profile, accel_noise, bias_walk, initial_bias_std)
     A, B, C = self.A, self.B, self.C
     # dlqe: the a-priori steady-state covariance P of x[n+1] = A x + G w, y = C x + v
     _, P, _ = control.dlqe(A, np.eye(NZ), C, self.Q, self.R)
     self.P_prior = np.asarray(P)
     S = C @ self.P_prior @ C.T + self.R
-    self.K = np.linalg.solve(S, C @ self.P_prior).T       # P C^T S^-1
+    self.K = np.linalg.solve(S, C @ self.P_prior).T  # P C^T S^-1
     self.S = S
-    self.P = (np.eye(NZ) - self.K @ C) @ self.P_prior     # a-posteriori
+    self.P = (np.eye(NZ) - self.K @ C) @ self.P_prior  # a-posteriori
     IKC = np.eye(NZ) - self.K @ C
     self.F = IKC @ A
     self.Gu = IKC @ B
@@ -160,12 +178,19 @@ class TimeVaryingKalman(_KalmanModel):
 
   name = "kf (time-varying)"
 
-  def __init__(self, params, profile: SensingProfile, *, accel_noise: float = ACCEL_NOISE,
-               bias_walk: float | None = None, initial_bias_std: float | None = None,
-               initial_std=None):
+  def __init__(
+    self,
+    params,
+    profile: SensingProfile,
+    *,
+    accel_noise: float = ACCEL_NOISE,
+    bias_walk: float | None = None,
+    initial_bias_std: float | None = None,
+    initial_std=None,
+  ):
     self._build(params, profile, accel_noise, bias_walk, initial_bias_std)
     sd = np.zeros(NX) if initial_std is None else np.asarray(initial_std, dtype=float)
-    self.P0 = np.diag(np.concatenate([sd ** 2, [self.initial_bias_std ** 2]]))
+    self.P0 = np.diag(np.concatenate([sd**2, [self.initial_bias_std**2]]))
     self.reset()
 
   def reset(self, x0=None) -> None:
@@ -183,6 +208,6 @@ class TimeVaryingKalman(_KalmanModel):
     K = np.linalg.solve(S, self.C @ self.P).T
     self.z = self.z + K @ nu
     IKC = np.eye(NZ) - K @ self.C
-    self.P = IKC @ self.P @ IKC.T + K @ self.R @ K.T   # Joseph form
+    self.P = IKC @ self.P @ IKC.T + K @ self.R @ K.T  # Joseph form
     self.P = 0.5 * (self.P + self.P.T)
     return nu, S

@@ -1,13 +1,13 @@
 """The exact run record inside a log: Arrow IPC blocks, one per rate per flush.
 
-The writer stores the record's columns (:data:`twsbr_mj.record.COLUMNS`)
+The writer stores the record's columns (:data:`twsbr_mj.sim.record.COLUMNS`)
 exactly, as the rows it flushes, in MCAP attachments named
 ``record/<rate>/<first row>`` (media type :data:`MEDIA_TYPE`): each is one
 Arrow IPC stream holding one record batch, a column per record column
 (fixed-size lists for vector columns), units and meanings in the field
 metadata, the first row's index in the schema metadata. Any Arrow reader
 (pyarrow, polars, DuckDB) opens a block; :func:`assemble` puts them back
-into a :class:`~twsbr_mj.record.RunRecord`, vectorised (no Python per row).
+into a :class:`~twsbr_mj.sim.record.RunRecord`, vectorised (no Python per row).
 
 Attachments sit outside MCAP's chunks, so the reader finds them through the
 summary's attachment index (or, in a ``.part`` with no summary, by walking
@@ -16,14 +16,14 @@ the top-level records) without decompressing the viewer messages.
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc
 
-from twsbr_mj import record
-from twsbr_mj.record import RATES, RunRecord, RunSettings
+from twsbr_mj.sim import record
+from twsbr_mj.sim.record import RATES, RunRecord, RunSettings
 
 MEDIA_TYPE = "application/vnd.apache.arrow.stream"
 PREFIX = "record/"
@@ -38,7 +38,7 @@ def parse_name(name: str) -> tuple[str, int] | None:
   """(rate, first row) of a block's attachment name, None for another attachment."""
   if not name.startswith(PREFIX):
     return None
-  rate, _, first = name[len(PREFIX):].partition("/")
+  rate, _, first = name[len(PREFIX) :].partition("/")
   if rate not in RATES or not first.isdigit():
     return None
   return rate, int(first)
@@ -61,12 +61,10 @@ def arrow_schema(settings: RunSettings, rate: str) -> pa.Schema:
   return pa.schema(fields)
 
 
-def encode(rec: RunRecord, rate: str, start: int, stop: int, *,
-           schema: pa.Schema | None = None) -> bytes:
+def encode(rec: RunRecord, rate: str, start: int, stop: int, *, schema: pa.Schema | None = None) -> bytes:
   """Rows [start, stop) of ``rate`` as one Arrow IPC stream (``schema``: the
   rate's :func:`arrow_schema`, if the caller keeps it across blocks)."""
-  schema = (schema or arrow_schema(rec.settings, rate)).with_metadata(
-      {"first_row": str(start), "rate": rate})
+  schema = (schema or arrow_schema(rec.settings, rate)).with_metadata({"first_row": str(start), "rate": rate})
   arrays = []
   for f in schema:
     data = rec.buffers[f.name][start:stop]
@@ -100,9 +98,9 @@ def decode(data: bytes) -> tuple[str, int, dict[str, np.ndarray]]:
   return rate, first, cols
 
 
-def assemble(settings: RunSettings, blocks: Iterable[bytes], *, n_phys: int | None = None,
-             n_ctrl: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, int],
-                                                   list[tuple[int, int]]]:
+def assemble(
+  settings: RunSettings, blocks: Iterable[bytes], *, n_phys: int | None = None, n_ctrl: int | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, int], list[tuple[int, int]]]:
   """The record's columns from its blocks.
 
   Args:
@@ -131,7 +129,7 @@ def assemble(settings: RunSettings, blocks: Iterable[bytes], *, n_phys: int | No
           continue
         stop = min(first + a.shape[0], buf.shape[0])
         if stop > first:
-          buf[first:stop] = a[:stop - first]
+          buf[first:stop] = a[: stop - first]
           covered[rate][first:stop] = True
   columns = {c.name: rec.buffers[c.name] for c in record.COLUMNS if c.name in rec.buffers}
   return columns, rows, _runs(~covered[record.PHYSICS])

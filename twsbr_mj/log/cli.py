@@ -9,25 +9,31 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twsbr_mj.cli_args import Checked, folder_option
+from twsbr_mj.cli.options import Checked
+from twsbr_mj.core.validators import folder_option
 
 EXIT_OK, EXIT_FAIL = 0, 1
 
 
 def _add_report(p: argparse.ArgumentParser) -> None:
   p.add_argument("log", metavar="LOG.mcap", help="a log written by 'twsbr run --log' (or recovered)")
-  p.add_argument("--out", metavar="DIR", action=Checked, check=folder_option,
-                 help="folder for the plots and metrics JSON (default: LOG_report next to the log)")
+  p.add_argument(
+    "--out",
+    metavar="DIR",
+    action=Checked,
+    check=folder_option,
+    help="folder for the plots and metrics JSON (default: LOG_report next to the log)",
+  )
   p.add_argument("--no-plots", action="store_true", help="only recompute and print the metrics")
   p.add_argument("--json", action="store_true", help="print the recomputed metrics as one JSON object")
 
 
 def _cmd_report(args) -> int:
-  from twsbr_mj.cli_args import output_dir
-  from twsbr_mj.jsonio import dumps
+  from twsbr_mj.core.jsonio import dumps
+  from twsbr_mj.core.tables import RUN_COLUMNS, format_table
+  from twsbr_mj.core.validators import output_dir
   from twsbr_mj.log import report
   from twsbr_mj.log.reader import read_log
-  from twsbr_mj.tables import RUN_COLUMNS, format_table
 
   path = Path(args.log)
   data = read_log(path)
@@ -39,17 +45,31 @@ def _cmd_report(args) -> int:
   files.append(report.write_metrics(m, data.stored_metrics, out, stem=stem))
   rec = data.record
   if args.json:
-    print(dumps({**m, "log": str(path), "matches_run": ok, "max_abs_diff": worst,
-                 "gaps": data.gaps, "damaged_viewer": data.damaged_viewer}))
+    print(
+      dumps(
+        {
+          **m,
+          "log": str(path),
+          "matches_run": ok,
+          "max_abs_diff": worst,
+          "gaps": data.gaps,
+          "damaged_viewer": data.damaged_viewer,
+        }
+      )
+    )
   else:
     s = rec.settings
-    print(f"{s.controller_name} on scenario {s.scenario_name!r} ({s.plant}): {rec.status.value}"
-          + (f" - {rec.message}" if rec.message else ""))
+    print(
+      f"{s.controller_name} on scenario {s.scenario_name!r} ({s.plant}): {rec.status.value}"
+      + (f" - {rec.message}" if rec.message else "")
+    )
     print(format_table([m], RUN_COLUMNS))
     if data.damaged_viewer:
-      print("the log's viewer messages are damaged at t = "
-            + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in data.damaged_viewer)
-            + " (the run record is intact; 'twsbr recover' writes a repaired copy)")
+      print(
+        "the log's viewer messages are damaged at t = "
+        + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in data.damaged_viewer)
+        + " (the run record is intact; 'twsbr recover' writes a repaired copy)"
+      )
     if data.stored_metrics is None:
       print("metrics recomputed from the log; it holds no in-run metrics (the run did not finish)")
     elif ok:
@@ -58,17 +78,21 @@ def _cmd_report(args) -> int:
       print(f"wrote {f}")
   if data.stored_metrics is not None and not ok:
     import sys
-    print(f"twsbr report: recomputed metrics differ from the in-run metrics: {', '.join(bad)} "
-          f"(max |diff| {worst:.3g}" + ("; the log lost rows" if data.gaps else "") + ")",
-          file=sys.stderr)
+
+    print(
+      f"twsbr report: recomputed metrics differ from the in-run metrics: {', '.join(bad)} "
+      f"(max |diff| {worst:.3g}" + ("; the log lost rows" if data.gaps else "") + ")",
+      file=sys.stderr,
+    )
     return EXIT_FAIL
   return EXIT_OK
 
 
 def _add_recover(p: argparse.ArgumentParser) -> None:
   p.add_argument("part", metavar="FILE.mcap.part", help="a log left unfinished by a killed run")
-  p.add_argument("-o", "--output", metavar="FILE.mcap",
-                 help="where to write (default: the name without .part)")
+  p.add_argument(
+    "-o", "--output", metavar="FILE.mcap", help="where to write (default: the name without .part)"
+  )
   p.add_argument("--force", action="store_true", help="replace the output file if it exists")
 
 
@@ -77,27 +101,32 @@ def _cmd_recover(args) -> int:
 
   res = recover(args.part, args.output, force=args.force)
   s = res.stats
-  span = ("no messages" if res.first_time is None
-          else f"t = {res.first_time:.3f} .. {res.last_time:.3f} s")
-  print(f"recovered {res.messages} messages on {res.channels} channels ({span}), "
-        f"{res.metadata} metadata records, {res.attachments} attachments from {s.chunks} "
-        f"complete chunks")
+  span = "no messages" if res.first_time is None else f"t = {res.first_time:.3f} .. {res.last_time:.3f} s"
+  print(
+    f"recovered {res.messages} messages on {res.channels} channels ({span}), "
+    f"{res.metadata} metadata records, {res.attachments} attachments from {s.chunks} "
+    f"complete chunks"
+  )
   damage = []
   if not s.complete:
     damage.append(f"the file was cut short: {s.truncated_bytes} trailing bytes dropped")
   if s.bad_chunks:
-    damage.append(f"{s.bad_chunks} corrupt chunks skipped (viewer messages at "
-                  + ", ".join(f"{a / 1e9:.3f}-{b / 1e9:.3f} s" for a, b in s.bad_chunk_spans) + ")")
+    damage.append(
+      f"{s.bad_chunks} corrupt chunks skipped (viewer messages at "
+      + ", ".join(f"{a / 1e9:.3f}-{b / 1e9:.3f} s" for a, b in s.bad_chunk_spans)
+      + ")"
+    )
   if s.bad_attachments:
     damage.append(f"{len(s.bad_attachments)} corrupt attachments skipped")
   if res.gaps:
-    damage.append("the run record lost rows at t = "
-                  + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in res.gaps)
-                  + f" ({res.lost_s:.3f} s of the run)")
+    damage.append(
+      "the run record lost rows at t = "
+      + ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in res.gaps)
+      + f" ({res.lost_s:.3f} s of the run)"
+    )
   if res.record_end is not None:
     damage.append(f"the run record ends at t = {res.record_end:.3f} s")
   print("; ".join(damage) if damage else "the input was complete and undamaged")
   where = "is left in place" if res.input_kept else "no longer exists"
   print(f"wrote {res.output} (the input {args.part} {where})")
   return EXIT_FAIL if (res.gaps or s.bad_chunks or s.bad_attachments) else EXIT_OK
-

@@ -1,7 +1,7 @@
 """Message schemas of the log and fast, lossless encoders for them.
 
 The viewer channels ``/state`` and ``/control`` are derived from the run
-record's declaration (:data:`twsbr_mj.record.COLUMNS`); ``/limits`` is
+record's declaration (:data:`twsbr_mj.sim.record.COLUMNS`); ``/limits`` is
 declared here, ``/metrics`` follows the run's metrics. All are protobuf: a
 double holds NaN and infinities exactly, JSON cannot, and Foxglove Studio
 1.48's JSON-schema parser reads no nullable type (``["number", "null"]``).
@@ -24,13 +24,13 @@ import functools
 import json
 import math
 import struct
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from google.protobuf import descriptor_pb2
 
-from twsbr_mj import record
 from twsbr_mj.controllers.base import ControlStatus
+from twsbr_mj.sim import record
 
 PROTO_PACKAGE = "twsbr"
 PROTO_FILE = "twsbr/log.proto"
@@ -59,7 +59,7 @@ class Field:
 
 @dataclasses.dataclass(frozen=True)
 class MessageSpec:
-  name: str          # schema name, e.g. "twsbr.State"
+  name: str  # schema name, e.g. "twsbr.State"
   doc: str
   fields: tuple[Field, ...]
 
@@ -106,14 +106,17 @@ def _viewer_fields(rate: str) -> tuple[Field, ...]:
 
 
 STATE = MessageSpec(
-    "twsbr.State",
-    "one physics-rate row of the run record (twsbr_mj.record.COLUMNS): state, axle position, "
-    "the voltages applied from this instant on, the output reference (and qpos)",
-    _viewer_fields(record.PHYSICS))
+  "twsbr.State",
+  "one physics-rate row of the run record (twsbr_mj.sim.record.COLUMNS): state, axle position, "
+  "the voltages applied from this instant on, the output reference (and qpos)",
+  _viewer_fields(record.PHYSICS),
+)
 
-CONTROL = MessageSpec("twsbr.Control",
-                      "one controller call, control rate (twsbr_mj.record.COLUMNS)",
-                      _viewer_fields(record.CONTROL))
+CONTROL = MessageSpec(
+  "twsbr.Control",
+  "one controller call, control rate (twsbr_mj.sim.record.COLUMNS)",
+  _viewer_fields(record.CONTROL),
+)
 
 VIEWER_SPECS = {record.PHYSICS: STATE, record.CONTROL: CONTROL}
 
@@ -140,15 +143,19 @@ def viewer_columns(rec, rate: str, rows) -> dict[str, np.ndarray]:
 
 
 LIMITS = MessageSpec(
-    "twsbr.Limits", "voltage limits, logged with the scene (about once per simulated second)",
-    (Field("supply_max", 1, "double", "V", "motor driver limit +v_supply"),
-     Field("supply_min", 2, "double", "V", "motor driver limit -v_supply"),
-     Field("controller_max", 3, "double", "V", "controller's own limit (NaN if none)"),
-     Field("controller_min", 4, "double", "V", "controller's own lower limit (NaN if none)"),
-     Field("psi_max", 5, "double", "rad", "the controller's pitch bound +psi_limit (MPC; NaN if none)"),
-     Field("psi_min", 6, "double", "rad", "the controller's pitch bound -psi_limit (NaN if none)"),
-     Field("fall_max", 7, "double", "rad", "the fall limit +psi_limit of the run (it ends there)"),
-     Field("fall_min", 8, "double", "rad", "the fall limit -psi_limit of the run")))
+  "twsbr.Limits",
+  "voltage limits, logged with the scene (about once per simulated second)",
+  (
+    Field("supply_max", 1, "double", "V", "motor driver limit +v_supply"),
+    Field("supply_min", 2, "double", "V", "motor driver limit -v_supply"),
+    Field("controller_max", 3, "double", "V", "controller's own limit (NaN if none)"),
+    Field("controller_min", 4, "double", "V", "controller's own lower limit (NaN if none)"),
+    Field("psi_max", 5, "double", "rad", "the controller's pitch bound +psi_limit (MPC; NaN if none)"),
+    Field("psi_min", 6, "double", "rad", "the controller's pitch bound -psi_limit (NaN if none)"),
+    Field("fall_max", 7, "double", "rad", "the fall limit +psi_limit of the run (it ends there)"),
+    Field("fall_min", 8, "double", "rad", "the fall limit -psi_limit of the run"),
+  ),
+)
 
 SPECS: tuple[MessageSpec, ...] = (STATE, CONTROL, LIMITS)
 
@@ -156,15 +163,33 @@ METRICS_SCHEMA_NAME = "twsbr.Metrics"
 METRICS_FILE = "twsbr/metrics.proto"
 
 # units of the channels that are not twsbr.* messages (their metadata "units")
-TF_UNITS = {"translation": "m", "rotation": "1 (unit quaternion x, y, z, w)",
-            "timestamp": "s, ns (simulation time)"}
-SCENE_UNITS = {"pose.position": "m", "pose.orientation": "1 (unit quaternion x, y, z, w)",
-               "size": "m", "color": "1 (RGBA in [0, 1])"}
+TF_UNITS = {
+  "translation": "m",
+  "rotation": "1 (unit quaternion x, y, z, w)",
+  "timestamp": "s, ns (simulation time)",
+}
+SCENE_UNITS = {
+  "pose.position": "m",
+  "pose.orientation": "1 (unit quaternion x, y, z, w)",
+  "size": "m",
+  "color": "1 (RGBA in [0, 1])",
+}
 
-# metric name suffix -> unit; names are the keys of twsbr_mj.metrics.record_metrics
-_METRIC_UNITS = (("_pct", "%"), ("_us", "us"), ("_s", "s"), ("_m", "m"), ("_time", "s"), ("_at", "s"),
-                 ("psi", "rad"), ("psi_ctrl", "rad"), ("theta", "rad"), ("phi", "rad"),
-                 ("_u", "V"), ("_u_cmd", "V"))
+# metric name suffix -> unit; names are the keys of twsbr_mj.sim.metrics.record_metrics
+_METRIC_UNITS = (
+  ("_pct", "%"),
+  ("_us", "us"),
+  ("_s", "s"),
+  ("_m", "m"),
+  ("_time", "s"),
+  ("_at", "s"),
+  ("psi", "rad"),
+  ("psi_ctrl", "rad"),
+  ("theta", "rad"),
+  ("phi", "rad"),
+  ("_u", "V"),
+  ("_u_cmd", "V"),
+)
 
 
 def metric_unit(name: str, value: object) -> str:
@@ -197,9 +222,12 @@ def metrics_spec(metrics: Mapping[str, object]) -> MessageSpec:
       kind = "double"
     doc = "NaN if none" if v is None else ""
     fields.append(Field(str(k), i + 1, kind, metric_unit(str(k), v), doc))
-  return MessageSpec(METRICS_SCHEMA_NAME, "final metrics of the run (twsbr_mj.metrics."
-                     "record_metrics); exact values also in the 'metrics' metadata record",
-                     tuple(fields))
+  return MessageSpec(
+    METRICS_SCHEMA_NAME,
+    "final metrics of the run (twsbr_mj.sim.metrics."
+    "record_metrics); exact values also in the 'metrics' metadata record",
+    tuple(fields),
+  )
 
 
 def channel_units(spec: MessageSpec) -> str:
@@ -209,15 +237,21 @@ def channel_units(spec: MessageSpec) -> str:
 
 # --- schemas -----------------------------------------------------------------
 
-def file_descriptor_set(specs: Sequence[MessageSpec] = SPECS, *,
-                        file: str = PROTO_FILE) -> bytes:
+
+def file_descriptor_set(specs: Sequence[MessageSpec] = SPECS, *, file: str = PROTO_FILE) -> bytes:
   """A serialised FileDescriptorSet holding ``specs`` (default: every fixed twsbr
   message, with the ControlStatus enum; protobuf schema data)."""
   fd = descriptor_pb2.FileDescriptorProto(name=file, package=PROTO_PACKAGE, syntax="proto3")
   F = descriptor_pb2.FieldDescriptorProto
-  types = {"double": F.TYPE_DOUBLE, "doubles": F.TYPE_DOUBLE, "bool": F.TYPE_BOOL,
-           "int32": F.TYPE_INT32, "int64": F.TYPE_INT64, "string": F.TYPE_STRING,
-           "enum": F.TYPE_ENUM}
+  types = {
+    "double": F.TYPE_DOUBLE,
+    "doubles": F.TYPE_DOUBLE,
+    "bool": F.TYPE_BOOL,
+    "int32": F.TYPE_INT32,
+    "int64": F.TYPE_INT64,
+    "string": F.TYPE_STRING,
+    "enum": F.TYPE_ENUM,
+  }
   if any(f.kind == "enum" for spec in specs for f in spec.fields):
     enum = fd.enum_type.add(name=ENUM_NAME)
     for member in ControlStatus:
@@ -225,9 +259,13 @@ def file_descriptor_set(specs: Sequence[MessageSpec] = SPECS, *,
   for spec in specs:
     msg = fd.message_type.add(name=spec.short_name)
     for f in spec.fields:
-      fp = msg.field.add(name=f.name, number=f.number, type=types[f.kind],
-                         label=F.LABEL_REPEATED if f.kind == "doubles" else F.LABEL_OPTIONAL,
-                         json_name=f.name)
+      fp = msg.field.add(
+        name=f.name,
+        number=f.number,
+        type=types[f.kind],
+        label=F.LABEL_REPEATED if f.kind == "doubles" else F.LABEL_OPTIONAL,
+        json_name=f.name,
+      )
       if f.kind == "enum":
         fp.type_name = f".{PROTO_PACKAGE}.{ENUM_NAME}"
       if f.kind == "doubles":
@@ -239,8 +277,8 @@ def encode_metrics(spec: MessageSpec, metrics: Mapping[str, object]) -> bytes:
   """The one ``twsbr.Metrics`` message of ``metrics`` (:func:`metrics_spec`):
   doubles bit for bit (NaN and infinities kept, None as NaN)."""
   from google.protobuf import descriptor_pool, message_factory
-  fds = descriptor_pb2.FileDescriptorSet.FromString(
-      file_descriptor_set((spec,), file=METRICS_FILE))
+
+  fds = descriptor_pb2.FileDescriptorSet.FromString(file_descriptor_set((spec,), file=METRICS_FILE))
   pool = descriptor_pool.DescriptorPool()
   pool.Add(fds.file[0])
   cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(spec.name))
@@ -258,6 +296,7 @@ def encode_metrics(spec: MessageSpec, metrics: Mapping[str, object]) -> bytes:
 # the Timestamp inside a FrameTransform). Rows are grouped by those lengths;
 # within a group every row has the same byte layout: a constant template with
 # the values written into fixed columns of an (n, width) uint8 array.
+
 
 def _uvarint(value: int) -> bytes:
   out = bytearray()
@@ -289,7 +328,7 @@ def varint(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     out[:, j] = low | (more.astype(np.uint8) << 7)
     length += more
     if not more.any():
-      return out[:, :j + 1], length
+      return out[:, : j + 1], length
   return out, length
 
 
@@ -312,7 +351,7 @@ def _fixed(k: int, parts: Sequence) -> np.ndarray:
   buf = np.empty((k, len(template)), np.uint8)
   buf[:] = np.frombuffer(bytes(template), np.uint8)
   for offset, block in columns:
-    buf[:, offset:offset + block.shape[1]] = block
+    buf[:, offset : offset + block.shape[1]] = block
   return buf
 
 
@@ -334,7 +373,7 @@ def _by_lengths(lengths: np.ndarray) -> list[tuple[np.ndarray, tuple[int, ...]]]
   n, nv = lengths.shape
   if nv == 0:
     return [(np.arange(n), ())]
-  key = lengths @ (11 ** np.arange(nv))          # varints are 1..10 bytes long
+  key = lengths @ (11 ** np.arange(nv))  # varints are 1..10 bytes long
   first = key[0]
   if np.all(key == first):
     return [(np.arange(n), tuple(lengths[0].tolist()))]
@@ -362,7 +401,7 @@ def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> lis
   left out of the message.
   """
   n = None
-  fields = []   # (field, column)
+  fields = []  # (field, column)
   for f in spec.fields:
     if f.name not in columns:
       continue
@@ -398,7 +437,7 @@ def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> lis
         parts += [_tag(f.number, _LEN) + _uvarint(8 * col.shape[1]), rows]
       else:
         buf = varints[v][0]
-        parts += [_tag(f.number, _VARINT), (buf if whole else buf[idx])[:, :widths[v]]]
+        parts += [_tag(f.number, _VARINT), (buf if whole else buf[idx])[:, : widths[v]]]
         v += 1
     groups.append((idx, _rows(_fixed(k, parts))))
   return _scatter(n, groups)
@@ -422,19 +461,19 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
 
   for j, (parent, child) in enumerate(frames):
     p, c = parent.encode(), child.encode()
-    size = (2 + stamp_size + 2 + len(p) + 2 + len(c) + 2 + 27 + 2 + 36)
-    template.extend(_tag(1, _LEN) + _uvarint(size))           # FrameTransforms.transforms[j]
-    template.extend(_tag(1, _LEN) + _uvarint(stamp_size))     # .timestamp
+    size = 2 + stamp_size + 2 + len(p) + 2 + len(c) + 2 + 27 + 2 + 36
+    template.extend(_tag(1, _LEN) + _uvarint(size))  # FrameTransforms.transforms[j]
+    template.extend(_tag(1, _LEN) + _uvarint(stamp_size))  # .timestamp
     template.extend(_tag(1, _VARINT))
     slot("sec", j, 0, ls)
     template.extend(_tag(2, _VARINT))
     slot("nsec", j, 0, ln)
     template.extend(_tag(2, _LEN) + _uvarint(len(p)) + p + _tag(3, _LEN) + _uvarint(len(c)) + c)
-    template.extend(_tag(4, _LEN) + _uvarint(27))             # .translation (3 doubles)
+    template.extend(_tag(4, _LEN) + _uvarint(27))  # .translation (3 doubles)
     for i in range(3):
       template.extend(_tag(i + 1, _I64))
       slot("tr", j, i, 8)
-    template.extend(_tag(5, _LEN) + _uvarint(36))             # .rotation (4 doubles)
+    template.extend(_tag(5, _LEN) + _uvarint(36))  # .rotation (4 doubles)
     for i in range(4):
       template.extend(_tag(i + 1, _I64))
       slot("rot", j, i, 8)
@@ -454,8 +493,9 @@ def _tf_positions(slots, ls: int, ln: int) -> dict[str, np.ndarray]:
   return {k: np.asarray(v, dtype=np.intp) for k, v in pos.items()}
 
 
-def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]],
-                            translations: np.ndarray, rotations: np.ndarray) -> Sequence[bytes]:
+def encode_frame_transforms(
+  log_ns: np.ndarray, frames: Sequence[tuple[str, str]], translations: np.ndarray, rotations: np.ndarray
+) -> Sequence[bytes]:
   """foxglove.FrameTransforms messages, one per row.
 
   Args:
@@ -469,9 +509,19 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
   frames = tuple((str(a), str(b)) for a, b in frames)
   m = len(frames)
   # (n, 56 m) bytes: per row the doubles of every frame, in the layout's order
-  values = np.ascontiguousarray(np.concatenate(
-      [np.asarray(translations, dtype="<f8").reshape(n, m, 3),
-       np.asarray(rotations, dtype="<f8").reshape(n, m, 4)], axis=2)).view(np.uint8).reshape(n, -1)
+  values = (
+    np.ascontiguousarray(
+      np.concatenate(
+        [
+          np.asarray(translations, dtype="<f8").reshape(n, m, 3),
+          np.asarray(rotations, dtype="<f8").reshape(n, m, 4),
+        ],
+        axis=2,
+      )
+    )
+    .view(np.uint8)
+    .reshape(n, -1)
+  )
   sec, sec_len = varint(log_ns // 1_000_000_000)
   nsec, nsec_len = varint(log_ns % 1_000_000_000)
   groups = []
@@ -482,14 +532,13 @@ def encode_frame_transforms(log_ns: np.ndarray, frames: Sequence[tuple[str, str]
     buf[:] = template
     rows = slice(None) if whole else idx
     buf[:, pos["values"]] = values[rows]
-    buf[:, pos["sec"]] = np.tile(sec[rows, :ls], (1, m))     # the same stamp on every frame
+    buf[:, pos["sec"]] = np.tile(sec[rows, :ls], (1, m))  # the same stamp on every frame
     buf[:, pos["nsec"]] = np.tile(nsec[rows, :ln], (1, m))
     groups.append((idx, _rows(buf)))
   return _scatter(n, groups)
 
 
-def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray],
-           encoding: str = "protobuf") -> list[bytes]:
+def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray], encoding: str = "protobuf") -> list[bytes]:
   """n messages of ``spec`` (protobuf, the one encoding of the viewer channels)."""
   if encoding == "protobuf":
     return encode_protobuf(spec, columns)

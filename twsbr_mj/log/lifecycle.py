@@ -13,7 +13,7 @@ import fcntl
 import os
 from pathlib import Path
 
-from twsbr_mj.errors import InputError
+from twsbr_mj.core.errors import InputError
 
 PART_SUFFIX = ".part"
 
@@ -65,10 +65,12 @@ class PartFile:
       self.path.parent.mkdir(parents=True, exist_ok=True)
       self._fd = os.open(self.part, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
     except FileExistsError:
-      how = ("is being written by another run" if is_locked(self.part)
-             else "exists (left by an interrupted run?)")
-      raise LogWriteError(f"{str(self.part)!r} {how}: recover it with 'twsbr recover "
-                          f"{self.part}' or delete it") from None
+      how = (
+        "is being written by another run" if is_locked(self.part) else "exists (left by an interrupted run?)"
+      )
+      raise LogWriteError(
+        f"{str(self.part)!r} {how}: recover it with 'twsbr recover {self.part}' or delete it"
+      ) from None
     except OSError as e:
       raise LogWriteError(f"cannot write log {str(self.part)!r}: {e.strerror or e}") from None
     fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

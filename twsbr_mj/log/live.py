@@ -46,13 +46,14 @@ from types import MappingProxyType
 import foxglove
 from foxglove.websocket import ServerListener
 
-from twsbr_mj import validators
-from twsbr_mj.errors import InputError
+from twsbr_mj.core import validators
+from twsbr_mj.core.choices import DEFAULT_LIVE_PORT
+from twsbr_mj.core.errors import InputError
 from twsbr_mj.log.writer import STREAM_KEY, TOPICS, check_stream_rates
 
-DEFAULT_PORT = 8765
+DEFAULT_PORT = DEFAULT_LIVE_PORT
 DEFAULT_HOST = "127.0.0.1"
-DEFAULT_BACKLOG = 1 << 16   # messages per client (the SDK's default, 1024, is 2 s of /state)
+DEFAULT_BACKLOG = 1 << 16  # messages per client (the SDK's default, 1024, is 2 s of /state)
 # [s] at most, for the subscribed clients to subscribe to a late channel (/metrics)
 # before its one message goes out: its advertisement reaches a client behind
 # the messages queued for it, and a client may not want it at all (Foxglove
@@ -68,8 +69,7 @@ LIVE_STREAM_EVERY = 0.25
 # [Hz] the stream's /state and /tf (the log keeps its own rates: 500 and 100 Hz)
 LIVE_RATES = MappingProxyType({"state": 50.0, "tf": 50.0})
 
-__all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_STREAM_EVERY",
-           "LIVE_RATES"]
+__all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_STREAM_EVERY", "LIVE_RATES"]
 
 
 class PortInUse(InputError):
@@ -115,24 +115,36 @@ class LiveServer:
       opened during the run (/metrics) before its message goes out.
   """
 
-  def __init__(self, *, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
-               backlog: int = DEFAULT_BACKLOG, new_channel_wait: float = NEW_CHANNEL_WAIT):
+  def __init__(
+    self,
+    *,
+    port: int = DEFAULT_PORT,
+    host: str = DEFAULT_HOST,
+    backlog: int = DEFAULT_BACKLOG,
+    new_channel_wait: float = NEW_CHANNEL_WAIT,
+  ):
     port = validators.positive_int("port", port, minimum=0)
     if port > 65535:
       raise InputError(f"port must be at most 65535, got {port!r}")
     self._subs = _Subscriptions()
     self.new_channel_wait = validators.seconds("new_channel_wait", new_channel_wait)
-    self.context = foxglove.Context()   # the run's channels: give it to the McapLogger
+    self.context = foxglove.Context()  # the run's channels: give it to the McapLogger
     self._streamed_topics: set[str] = set()
     try:
-      self.server = foxglove.start_server(name="twsbr", host=host, port=port,
-                                          context=self.context, server_listener=self._subs,
-                                          message_backlog_size=int(backlog),
-                                          channel_filter=self._serves)
+      self.server = foxglove.start_server(
+        name="twsbr",
+        host=host,
+        port=port,
+        context=self.context,
+        server_listener=self._subs,
+        message_backlog_size=int(backlog),
+        channel_filter=self._serves,
+      )
     except RuntimeError as e:
       if "in use" in str(e).lower():
-        raise PortInUse(f"port = {port}: already in use (another twsbr --live or server? "
-                        f"choose another with --port)") from None
+        raise PortInUse(
+          f"port = {port}: already in use (another twsbr --live or server? choose another with --port)"
+        ) from None
       raise InputError(f"cannot serve on {host}:{port}: {e}") from None
     self.host = host
     self.port = int(self.server.port)
@@ -149,7 +161,7 @@ class LiveServer:
     and the stream's own rates {"state" | "tf": Hz} (a channel not named, or
     None: the log's channel as it is)."""
     rates = check_stream_rates(rates)
-    self._streamed_topics.update(TOPICS[k] for k in rates)   # the logger makes the stream's own
+    self._streamed_topics.update(TOPICS[k] for k in rates)  # the logger makes the stream's own
     return {"context": self.context, "stream_rates": rates}
 
   def follow(self, logger, *, stream_every: float = LIVE_STREAM_EVERY):
@@ -168,25 +180,22 @@ class LiveServer:
   def url(self) -> str:
     return f"ws://{self.host}:{self.port}"
 
-  def wait_for_subscribers(self, n_channels: int, *, clients: int = 1,
-                           timeout: float = 10.0) -> bool:
+  def wait_for_subscribers(self, n_channels: int, *, clients: int = 1, timeout: float = 10.0) -> bool:
     """Wait until ``clients`` clients each subscribed to ``n_channels`` channels."""
-    return self._subs.wait(lambda by: sum(len(c) >= n_channels for c in by.values()) >= clients,
-                           timeout)
+    return self._subs.wait(lambda by: sum(len(c) >= n_channels for c in by.values()) >= clients, timeout)
 
   def _let_clients_subscribe(self, channel) -> None:
     """A channel opened during the run (/metrics): give every client that has
     subscriptions a moment to subscribe to it before its one message goes out."""
-    cid = channel.id()   # a method on foxglove.Channel (an attribute on the listener's view)
-    self._subs.wait(lambda by: all(cid in chans for chans in by.values() if chans),
-                    self.new_channel_wait)
+    cid = channel.id()  # a method on foxglove.Channel (an attribute on the listener's view)
+    self._subs.wait(lambda by: all(cid in chans for chans in by.values() if chans), self.new_channel_wait)
 
   def stop(self) -> None:
     if not self._stopped:
       self._stopped = True
       self.server.stop()
 
-  def __enter__(self) -> "LiveServer":
+  def __enter__(self) -> LiveServer:
     return self
 
   def __exit__(self, *exc) -> None:

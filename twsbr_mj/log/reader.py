@@ -1,6 +1,6 @@
 """Read a log back into the run record that wrote it.
 
-:func:`read_record` returns a :class:`twsbr_mj.record.RunRecord` equal to the
+:func:`read_record` returns a :class:`twsbr_mj.sim.record.RunRecord` equal to the
 one the run returned, bit for bit (the log stores the record's columns as
 exact Arrow blocks, :mod:`twsbr_mj.log.blocks`), with the same settings, so
 its metrics equal the in-run metrics. :func:`read_log` also gives the
@@ -25,12 +25,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+from twsbr_mj.core import validators
 from twsbr_mj.log import blocks, metajson
-from twsbr_mj.log.scan import (LogError, ScanStats, check_chunk, check_file, iter_records,
-                                parse_attachment)
-from twsbr_mj import validators
-from twsbr_mj.record import (EpisodeStatus, RunRecord, RunSettings, control_rows,
-                             physics_rows)
+from twsbr_mj.log.scan import LogError, ScanStats, check_chunk, check_file, iter_records, parse_attachment
+from twsbr_mj.sim.record import EpisodeStatus, RunRecord, RunSettings, control_rows, physics_rows
 
 __all__ = ["LogError", "LogData", "ChannelInfo", "read_log", "read_record"]
 
@@ -42,14 +40,14 @@ class ChannelInfo:
   schema_encoding: str
   message_encoding: str
   metadata: dict[str, str]
-  messages: int = 0              # messages the file indexes on this channel
+  messages: int = 0  # messages the file indexes on this channel
 
 
 @dataclasses.dataclass
 class LogData:
   """A log's contents.
 
-  record: the run record (:class:`twsbr_mj.record.RunRecord`).
+  record: the run record (:class:`twsbr_mj.sim.record.RunRecord`).
   metadata: record name -> {key: value} (values decoded from JSON).
   attachments: name -> bytes (the record blocks excepted).
   channels: topic -> :class:`ChannelInfo`.
@@ -93,7 +91,7 @@ def decode_metadata(records) -> dict[str, dict[str, Any]]:
 @dataclasses.dataclass
 class _Raw:
   meta: list
-  attachments: list          # mcap Attachment records
+  attachments: list  # mcap Attachment records
   channels: dict[str, ChannelInfo]
   footer: bool
   profile: str
@@ -102,10 +100,14 @@ class _Raw:
 
 
 def _channel_info(ch, schema, count: int) -> ChannelInfo:
-  return ChannelInfo(topic=ch.topic, schema_name=schema.name if schema else "",
-                     schema_encoding=schema.encoding if schema else "",
-                     message_encoding=ch.message_encoding, metadata=dict(ch.metadata),
-                     messages=count)
+  return ChannelInfo(
+    topic=ch.topic,
+    schema_name=schema.name if schema else "",
+    schema_encoding=schema.encoding if schema else "",
+    message_encoding=ch.message_encoding,
+    metadata=dict(ch.metadata),
+    messages=count,
+  )
 
 
 def _read_indexed(path: Path, check_chunks: bool) -> _Raw | None:
@@ -124,8 +126,10 @@ def _read_indexed(path: Path, check_chunks: bool) -> _Raw | None:
     if summary is None or (not summary.attachment_indexes and not summary.metadata_indexes):
       return None
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
-    channels = {ch.topic: _channel_info(ch, summary.schemas.get(ch.schema_id), counts.get(cid, 0))
-                for cid, ch in summary.channels.items()}
+    channels = {
+      ch.topic: _channel_info(ch, summary.schemas.get(ch.schema_id), counts.get(cid, 0))
+      for cid, ch in summary.channels.items()
+    }
     meta = [(m.name, m.metadata) for m in reader.iter_metadata()]
     atts, bad = [], 0
     for index in summary.attachment_indexes:  # read whole, to check each CRC
@@ -165,10 +169,13 @@ def _read_linear(path: Path, check_chunks: bool) -> _Raw:
       meta.append((rec.name, rec.metadata))
     elif isinstance(rec, R.Attachment):
       atts.append(rec)
-  channels = {ch.topic: _channel_info(ch, schemas.get(ch.schema_id), stats.message_counts.get(cid, 0))
-              for cid, ch in chans.items()}
-  return _Raw(meta, atts, channels, stats.complete, profile, len(stats.bad_attachments),
-              list(stats.bad_chunk_spans))
+  channels = {
+    ch.topic: _channel_info(ch, schemas.get(ch.schema_id), stats.message_counts.get(cid, 0))
+    for cid, ch in chans.items()
+  }
+  return _Raw(
+    meta, atts, channels, stats.complete, profile, len(stats.bad_attachments), list(stats.bad_chunk_spans)
+  )
 
 
 def read_log(path: str | os.PathLike, *, check_chunks: bool = True) -> LogData:
@@ -196,12 +203,16 @@ def read_log(path: str | os.PathLike, *, check_chunks: bool = True) -> LogData:
     else:
       others[a.name] = bytes(a.data)
   if not block_data:
-    raise LogError(f"{str(path)!r} holds no run record blocks (not a twsbr log, or cut short "
-                   f"before its first flush)")
+    raise LogError(
+      f"{str(path)!r} holds no run record blocks (not a twsbr log, or cut short before its first flush)"
+    )
   try:
     columns, rows, gap_rows = blocks.assemble(
-        settings, block_data, n_phys=None if ep is None else int(ep["n_phys"]),
-        n_ctrl=None if ep is None else int(ep["n_ctrl"]))
+      settings,
+      block_data,
+      n_phys=None if ep is None else int(ep["n_phys"]),
+      n_ctrl=None if ep is None else int(ep["n_ctrl"]),
+    )
   except Exception as e:  # a block that passed its CRC but is no Arrow stream of ours
     raise LogError(f"{str(path)!r}: a run record block is damaged ({e})") from None
   dt = settings.dt
@@ -214,18 +225,31 @@ def read_log(path: str | os.PathLike, *, check_chunks: bool = True) -> LogData:
   if gaps:
     lost = sum(b - a for a, b in gap_rows) * dt
     spans = ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in gaps)
-    message = (message + "; " if message else "") + f"log damaged: rows at t = {spans} lost " \
-                                                     f"({lost:.3f} s, NaN in the record)"
+    message = (
+      message + "; " if message else ""
+    ) + f"log damaged: rows at t = {spans} lost ({lost:.3f} s, NaN in the record)"
   try:
-    rec = RunRecord.from_columns(settings, {k: v[:rows[c]] for k, v, c in _with_rates(columns)},
-                                 status=status, message=message, gaps=gaps)
+    rec = RunRecord.from_columns(
+      settings,
+      {k: v[: rows[c]] for k, v, c in _with_rates(columns)},
+      status=status,
+      message=message,
+      gaps=gaps,
+    )
   except (KeyError, ValueError) as e:  # a block without a declared column: another version?
     raise LogError(f"{str(path)!r}: its run record does not match this version's ({e})") from None
-  return LogData(path=path, record=rec, metadata=md, attachments=others, channels=raw.channels,
-                 stored_metrics=md.get("metrics"),
-                 complete=raw.footer and ep is not None and not gaps, gaps=gaps,
-                 damaged_viewer=[(a / 1e9, b / 1e9) for a, b in raw.bad_chunk_spans],
-                 profile=raw.profile)
+  return LogData(
+    path=path,
+    record=rec,
+    metadata=md,
+    attachments=others,
+    channels=raw.channels,
+    stored_metrics=md.get("metrics"),
+    complete=raw.footer and ep is not None and not gaps,
+    gaps=gaps,
+    damaged_viewer=[(a / 1e9, b / 1e9) for a, b in raw.bad_chunk_spans],
+    profile=raw.profile,
+  )
 
 
 def settings_of(md: dict, path: Path) -> RunSettings:
@@ -257,23 +281,24 @@ def episode_of(md: dict, settings: RunSettings, path: Path) -> dict | None:
     most = physics_rows(settings.duration, settings.dt)
     n_phys = validators.positive_int("n_phys", ep["n_phys"])
     n_ctrl = validators.positive_int("n_ctrl", ep["n_ctrl"], minimum=0)
-    for name, n, limit in (("n_phys", n_phys, most),
-                           ("n_ctrl", n_ctrl, control_rows(most, settings.n_steps))):
+    for name, n, limit in (
+      ("n_phys", n_phys, most),
+      ("n_ctrl", n_ctrl, control_rows(most, settings.n_steps)),
+    ):
       if n > limit:
-        raise ValueError(f"{name} = {n} is more than a run of {settings.duration:g} s has "
-                         f"({limit})")
+        raise ValueError(f"{name} = {n} is more than a run of {settings.duration:g} s has ({limit})")
   except (KeyError, TypeError, ValueError) as e:
     raise LogError(f"{str(path)!r}: its 'episode' metadata is damaged ({e})") from None
-  return {"status": EpisodeStatus(status), "message": message, "n_phys": n_phys,
-          "n_ctrl": n_ctrl}
+  return {"status": EpisodeStatus(status), "message": message, "n_phys": n_phys, "n_ctrl": n_ctrl}
 
 
 def _with_rates(columns: dict):
-  from twsbr_mj import record
+  from twsbr_mj.sim import record
+
   for name, a in columns.items():
     yield name, a, record.COLUMN[name].rate
 
 
 def read_record(path: str | os.PathLike) -> RunRecord:
-  """The :class:`twsbr_mj.record.RunRecord` stored in a log (complete, recovered or .part)."""
+  """The :class:`twsbr_mj.sim.record.RunRecord` stored in a log (complete, recovered or .part)."""
   return read_log(path).record

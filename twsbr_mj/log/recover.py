@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from twsbr_mj.log import blocks
 from twsbr_mj.log.lifecycle import PART_SUFFIX, is_locked
 from twsbr_mj.log.reader import decode_metadata, episode_of, settings_of
 from twsbr_mj.log.scan import LogError, ScanStats, iter_records
-from twsbr_mj.record import RunSettings
+from twsbr_mj.sim.record import RunSettings
 
 PROFILE = "twsbr"
 
@@ -39,23 +39,24 @@ class RecoverResult:
   metadata: int
   attachments: int
   stats: ScanStats
-  first_time: float | None   # s, log time of the first/last message
+  first_time: float | None  # s, log time of the first/last message
   last_time: float | None
-  record_end: float | None   # s, time of the last physics row a record block holds
+  record_end: float | None  # s, time of the last physics row a record block holds
   gaps: list[tuple[float, float]]  # [(t_start, t_stop)) s of physics rows no block holds
-  lost_s: float              # s of physics rows lost inside the run (gaps)
-  input_kept: bool           # the input file still exists after recovery
+  lost_s: float  # s of physics rows lost inside the run (gaps)
+  input_kept: bool  # the input file still exists after recovery
 
 
 def default_output(path: Path) -> Path:
   """NAME.mcap.part -> NAME.mcap; anything else -> NAME.recovered.mcap."""
   if path.name.endswith(PART_SUFFIX):
-    return path.with_name(path.name[:-len(PART_SUFFIX)])
+    return path.with_name(path.name[: -len(PART_SUFFIX)])
   return path.with_name(path.stem + ".recovered.mcap")
 
 
-def write_records(path: str | os.PathLike, records: Iterable, *, profile: str = PROFILE,
-                  library: str = "twsbr-mj recover") -> dict[str, int]:
+def write_records(
+  path: str | os.PathLike, records: Iterable, *, profile: str = PROFILE, library: str = "twsbr-mj recover"
+) -> dict[str, int]:
   """Write mcap records (Schema, Channel, Message, Metadata, Attachment, as read
   by :class:`mcap.stream_reader.StreamReader`, in file order) to a new, indexed
   MCAP file. Schema and channel ids are renumbered consistently.
@@ -94,17 +95,24 @@ def write_records(path: str | os.PathLike, records: Iterable, *, profile: str = 
           if ch is None or ch.schema_id not in schema_ids:
             continue  # a message whose channel record was lost: cannot be decoded
           cid = channel_ids[rec.channel_id] = w.register_channel(
-              ch.topic, ch.message_encoding, schema_ids[ch.schema_id], dict(ch.metadata))
+            ch.topic, ch.message_encoding, schema_ids[ch.schema_id], dict(ch.metadata)
+          )
           counts["channels"] += 1
-        w.add_message(cid, log_time=rec.log_time, data=rec.data, publish_time=rec.publish_time,
-                      sequence=rec.sequence)
+        w.add_message(
+          cid, log_time=rec.log_time, data=rec.data, publish_time=rec.publish_time, sequence=rec.sequence
+        )
         counts["messages"] += 1
       elif isinstance(rec, R.Metadata):
         w.add_metadata(rec.name, dict(rec.metadata))
         counts["metadata"] += 1
       elif isinstance(rec, R.Attachment):
-        w.add_attachment(create_time=rec.create_time, log_time=rec.log_time, name=rec.name,
-                         media_type=rec.media_type, data=rec.data)
+        w.add_attachment(
+          create_time=rec.create_time,
+          log_time=rec.log_time,
+          name=rec.name,
+          media_type=rec.media_type,
+          data=rec.data,
+        )
         counts["attachments"] += 1
     if not started:
       w.start(profile=profile, library=library)
@@ -113,8 +121,9 @@ def write_records(path: str | os.PathLike, records: Iterable, *, profile: str = 
 
 
 def _writer_of(path: Path) -> str:
-  """"process PID on HOST" from the log's provenance record, if readable."""
+  """ "process PID on HOST" from the log's provenance record, if readable."""
   from mcap import records as R
+
   try:
     for rec in iter_records(path, chunks="skip"):
       if isinstance(rec, R.Metadata) and rec.name == "twsbr":
@@ -132,6 +141,7 @@ def _survey(path: Path) -> tuple[RunSettings, dict | None, list[tuple[str, int, 
   rows)] of the record blocks) of ``path``; refuses a file that is not a
   twsbr log or whose settings are damaged."""
   from mcap import records as R
+
   meta, found = [], []
   for rec in iter_records(path, chunks="skip"):
     if isinstance(rec, R.Metadata):
@@ -147,13 +157,16 @@ def _survey(path: Path) -> tuple[RunSettings, dict | None, list[tuple[str, int, 
     raise LogError(f"{str(path)!r} is not a twsbr log (no run settings in it); nothing to recover")
   settings = settings_of(md, path)
   if not any(rate == "physics" for rate, _, _ in found):
-    raise LogError(f"{str(path)!r} holds no complete run record block (cut short before its "
-                   f"first flush?); nothing to recover")
+    raise LogError(
+      f"{str(path)!r} holds no complete run record block (cut short before its "
+      f"first flush?); nothing to recover"
+    )
   return settings, episode_of(md, settings, path), found
 
 
-def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
-            force: bool = False) -> RecoverResult:
+def recover(
+  path: str | os.PathLike, output: str | os.PathLike | None = None, *, force: bool = False
+) -> RecoverResult:
   """Write every complete record of ``path`` to a valid MCAP file.
 
   Args:
@@ -170,8 +183,10 @@ def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
   if out.exists() and not force:
     raise LogError(f"{str(out)!r} exists; pass --force to replace it or -o for another name")
   if is_locked(path):
-    raise LogError(f"{str(path)!r} is still being written by {_writer_of(path)}; wait until the "
-                   f"run ends (it then renames it) or stop that process first")
+    raise LogError(
+      f"{str(path)!r} is still being written by {_writer_of(path)}; wait until the "
+      f"run ends (it then renames it) or stop that process first"
+    )
   settings, episode, found = _survey(path)
   dt = settings.dt
   phys = sorted((first, first + n) for rate, first, n in found if rate == "physics")
@@ -208,13 +223,21 @@ def recover(path: str | os.PathLike, output: str | os.PathLike | None = None, *,
       try:  # link, not rename: fails if the output appeared meanwhile (a run that finished)
         os.link(tmp, out)
       except FileExistsError:
-        raise LogError(f"{str(out)!r} appeared while recovering (did the run finish?); it was "
-                       f"not replaced: pass --force to replace it or -o for another name") from None
+        raise LogError(
+          f"{str(out)!r} appeared while recovering (did the run finish?); it was "
+          f"not replaced: pass --force to replace it or -o for another name"
+        ) from None
   finally:
     if tmp.exists():
       tmp.unlink()
-  return RecoverResult(output=out, stats=stats, first_time=times[0] / 1e9 if times else None,
-                       last_time=times[1] / 1e9 if times else None,
-                       record_end=(min(at, n_phys) - 1) * dt if phys else None,
-                       gaps=[(a * dt, b * dt) for a, b in gaps],
-                       lost_s=sum(b - a for a, b in gaps) * dt, input_kept=path.exists(), **counts)
+  return RecoverResult(
+    output=out,
+    stats=stats,
+    first_time=times[0] / 1e9 if times else None,
+    last_time=times[1] / 1e9 if times else None,
+    record_end=(min(at, n_phys) - 1) * dt if phys else None,
+    gaps=[(a * dt, b * dt) for a, b in gaps],
+    lost_s=sum(b - a for a, b in gaps) * dt,
+    input_kept=path.exists(),
+    **counts,
+  )

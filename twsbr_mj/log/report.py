@@ -1,6 +1,6 @@
 """``twsbr report``: metrics recomputed from a log alone, and the standard plots.
 
-The metrics are the record's own (:meth:`twsbr_mj.record.RunRecord.metrics`):
+The metrics are the record's own (:meth:`twsbr_mj.sim.record.RunRecord.metrics`):
 the log stores the run record exactly, with its settings and metric options,
 so they are the run's metrics, computed the same way as in ``twsbr run`` and
 ``twsbr bench``. They are compared with the values the writer stored at the
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twsbr_mj.jsonio import write_json
+from twsbr_mj.core.jsonio import write_json
 from twsbr_mj.log.reader import LogData
 
 TOLERANCE = 1e-12
@@ -65,13 +65,13 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """PNG plots of the episode into ``out``; returns the files written.
 
   ``STEM_response.png``: the figure ``twsbr bench paper`` draws
-  (:func:`twsbr_mj.plots.paper_figure`: pitch, position, yaw, both voltages
+  (:func:`twsbr_mj.sim.plots.paper_figure`: pitch, position, yaw, both voltages
   with the limits); ``STEM_path_timing.png``: the axle's path on the floor
   and the controller's compute time per call.
   """
-  from matplotlib.figure import Figure   # Agg canvas, no display needed
+  from matplotlib.figure import Figure  # Agg canvas, no display needed
 
-  from twsbr_mj.plots import paper_figure
+  from twsbr_mj.sim.plots import paper_figure
 
   ep = data.record
   s = ep.settings
@@ -80,8 +80,14 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   title = _text(f"{stem}: {s.controller_name} on {s.scenario_name} ({s.plant}, {ep.status.value})")
   path = out / f"{stem}_response.png"
   u_limit = s.u_limit if s.u_limit is not None else s.metrics.u_limit
-  paper_figure({_text(s.controller_name or stem): ep}, path, title=title, u_limit=u_limit,
-               v_supply=s.v_supply, wheel_radius=s.wheel_radius)
+  paper_figure(
+    {_text(s.controller_name or stem): ep},
+    path,
+    title=title,
+    u_limit=u_limit,
+    v_supply=s.v_supply,
+    wheel_radius=s.wheel_radius,
+  )
   files.append(path)
 
   fig = Figure(figsize=(10, 4), layout="constrained")

@@ -20,10 +20,10 @@ import io
 import mmap
 import os
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
-from twsbr_mj.errors import InputError
+from twsbr_mj.core.errors import InputError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _INDEX_OPCODES = frozenset({0x08, 0x0A, 0x0B, 0x0D, 0x0E})  # summary-section records
@@ -39,13 +39,13 @@ class ScanStats:
   """What a scan of a (possibly truncated or damaged) MCAP file found."""
 
   size: int = 0
-  complete: bool = False       # the data section ended with DataEnd / a footer was found
-  chunks: int = 0              # chunks read whole (CRC-valid when their messages were read)
-  bad_chunks: int = 0          # chunks complete in length but failing CRC / decompression
+  complete: bool = False  # the data section ended with DataEnd / a footer was found
+  chunks: int = 0  # chunks read whole (CRC-valid when their messages were read)
+  bad_chunks: int = 0  # chunks complete in length but failing CRC / decompression
   bad_chunk_spans: list = dataclasses.field(default_factory=list)  # [(start ns, end ns)]
   bad_attachments: list = dataclasses.field(default_factory=list)  # names failing their CRC
-  truncated_bytes: int = 0     # bytes after the last complete record
-  end_offset: int = 0          # where the last complete record ends
+  truncated_bytes: int = 0  # bytes after the last complete record
+  end_offset: int = 0  # where the last complete record ends
   message_counts: dict = dataclasses.field(default_factory=dict)  # channel id -> messages indexed
 
 
@@ -67,8 +67,8 @@ def check_file(path: Path) -> None:
 def parse_attachment(raw: bytes):
   """An mcap ``Attachment`` from its whole record (opcode, length, body), or
   None if the body fails its CRC (mcap's own parser skips that check)."""
-  from mcap.records import Attachment
   from mcap.data_stream import ReadDataStream
+  from mcap.records import Attachment
 
   body = raw[9:]
   if len(body) < 4:
@@ -88,6 +88,7 @@ CHUNK_MODES = ("messages", "check", "skip")
 def check_chunk(rec) -> bool:
   """True if an mcap ``Chunk`` decompresses and matches its CRC."""
   from mcap.stream_reader import get_chunk_data_stream
+
   try:
     get_chunk_data_stream(rec, validate_crc=True)
   except Exception:  # CRC mismatch, bad compression
@@ -95,8 +96,9 @@ def check_chunk(rec) -> bool:
   return True
 
 
-def iter_records(path: str | os.PathLike, stats: ScanStats | None = None, *,
-                 chunks: str = "messages") -> Iterator:
+def iter_records(
+  path: str | os.PathLike, stats: ScanStats | None = None, *, chunks: str = "messages"
+) -> Iterator:
   """Yield the data-section records of ``path`` that were written whole, in
   file order: Header, Schema, Channel, Message (from CRC-valid chunks),
   Metadata, Attachment (CRC-valid ones). ``stats`` (if given) is filled in as
@@ -130,7 +132,7 @@ def iter_records(path: str | os.PathLike, stats: ScanStats | None = None, *,
       opcode = buf[pos]
       if first and opcode != 0x01:
         raise LogError(f"{str(path)!r} is not a valid MCAP file (no header record)")
-      length = int.from_bytes(buf[pos + 1:pos + 9], "little")
+      length = int.from_bytes(buf[pos + 1 : pos + 9], "little")
       end = pos + 9 + length
       if end > n:
         break
@@ -140,8 +142,8 @@ def iter_records(path: str | os.PathLike, stats: ScanStats | None = None, *,
         stats.end_offset = end
         break
       if opcode == _MESSAGE_INDEX and length >= 6:
-        cid = int.from_bytes(buf[pos + 9:pos + 11], "little")
-        nbytes = int.from_bytes(buf[pos + 11:pos + 15], "little")
+        cid = int.from_bytes(buf[pos + 9 : pos + 11], "little")
+        nbytes = int.from_bytes(buf[pos + 11 : pos + 15], "little")
         stats.message_counts[cid] = stats.message_counts.get(cid, 0) + nbytes // 16
       elif opcode == _CHUNK and chunks == "skip":
         stats.chunks += 1
@@ -153,8 +155,7 @@ def iter_records(path: str | os.PathLike, stats: ScanStats | None = None, *,
           yield att
       elif opcode not in _INDEX_OPCODES and opcode != _MESSAGE_INDEX:
         try:
-          rec = next(iter(StreamReader(io.BytesIO(buf[pos:end]), skip_magic=True,
-                                       emit_chunks=True).records))
+          rec = next(iter(StreamReader(io.BytesIO(buf[pos:end]), skip_magic=True, emit_chunks=True).records))
         except Exception as e:  # McapError, struct.error, UnicodeDecodeError...: a damaged record
           if opcode == _CHUNK:
             stats.bad_chunks += 1

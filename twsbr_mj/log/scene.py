@@ -19,12 +19,12 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from twsbr_mj.mjmodel import RobotModel, quat_yaw_pitch
+from twsbr_mj.robot.mjmodel import RobotModel, quat_yaw_pitch
 
 WORLD = "world"
-VISIBLE_GROUPS = 3          # geoms in groups 0-2 are visual (MuJoCo viewer default)
-FLOOR_EXTENT = 20.0         # m, side of the square drawn for an infinite plane
-FLOOR_THICKNESS = 0.002     # m, drawn below z = 0
+VISIBLE_GROUPS = 3  # geoms in groups 0-2 are visual (MuJoCo viewer default)
+FLOOR_EXTENT = 20.0  # m, side of the square drawn for an infinite plane
+FLOOR_THICKNESS = 0.002  # m, drawn below z = 0
 SPOKE_COLOR = (1.0, 1.0, 1.0, 1.0)
 
 
@@ -38,10 +38,15 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
   """Hamilton product of (..., 4) wxyz quaternions."""
   aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
   bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-  return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                   aw * bx + ax * bw + ay * bz - az * by,
-                   aw * by - ax * bz + ay * bw + az * bx,
-                   aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+  return np.stack(
+    [
+      aw * bw - ax * bx - ay * by - az * bz,
+      aw * bx + ax * bw + ay * bz - az * by,
+      aw * by - ax * bz + ay * bw + az * bx,
+      aw * bz + ax * by - ay * bx + az * bw,
+    ],
+    axis=-1,
+  )
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -107,8 +112,12 @@ def frames_of(m: mujoco.MjModel) -> list[Frame]:
   for b in range(1, m.nbody):
     parent = WORLD if m.body_parentid[b] == 0 else _name(m, B, int(m.body_parentid[b]))
     nj = int(m.body_jntnum[b])
-    common = dict(parent=parent, child=_name(m, B, b), body_pos=tuple(m.body_pos[b].tolist()),
-                  body_quat=tuple(m.body_quat[b].tolist()))
+    common = dict(
+      parent=parent,
+      child=_name(m, B, b),
+      body_pos=tuple(m.body_pos[b].tolist()),
+      body_quat=tuple(m.body_quat[b].tolist()),
+    )
     if nj == 0:
       out.append(Frame(kind="fixed", qpos_adr=-1, axis=(0.0, 0.0, 1.0), joint_pos=(0.0,) * 3, **common))
       continue
@@ -122,8 +131,15 @@ def frames_of(m: mujoco.MjModel) -> list[Frame]:
       kind = "hinge"
     else:
       raise ValueError(f"body {common['child']!r}: joint type {jtype} is not supported by the scene")
-    out.append(Frame(kind=kind, qpos_adr=int(m.jnt_qposadr[j]), axis=tuple(m.jnt_axis[j].tolist()),
-                     joint_pos=tuple(m.jnt_pos[j].tolist()), **common))
+    out.append(
+      Frame(
+        kind=kind,
+        qpos_adr=int(m.jnt_qposadr[j]),
+        axis=tuple(m.jnt_axis[j].tolist()),
+        joint_pos=tuple(m.jnt_pos[j].tolist()),
+        **common,
+      )
+    )
   return out
 
 
@@ -157,9 +173,17 @@ def primitives_of(m: mujoco.MjModel) -> list[Primitive]:
       pos = pos + quat_rotate(quat, np.array([0.0, 0.0, -FLOOR_THICKNESS / 2]))
     else:
       continue  # meshes, height fields: not drawn
-    out.append(Primitive(name=_name(m, G, g), kind=kind, frame=frame, position=tuple(pos.tolist()),
-                         orientation=tuple(wxyz_to_xyzw(quat).tolist()),
-                         size=tuple(float(v) for v in extent), color=tuple(float(c) for c in rgba)))
+    out.append(
+      Primitive(
+        name=_name(m, G, g),
+        kind=kind,
+        frame=frame,
+        position=tuple(pos.tolist()),
+        orientation=tuple(wxyz_to_xyzw(quat).tolist()),
+        size=tuple(float(v) for v in extent),
+        color=tuple(float(c) for c in rgba),
+      )
+    )
   # a spoke per wheel: a thin box from the hub to the rim just outside the visual disk
   for f in frames_of(m):
     if f.kind != "hinge":
@@ -170,10 +194,17 @@ def primitives_of(m: mujoco.MjModel) -> list[Primitive]:
     w = wheel[0]
     radius, half_width = w.size[0] / 2, w.size[2] / 2
     side = np.sign(f.body_pos[1]) or 1.0
-    out.append(Primitive(name=f"{f.child}_spoke", kind="cube", frame=f.child,
-                         position=(radius / 2, float(side * (half_width + 0.001)), 0.0),
-                         orientation=(0.0, 0.0, 0.0, 1.0), size=(radius, 0.002, radius / 8),
-                         color=SPOKE_COLOR))
+    out.append(
+      Primitive(
+        name=f"{f.child}_spoke",
+        kind="cube",
+        frame=f.child,
+        position=(radius / 2, float(side * (half_width + 0.001)), 0.0),
+        orientation=(0.0, 0.0, 0.0, 1.0),
+        size=(radius, 0.002, radius / 8),
+        color=SPOKE_COLOR,
+      )
+    )
   return out
 
 
@@ -205,8 +236,8 @@ class SceneModel:
     for i, f in enumerate(self.frames):
       if f.kind == "free":
         a = f.qpos_adr
-        tr[:, i] = qpos[:, a:a + 3]
-        rot[:, i] = wxyz_to_xyzw(qpos[:, a + 3:a + 7])
+        tr[:, i] = qpos[:, a : a + 3]
+        rot[:, i] = wxyz_to_xyzw(qpos[:, a + 3 : a + 7])
       elif f.kind == "hinge":
         half = 0.5 * qpos[:, f.qpos_adr]
         axis = np.asarray(f.axis) / np.linalg.norm(f.axis)

@@ -1,6 +1,6 @@
 """MCAP logging of a run: the only module that writes a log (foxglove-sdk).
 
-:class:`McapLogger` is an observer of :func:`twsbr_mj.sim.run`::
+:class:`McapLogger` is an observer of :func:`twsbr_mj.sim.runner.run`::
 
     with McapLogger("run.mcap", robot=robot) as logger:
       rec = sim.run(robot, ctrl, sc, observers=[logger])
@@ -33,7 +33,7 @@ and Foxglove Studio 1.48 reads no nullable JSON-schema type), and every
 channel has a ``units`` metadata entry. Metadata values are standard JSON
 text (:mod:`twsbr_mj.log.metajson`). ``/state`` and ``/control`` fields come
 from the record's declaration
-(:data:`twsbr_mj.record.COLUMNS`). The 3D view does not need every 0.5 ms, so
+(:data:`twsbr_mj.sim.record.COLUMNS`). The 3D view does not need every 0.5 ms, so
 ``/tf`` is logged at ``tf_rate`` (each message costs one SDK call, ~1 us).
 
 Crash safety: the file is written as ``NAME.mcap.part`` (locked while written,
@@ -42,7 +42,7 @@ once the run has finished. Rows are buffered for at most ``flush_every``
 simulated seconds, then written and flushed to the OS: a ``kill -9`` loses at
 most that much (``twsbr recover`` restores the rest). A run that raises leaves
 the ``.part``, closed as valid MCAP. Signals are not the logger's business:
-the caller stops the run (:mod:`twsbr_mj.interrupt`).
+the caller stops the run (:mod:`twsbr_mj.sim.interrupt`).
 
 Streaming (:mod:`twsbr_mj.log.live`): the file's cadence does not change with
 a live server. Blocks, ``/scene`` and ``/limits`` follow ``flush_every`` as for
@@ -66,28 +66,46 @@ import dataclasses
 import logging
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTransforms, Pose,
-                               Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
-                               Vector3)
+from foxglove.messages import (
+  Color,
+  CubePrimitive,
+  CylinderPrimitive,
+  FrameTransforms,
+  Pose,
+  Quaternion,
+  SceneEntity,
+  SceneUpdate,
+  SpherePrimitive,
+  Timestamp,
+  Vector3,
+)
 
-from twsbr_mj import record, validators
+from twsbr_mj.core import validators
 from twsbr_mj.log import blocks, metajson
 from twsbr_mj.log import encoding as enc
 from twsbr_mj.log.layout import LAYOUT_FILE, build_layout, render
 from twsbr_mj.log.lifecycle import PART_SUFFIX, LogWriteError, PartFile, part_path
 from twsbr_mj.log.provenance import provenance
 from twsbr_mj.log.scene import SceneModel, qpos_from_state
+from twsbr_mj.sim import record
 
 PROFILE = "twsbr"
-TOPICS = {"tf": "/tf", "scene": "/scene", "state": "/state", "control": "/control",
-          "limits": "/limits", "metrics": "/metrics"}
+TOPICS = {
+  "tf": "/tf",
+  "scene": "/scene",
+  "state": "/state",
+  "control": "/control",
+  "limits": "/limits",
+  "metrics": "/metrics",
+}
 ENCODINGS = ("protobuf",)
 COMPRESSIONS = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
 DEFAULT_TF_RATE = 100.0  # Hz
@@ -101,8 +119,15 @@ STREAM_KEY = "stream"
 # the viewer channels a stream may carry at a rate of its own (a subset of the file's)
 STREAMED = ("state", "tf")
 
-__all__ = ["McapLogger", "LogWriteError", "part_path", "PART_SUFFIX", "PROFILE", "TOPICS",
-           "check_stream_rates"]
+__all__ = [
+  "McapLogger",
+  "LogWriteError",
+  "part_path",
+  "PART_SUFFIX",
+  "PROFILE",
+  "TOPICS",
+  "check_stream_rates",
+]
 
 
 def _ns(t: np.ndarray | float) -> np.ndarray:
@@ -149,8 +174,9 @@ def _decimation(rate, dt: float, Ts: float) -> int:
   hz = validators.positive("log rate", rate, unit="Hz")
   m = round(1.0 / (hz * dt))
   if m < 1 or abs(m * hz * dt - 1.0) > 1e-9:
-    raise validators.InputError(f"log rate = {rate!r} Hz does not divide the physics rate "
-                                f"{1 / dt:g} Hz (dt = {dt!r} s)")
+    raise validators.InputError(
+      f"log rate = {rate!r} Hz does not divide the physics rate {1 / dt:g} Hz (dt = {dt!r} s)"
+    )
   return int(m)
 
 
@@ -194,7 +220,7 @@ class McapLogger:
   Args:
     path: final file name, normally NAME.mcap (written as NAME.mcap.part);
       None: no file, the viewer channels only (for live streaming).
-    robot: the :class:`twsbr_mj.mjmodel.RobotModel` being simulated.
+    robot: the :class:`twsbr_mj.robot.mjmodel.RobotModel` being simulated.
     rate: rows of the ``/state`` viewer channel: "viewer" (default:
       DEFAULT_VIEWER_RATE, 500 Hz, as the nearest whole number of physics
       steps), "physics" (every physics step), "control" or Hz dividing the
@@ -217,18 +243,30 @@ class McapLogger:
       the file's channel itself.
   """
 
-  def __init__(self, path: str | os.PathLike | None, *, robot, rate: str | float = "viewer",
-               tf_rate: float = DEFAULT_TF_RATE, scalar_encoding: str = "protobuf",
-               flush_every: float = 1.0, seed: int | None = None,
-               extra: Mapping[str, Any] | None = None, compression: str | None = "lz4",
-               force: bool = False, context=None,
-               stream_rates: Mapping[str, float] | None = None):
+  def __init__(
+    self,
+    path: str | os.PathLike | None,
+    *,
+    robot,
+    rate: str | float = "viewer",
+    tf_rate: float = DEFAULT_TF_RATE,
+    scalar_encoding: str = "protobuf",
+    flush_every: float = 1.0,
+    seed: int | None = None,
+    extra: Mapping[str, Any] | None = None,
+    compression: str | None = "lz4",
+    force: bool = False,
+    context=None,
+    stream_rates: Mapping[str, float] | None = None,
+  ):
     if path is not None and (not isinstance(path, (str, os.PathLike)) or not str(path)):
       raise LogWriteError(f"log path must be a file name, got {path!r}")
     if scalar_encoding == "json":
-      raise validators.InputError("scalar_encoding = 'json' is no longer offered (JSON has no NaN "
-                                  "and Foxglove 1.48 cannot read nullable JSON schemas): use "
-                                  "'protobuf'")
+      raise validators.InputError(
+        "scalar_encoding = 'json' is no longer offered (JSON has no NaN "
+        "and Foxglove 1.48 cannot read nullable JSON schemas): use "
+        "'protobuf'"
+      )
     self.encoding = validators.choice("scalar_encoding", scalar_encoding, ENCODINGS)
     self.flush_every = validators.seconds("flush_every", flush_every)
     self.tf_rate = validators.positive("tf_rate", tf_rate, unit="Hz")
@@ -245,12 +283,12 @@ class McapLogger:
     self._frames = self.scene.frame_pairs
     self._rec: record.RunRecord | None = None
     self._closed = self._finished = False
-    self._done = {record.PHYSICS: 0, record.CONTROL: 0}   # rows written (blocks)
-    self._sent = {record.PHYSICS: 0, record.CONTROL: 0}   # rows sent as viewer messages
+    self._done = {record.PHYSICS: 0, record.CONTROL: 0}  # rows written (blocks)
+    self._sent = {record.PHYSICS: 0, record.CONTROL: 0}  # rows sent as viewer messages
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
     self._last_flush_t = 0.0
-    self._scene_due = False      # the next viewer rows start a chunk: /scene first
-    self._scene_parts = None     # (primitives by frame, /limits bytes): built at the first /scene
+    self._scene_due = False  # the next viewer rows start a chunk: /scene first
+    self._scene_parts = None  # (primitives by frame, /limits bytes): built at the first /scene
     # streaming (set by twsbr_mj.log.live.LiveServer.follow): viewer messages
     # between flushes, at most every stream_every wall-clock seconds, while
     # has_viewers() (someone subscribed); None: with the flushes only
@@ -272,12 +310,17 @@ class McapLogger:
       return
     self._file = PartFile(path, force=force)
     self.path, self.part = self._file.path, self._file.part
-    opts = MCAPWriteOptions(compression=COMPRESSIONS[compression], profile=PROFILE,
-                            chunk_size=4 * 2**20, compression_threads=0)
+    opts = MCAPWriteOptions(
+      compression=COMPRESSIONS[compression], profile=PROFILE, chunk_size=4 * 2**20, compression_threads=0
+    )
     try:
-      self._writer = foxglove.open_mcap(str(self.part), allow_overwrite=True, context=self._ctx,
-                                        writer_options=opts,
-                                        channel_filter=lambda ch: STREAM_KEY not in ch.metadata)
+      self._writer = foxglove.open_mcap(
+        str(self.part),
+        allow_overwrite=True,
+        context=self._ctx,
+        writer_options=opts,
+        channel_filter=lambda ch: STREAM_KEY not in ch.metadata,
+      )
     except OSError as e:  # the SDK's message does not name the file
       self._file.release()
       raise LogWriteError(f"cannot write log {str(self.part)!r}: {e}") from None
@@ -293,18 +336,23 @@ class McapLogger:
     ctx = self._ctx
     fds = enc.file_descriptor_set()
     self._ch: dict[str, Any] = {}
-    tf_meta = {"units": metajson.dumps(enc.TF_UNITS),
-               "description": "world -> chassis -> wheel_l / wheel_r"}
+    tf_meta = {"units": metajson.dumps(enc.TF_UNITS), "description": "world -> chassis -> wheel_l / wheel_r"}
     state_meta = {"units": enc.channel_units(enc.STATE), "description": enc.STATE.doc}
     state_schema = foxglove.Schema(name=enc.STATE.name, encoding="protobuf", data=fds)
 
     def channel(key: str, metadata: dict):
-      with _same_topic_allowed():   # the stream's own /state and /tf: a second one
+      with _same_topic_allowed():  # the stream's own /state and /tf: a second one
         if key == "tf":
-          return foxglove.Channel(TOPICS["tf"], schema=FrameTransforms.get_schema(),
-                                  message_encoding="protobuf", context=ctx, metadata=metadata)
-        return foxglove.Channel(TOPICS["state"], schema=state_schema,
-                                message_encoding="protobuf", context=ctx, metadata=metadata)
+          return foxglove.Channel(
+            TOPICS["tf"],
+            schema=FrameTransforms.get_schema(),
+            message_encoding="protobuf",
+            context=ctx,
+            metadata=metadata,
+          )
+        return foxglove.Channel(
+          TOPICS["state"], schema=state_schema, message_encoding="protobuf", context=ctx, metadata=metadata
+        )
 
     # the stream's own /state and /tf (the live server leaves out the file's;
     # the file, these): key -> its raw log; decimations known at start()
@@ -312,37 +360,54 @@ class McapLogger:
     self._stream_every: dict[str, int] = {}
     for key, hz in self.stream_rates.items():
       meta = {"tf": tf_meta, "state": state_meta}[key]
-      ch = channel(key, {**meta, STREAM_KEY: f"the log's {TOPICS[key]} at multiples of "
-                                             f"1/{hz:g} s"})
+      ch = channel(key, {**meta, STREAM_KEY: f"the log's {TOPICS[key]} at multiples of 1/{hz:g} s"})
       self._ch[f"stream_{key}"] = ch
       self._stream_log[key] = ch.base.log
     self._ch["tf"] = channel("tf", tf_meta)
     self._ch["scene"] = SceneUpdateChannel(
-        TOPICS["scene"], context=ctx,
-        metadata={"units": metajson.dumps(enc.SCENE_UNITS),
-                  "description": "robot and floor primitives, frame-locked"})
+      TOPICS["scene"],
+      context=ctx,
+      metadata={
+        "units": metajson.dumps(enc.SCENE_UNITS),
+        "description": "robot and floor primitives, frame-locked",
+      },
+    )
     self._ch["state"] = channel("state", state_meta)
     for key, spec in (("control", enc.CONTROL), ("limits", enc.LIMITS)):
       meta = {"units": enc.channel_units(spec), "description": spec.doc}
       schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
-      self._ch[key] = foxglove.Channel(TOPICS[key], schema=schema, message_encoding="protobuf",
-                                       context=ctx, metadata=meta)
+      self._ch[key] = foxglove.Channel(
+        TOPICS[key], schema=schema, message_encoding="protobuf", context=ctx, metadata=meta
+      )
     # channel.base.log(bytes, log_time) is the SDK's raw entry point (the typed
     # wrapper adds ~0.4 us of Python per message)
-    self._log = {k: getattr(c, "base", c).log for k, c in self._ch.items()
-                 if k != "scene" and not k.startswith("stream_")}
+    self._log = {
+      k: getattr(c, "base", c).log
+      for k, c in self._ch.items()
+      if k != "scene" and not k.startswith("stream_")
+    }
 
   def log_options(self) -> dict:
-    return {"rate": self.rate, "decimation": self._decimation, "tf_decimation": self._tf_decimation,
-            "scalar_encoding": self.encoding, "flush_every": self.flush_every, "seed": self.seed,
-            "record_media_type": blocks.MEDIA_TYPE}
+    return {
+      "rate": self.rate,
+      "decimation": self._decimation,
+      "tf_decimation": self._tf_decimation,
+      "scalar_encoding": self.encoding,
+      "flush_every": self.flush_every,
+      "seed": self.seed,
+      "record_media_type": blocks.MEDIA_TYPE,
+    }
 
   def config(self) -> dict:
     """Everything needed to reproduce the run (the config.json attachment)."""
     s = self._rec.settings
-    return {"params": dataclasses.asdict(self.robot.params),
-            "options": dataclasses.asdict(self.robot.options),
-            "settings": s.as_dict(), "log": self.log_options(), "seed": self.seed}
+    return {
+      "params": dataclasses.asdict(self.robot.params),
+      "options": dataclasses.asdict(self.robot.options),
+      "settings": s.as_dict(),
+      "log": self.log_options(),
+      "seed": self.seed,
+    }
 
   def _write_static_records(self) -> None:
     w = self._writer
@@ -355,11 +420,11 @@ class McapLogger:
     if self.extra:
       w.write_metadata("extra", _strings(self.extra))
     now = time.time_ns()
-    for name, media, data in (("robot.xml", "application/xml", self.robot.xml.encode()),
-                              ("config.json", "application/json",
-                               (metajson.dumps(cfg, indent=2) + "\n").encode()),
-                              (LAYOUT_FILE, "application/json",
-                               render(build_layout(v_supply=self._rec.settings.v_supply)).encode())):
+    for name, media, data in (
+      ("robot.xml", "application/xml", self.robot.xml.encode()),
+      ("config.json", "application/json", (metajson.dumps(cfg, indent=2) + "\n").encode()),
+      (LAYOUT_FILE, "application/json", render(build_layout(v_supply=self._rec.settings.v_supply)).encode()),
+    ):
       w.attach(log_time=0, create_time=now, name=name, media_type=media, data=data)
 
   # --- the Observer protocol -----------------------------------------------------
@@ -374,7 +439,7 @@ class McapLogger:
     self._schemas = {rate: blocks.arrow_schema(s, rate) for rate in record.RATES}
     self._tf_decimation = _nearest_decimation(self.tf_rate, s.dt)
     file_every = {"state": self._decimation, "tf": self._tf_decimation}
-    for key, hz in self.stream_rates.items():   # a multiple of the file's decimation
+    for key, hz in self.stream_rates.items():  # a multiple of the file's decimation
       m = file_every[key]
       self._stream_every[key] = max(1, round(_nearest_decimation(hz, s.dt) / m)) * m
     self._write_static_records()
@@ -399,18 +464,32 @@ class McapLogger:
     m = self.metrics = rec.metrics()
     t_end = int(_ns(rec.end_time))
     spec = enc.metrics_spec(m)
-    schema = foxglove.Schema(name=spec.name, encoding="protobuf",
-                             data=enc.file_descriptor_set((spec,), file=enc.METRICS_FILE))
-    ch = foxglove.Channel(TOPICS["metrics"], schema=schema, message_encoding="protobuf",
-                          context=self._ctx,
-                          metadata={"units": enc.channel_units(spec), "description": spec.doc})
+    schema = foxglove.Schema(
+      name=spec.name, encoding="protobuf", data=enc.file_descriptor_set((spec,), file=enc.METRICS_FILE)
+    )
+    ch = foxglove.Channel(
+      TOPICS["metrics"],
+      schema=schema,
+      message_encoding="protobuf",
+      context=self._ctx,
+      metadata={"units": enc.channel_units(spec), "description": spec.doc},
+    )
     if self.on_new_channel is not None:
       self.on_new_channel(ch)
     ch.log(enc.encode_metrics(spec, m), log_time=t_end)
     self._writer.write_metadata("metrics", _strings(m))
-    self._writer.write_metadata("episode", _strings({
-        "status": rec.status.value, "message": rec.message, "end_time": rec.end_time,
-        "n_phys": rec.n_phys, "n_ctrl": rec.n_ctrl}))
+    self._writer.write_metadata(
+      "episode",
+      _strings(
+        {
+          "status": rec.status.value,
+          "message": rec.message,
+          "end_time": rec.end_time,
+          "n_phys": rec.n_phys,
+          "n_ctrl": rec.n_ctrl,
+        }
+      ),
+    )
     self._finished = True
 
   # --- writing ---------------------------------------------------------------------
@@ -421,8 +500,10 @@ class McapLogger:
       self._scene_parts = self._scene_lists(), self._limits_message()
     by_frame, limits = self._scene_parts
     stamp = Timestamp(int(t_ns // 1_000_000_000), int(t_ns % 1_000_000_000))
-    entities = [SceneEntity(timestamp=stamp, frame_id=frame, id=frame, frame_locked=True, **lists)
-                for frame, lists in by_frame.items()]
+    entities = [
+      SceneEntity(timestamp=stamp, frame_id=frame, id=frame, frame_locked=True, **lists)
+      for frame, lists in by_frame.items()
+    ]
     self._ch["scene"].log(SceneUpdate(entities=entities), log_time=int(t_ns))
     self._log["limits"](limits, int(t_ns))
 
@@ -430,17 +511,21 @@ class McapLogger:
     """frame -> {"cubes" | "cylinders" | "spheres": primitives} of the robot's scene."""
     by_frame: dict[str, dict[str, list]] = {}
     for p in self.scene.primitives:
-      pose = Pose(position=Vector3(x=p.position[0], y=p.position[1], z=p.position[2]),
-                  orientation=Quaternion(x=p.orientation[0], y=p.orientation[1],
-                                         z=p.orientation[2], w=p.orientation[3]))
+      pose = Pose(
+        position=Vector3(x=p.position[0], y=p.position[1], z=p.position[2]),
+        orientation=Quaternion(
+          x=p.orientation[0], y=p.orientation[1], z=p.orientation[2], w=p.orientation[3]
+        ),
+      )
       size = Vector3(x=p.size[0], y=p.size[1], z=p.size[2])
       color = Color(r=p.color[0], g=p.color[1], b=p.color[2], a=p.color[3])
       lists = by_frame.setdefault(p.frame, {"cubes": [], "cylinders": [], "spheres": []})
       if p.kind == "cube":
         lists["cubes"].append(CubePrimitive(pose=pose, size=size, color=color))
       elif p.kind == "cylinder":
-        lists["cylinders"].append(CylinderPrimitive(pose=pose, size=size, bottom_scale=1.0,
-                                                    top_scale=1.0, color=color))
+        lists["cylinders"].append(
+          CylinderPrimitive(pose=pose, size=size, bottom_scale=1.0, top_scale=1.0, color=color)
+        )
       else:
         lists["spheres"].append(SpherePrimitive(pose=pose, size=size, color=color))
     return by_frame
@@ -451,13 +536,20 @@ class McapLogger:
     c = np.nan if s.u_limit is None else float(s.u_limit)
     p = (s.controller.get("settings") or {}).get("psi_limit")
     p = np.nan if not isinstance(p, (int, float)) or isinstance(p, bool) else float(p)
-    return enc.encode(enc.LIMITS, {"supply_max": np.array([s.v_supply]),
-                                   "supply_min": np.array([-s.v_supply]),
-                                   "controller_max": np.array([c]),
-                                   "controller_min": np.array([-c]),
-                                   "psi_max": np.array([p]), "psi_min": np.array([-p]),
-                                   "fall_max": np.array([s.psi_limit]),
-                                   "fall_min": np.array([-s.psi_limit])}, self.encoding)[0]
+    return enc.encode(
+      enc.LIMITS,
+      {
+        "supply_max": np.array([s.v_supply]),
+        "supply_min": np.array([-s.v_supply]),
+        "controller_max": np.array([c]),
+        "controller_min": np.array([-c]),
+        "psi_max": np.array([p]),
+        "psi_min": np.array([-p]),
+        "fall_max": np.array([s.psi_limit]),
+        "fall_min": np.array([-s.psi_limit]),
+      },
+      self.encoding,
+    )[0]
 
   def _push(self) -> None:
     """Send the viewer messages of the rows that became final since the last
@@ -475,8 +567,7 @@ class McapLogger:
   def _push_control(self, rec: record.RunRecord) -> None:
     a, b = self._sent[record.CONTROL], self._final[record.CONTROL]
     if b > a:
-      msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)),
-                        self.encoding)
+      msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)), self.encoding)
       _each(self._log["control"], msgs, _ns(rec.buffers["tc"][a:b]).tolist())
       self._sent[record.CONTROL] = b
 
@@ -493,7 +584,7 @@ class McapLogger:
     if b > a:
       self._attach_block(rec, record.PHYSICS, a, b, a * rec.settings.dt, now)
       self._done[record.PHYSICS] = b
-      self._scene_due = True   # the next chunk starts with the scene (seeking shows the robot)
+      self._scene_due = True  # the next chunk starts with the scene (seeking shows the robot)
     self._push_control(rec)
     a, b = self._done[record.CONTROL], self._final[record.CONTROL]
     if b > a:
@@ -506,9 +597,13 @@ class McapLogger:
     """Rows a..b of ``rate`` as an exact Arrow block attachment (none without a file)."""
     if self._file is None:
       return
-    self._writer.attach(log_time=int(_ns(t)), create_time=now, name=blocks.block_name(rate, a),
-                        media_type=blocks.MEDIA_TYPE,
-                        data=blocks.encode(rec, rate, a, b, schema=self._schemas[rate]))
+    self._writer.attach(
+      log_time=int(_ns(t)),
+      create_time=now,
+      name=blocks.block_name(rate, a),
+      media_type=blocks.MEDIA_TYPE,
+      data=blocks.encode(rec, rate, a, b, schema=self._schemas[rate]),
+    )
 
   def _write_physics_viewer(self, rec: record.RunRecord, a: int, b: int) -> None:
     m = self._decimation
@@ -526,8 +621,11 @@ class McapLogger:
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:
       qpos = rec.buffers.get("qpos")
-      qp = qpos[tf_rows] if qpos is not None else qpos_from_state(
-          self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
+      qp = (
+        qpos[tf_rows]
+        if qpos is not None
+        else qpos_from_state(self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
+      )
       tr, rot = self.scene.transforms(qp)
       tf_ns = _ns(t_all[tf_rows])
       msgs = enc.encode_frame_transforms(tf_ns, self._frames, tr, rot)
@@ -561,7 +659,7 @@ class McapLogger:
         self._file.release()
     return self.written
 
-  def __enter__(self) -> "McapLogger":
+  def __enter__(self) -> McapLogger:
     return self
 
   def __exit__(self, *exc) -> None:

@@ -4,7 +4,7 @@
 delay, a seed) against its physics step and control period and returns a
 :class:`Loop`: the sample period and the delay in physics steps, the record's
 extra column widths and the settings the run record keeps. The runner
-(:func:`twsbr_mj.sim.run`) does the sampling; this module does no numerics.
+(:func:`twsbr_mj.sim.runner.run`) does the sampling; this module does no numerics.
 
 Timing, per control period [t_k, t_k + Ts) of n physics steps:
 
@@ -23,8 +23,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from twsbr_mj import validators
-from twsbr_mj.errors import InputError
+from twsbr_mj.core import validators
+from twsbr_mj.core.errors import InputError
 from twsbr_mj.sensing.profile import IDEAL, SensingError, SensingProfile
 
 
@@ -32,8 +32,7 @@ def _steps(name: str, value: float, dt: float) -> int:
   """``value`` [s] as a whole number of physics steps, or an InputError."""
   n = round(value / dt)
   if abs(n * dt - value) > 1e-9 * max(value, dt):
-    raise InputError(f"{name} = {value!r} s is not an integer multiple of the physics timestep "
-                     f"{dt!r} s")
+    raise InputError(f"{name} = {value!r} s is not an integer multiple of the physics timestep {dt!r} s")
   return int(n)
 
 
@@ -67,12 +66,24 @@ class Loop:
     else:
       s = est.settings() if callable(getattr(est, "settings", None)) else {}
       est_settings = {"estimator": str(getattr(est, "name", type(est).__name__)), **dict(s)}
-    return {"profile": self.profile.as_dict(), "estimator": est_settings, "delay": self.delay,
-            "seed": self.seed}
+    return {
+      "profile": self.profile.as_dict(),
+      "estimator": est_settings,
+      "delay": self.delay,
+      "seed": self.seed,
+    }
 
 
-def plan(profile: SensingProfile | None, estimator, *, delay: float = 0.0, seed: int | None = None,
-         dt: float, Ts: float, n_steps: int) -> Loop:
+def plan(
+  profile: SensingProfile | None,
+  estimator,
+  *,
+  delay: float = 0.0,
+  seed: int | None = None,
+  dt: float,
+  Ts: float,
+  n_steps: int,
+) -> Loop:
   """The checked :class:`Loop` of a run (module docstring); InputError naming
   what does not fit."""
   profile = IDEAL if profile is None else profile
@@ -80,20 +91,27 @@ def plan(profile: SensingProfile | None, estimator, *, delay: float = 0.0, seed:
   n_delay = _steps("delay", delay, dt)
   if profile.ideal:
     if estimator is not None:
-      raise SensingError(f"an estimator needs sensors: sensing profile {profile.name!r} has none "
-                         f"(use --sensing nxt or a profile file, or --estimator none)")
+      raise SensingError(
+        f"an estimator needs sensors: sensing profile {profile.name!r} has none "
+        f"(use --sensing nxt or a profile file, or --estimator none)"
+      )
     return Loop(profile, None, delay, None, n_delay, 0)
   if estimator is None:
-    raise SensingError(f"sensing profile {profile.name!r} measures, it does not give the state: "
-                       f"choose an estimator (kf or complementary)")
+    raise SensingError(
+      f"sensing profile {profile.name!r} measures, it does not give the state: "
+      f"choose an estimator (kf or complementary)"
+    )
   h = 1.0 / float(profile.rate)
   n_sample = _steps(f"sensing profile {profile.name!r}: sample period 1/rate", h, dt)
   if n_sample < 1 or n_steps % n_sample:
-    raise SensingError(f"sensing profile {profile.name!r}: the control period Ts = {Ts!r} s is not "
-                       f"an integer multiple of the sample period 1/rate = {h!r} s")
+    raise SensingError(
+      f"sensing profile {profile.name!r}: the control period Ts = {Ts!r} s is not "
+      f"an integer multiple of the sample period 1/rate = {h!r} s"
+    )
   est_h = getattr(estimator, "h", h)
   if abs(float(est_h) - h) > 1e-12 * h:
-    raise SensingError(f"the estimator runs at h = {est_h!r} s, the sensing profile "
-                       f"{profile.name!r} samples every {h!r} s")
+    raise SensingError(
+      f"the estimator runs at h = {est_h!r} s, the sensing profile {profile.name!r} samples every {h!r} s"
+    )
   seed = 0 if seed is None else validators.positive_int("seed", seed, minimum=0)
   return Loop(profile, estimator, delay, seed, n_delay, n_sample)

@@ -14,7 +14,7 @@ its error is uniform on +-resolution/2, variance resolution^2/12, when the
 signal moves over several steps). The offset random walk carries over from
 one block to the next. The same seed gives the same readings, bit for bit.
 
-True values come from the plant (:attr:`twsbr_mj.plants.Block.sensors` and
+True values come from the plant (:attr:`twsbr_mj.sim.plants.Block.sensors` and
 ``plant.sense()``): MuJoCo's own sensors (``jointpos`` encoders, ``gyro`` and
 ``accelerometer`` at the body's site), or their analytic expressions on the
 analytic plant.
@@ -54,7 +54,7 @@ class SensorSuite:
     self._noise = _columns(self.noise > 0)
     self._quant = _columns(self.resolution > 0)
     self._clip = _columns(np.isfinite(self.range))
-    pick = lambda a, c: None if c is None else a[c].copy()   # noqa: E731
+    pick = lambda a, c: None if c is None else a[c].copy()  # noqa: E731
     self._walk_k, self._noise_k = pick(self.walk, self._walk), pick(self.noise, self._noise)
     self._res = pick(self.resolution, self._quant)
     self._inv_res = None if self._res is None else 1.0 / self._res
@@ -92,7 +92,7 @@ class SensorSuite:
       y[:, self._noise] += e
     if self._quant is not None:
       c = self._quant
-      q = y[:, c]                     # a view for a slice, a copy for an index array
+      q = y[:, c]  # a view for a slice, a copy for an index array
       q *= self._inv_res
       q.round(out=q)
       q *= self._res
@@ -115,6 +115,7 @@ def _columns(mask: np.ndarray):
 
 
 # --- true sensor values ------------------------------------------------------
+
 
 def analytic_sensors(params, x: np.ndarray) -> np.ndarray:
   """True encoder and gyro values of states x (N, 6) of the analytic model -> (N, 3).

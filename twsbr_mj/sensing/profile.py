@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
-from twsbr_mj import validators
-from twsbr_mj.errors import InputError
-from twsbr_mj.params import read_toml
+from twsbr_mj.core import validators
+from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.params import read_toml
 
 
 class SensingError(InputError):
@@ -85,14 +86,15 @@ class Channel:
     validators.finite("bias", self.bias, error=SensingError)
     v = validators._as_float(self.range)
     if v is None or not v > 0 or math.isnan(v):
-      raise SensingError(f"range must be a positive number (inf: no saturation), got "
-                         f"{validators.show(self.range)}")
+      raise SensingError(
+        f"range must be a positive number (inf: no saturation), got {validators.show(self.range)}"
+      )
 
   @property
   def variance(self) -> float:
     """Per-sample variance of the reading's error about the true value plus
     its offset: white noise plus uniform quantisation (step^2/12)."""
-    return self.noise ** 2 + self.resolution ** 2 / 12.0
+    return self.noise**2 + self.resolution**2 / 12.0
 
   def as_dict(self) -> dict[str, float]:
     return dataclasses.asdict(self)
@@ -122,8 +124,10 @@ class SensingProfile:
     if has:
       for s in ("encoder", "gyro"):
         if getattr(self, s) is None:
-          raise SensingError(f"sensing profile {self.name!r}: missing table [{s}] (a profile "
-                             f"with sensors needs the encoders and the gyro)")
+          raise SensingError(
+            f"sensing profile {self.name!r}: missing table [{s}] (a profile "
+            f"with sensors needs the encoders and the gyro)"
+          )
       if self.rate is None:
         raise SensingError(f"sensing profile {self.name!r}: missing field 'rate' (Hz)")
       validators.positive("rate", self.rate, unit="Hz", error=SensingError)
@@ -146,8 +150,7 @@ class SensingProfile:
     """The model of each entry of the measurement vector."""
     out = []
     for name in self.measurements:
-      sensor = "encoder" if name.startswith("encoder") else (
-          "gyro" if name == "gyro" else "accelerometer")
+      sensor = "encoder" if name.startswith("encoder") else ("gyro" if name == "gyro" else "accelerometer")
       out.append(getattr(self, sensor))
     return tuple(out)
 
@@ -186,8 +189,9 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "sensing") -> Sens
   if rate is not None:
     rate = validators.positive("rate", rate, unit="Hz", error=SensingError)
   sensors = {s: _channel(s, data[s]) for s in SENSORS if s in data}
-  return SensingProfile(name=data.get("name", default_name), description=data.get("description", ""),
-                        rate=rate, **sensors)
+  return SensingProfile(
+    name=data.get("name", default_name), description=data.get("description", ""), rate=rate, **sensors
+  )
 
 
 BUILTIN = ("ideal", "nxt")
@@ -202,8 +206,9 @@ def load(name_or_path: str | Path) -> SensingProfile:
     return from_dict(data, default_name=key)
   path = Path(key)
   if path.suffix != ".toml" and not path.exists():
-    raise SensingError(f"unknown sensing profile {key!r}; built-in: {', '.join(BUILTIN)}; "
-                       "or give a path to a .toml file")
+    raise SensingError(
+      f"unknown sensing profile {key!r}; built-in: {', '.join(BUILTIN)}; or give a path to a .toml file"
+    )
   data = read_toml(path, f"sensing file {key!r}", SensingError)
   return from_dict(data, default_name=path.stem)
 

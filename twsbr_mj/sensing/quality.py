@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SETTLE = 1.0   # s: the estimation-error figures start here
+SETTLE = 1.0  # s: the estimation-error figures start here
 
 
 def estimation_error(rec, *, settle: float = SETTLE) -> dict:
@@ -27,14 +27,19 @@ def estimation_error(rec, *, settle: float = SETTLE) -> dict:
   if k.size == 0:
     return {**{k_: None for k_ in keys}, "samples": 0}
   err = rec.xc[k] - rec.x[k * n]
-  rms = np.sqrt(np.mean(err ** 2, axis=0))
-  return {"psi_est_rms": float(rms[1]), "psi_est_max": float(np.abs(err[:, 1]).max()),
-          "dpsi_est_rms": float(rms[3]), "theta_est_rms": float(rms[0]), "samples": int(k.size)}
+  rms = np.sqrt(np.mean(err**2, axis=0))
+  return {
+    "psi_est_rms": float(rms[1]),
+    "psi_est_max": float(np.abs(err[:, 1]).max()),
+    "dpsi_est_rms": float(rms[3]),
+    "theta_est_rms": float(rms[0]),
+    "samples": int(k.size),
+  }
 
 
 def loop_label(loop: dict) -> str:
   """A short label of a run's sensing loop (the keyword arguments of
-  :func:`twsbr_mj.sim.run`): "nxt+kf", "nxt+complementary, delay 0.1 s", "ideal, delay 0.02 s"."""
+  :func:`twsbr_mj.sim.runner.run`): "nxt+kf", "nxt+complementary, delay 0.1 s", "ideal, delay 0.02 s"."""
   profile, est, delay = loop.get("sensing"), loop.get("estimator"), loop.get("delay", 0.0)
   name = "ideal" if profile is None else profile.name
   if est is not None:
@@ -42,15 +47,21 @@ def loop_label(loop: dict) -> str:
   return name + (f", delay {delay:g} s" if delay else "")
 
 
-ESTIMATION_COLUMNS = [("label", "controller", "s"), ("plant", "plant", "s"),
-                      ("status", "status", "s"), ("psi_est_rms", "psi est. RMS [rad]", ".2e"),
-                      ("psi_est_max", "psi est. max [rad]", ".2e"),
-                      ("dpsi_est_rms", "dpsi est. RMS [rad/s]", ".2e"),
-                      ("theta_est_rms", "theta est. RMS [rad]", ".2e")]
+ESTIMATION_COLUMNS = [
+  ("label", "controller", "s"),
+  ("plant", "plant", "s"),
+  ("status", "status", "s"),
+  ("psi_est_rms", "psi est. RMS [rad]", ".2e"),
+  ("psi_est_max", "psi est. max [rad]", ".2e"),
+  ("dpsi_est_rms", "dpsi est. RMS [rad/s]", ".2e"),
+  ("theta_est_rms", "theta est. RMS [rad]", ".2e"),
+]
 
 
 def format_estimation_table(rows: list[dict]) -> str:
   """The estimation errors of bench rows (after the :data:`SETTLE` window)."""
-  from twsbr_mj.tables import format_table
-  return (f"estimation error at the control instants after {SETTLE:g} s:\n"
-          + format_table(rows, ESTIMATION_COLUMNS))
+  from twsbr_mj.core.tables import format_table
+
+  return f"estimation error at the control instants after {SETTLE:g} s:\n" + format_table(
+    rows, ESTIMATION_COLUMNS
+  )

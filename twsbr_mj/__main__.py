@@ -1,0 +1,7 @@
+"""``python -m twsbr_mj``: the ``twsbr`` command."""
+
+import sys
+
+from twsbr_mj.cli import main
+
+sys.exit(main())

@@ -1,0 +1,23 @@
+"""Every choice list and default the package offers, declared once.
+
+The modules that implement a choice import its list from here (the MPC's
+formulations, the LQR's designs, the plants, ...), and so does the command
+line, which must not import NumPy or MuJoCo to build ``twsbr --help``. Two
+lists name the members of an enum, which Python declares in its class body:
+:data:`INTEGRATORS` (:class:`twsbr_mj.robot.mjmodel.Integrator`) and
+:data:`MOTORS` (:class:`twsbr_mj.robot.motor.MotorBackend`);
+tests/core/test_choices.py holds them to each other.
+"""
+
+CONTROLLERS = ("lqr", "mpc", "lqt")  # lqt: the LQ preview tracker
+LQR_DESIGNS = ("dlqr", "continuous")  # the names for continuous=False / True
+LQR_WEIGHTS = ("paper", "bryson")
+MPC_FORMULATIONS = ("velocity", "prestabilised")
+QP_BACKENDS = ("daqp", "osqp")
+MPC_SOLVERS = ("auto", *QP_BACKENDS)  # auto: DAQP where it applies, else OSQP
+PLANTS = ("mujoco", "analytic")
+INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
+MOTORS = ("affine", "callback", "dcmotor")
+ESTIMATORS = ("kf", "complementary", "none")
+DEFAULT_TS = 0.1  # [s] the control period (the paper's)
+DEFAULT_LIVE_PORT = 8765  # the Foxglove WebSocket default

@@ -1,0 +1,1 @@
+"""The analytic model against MuJoCo: ``twsbr validate``, its checks, the contact-free twin, probes."""

@@ -1,0 +1,96 @@
+"""``twsbr bench``: its options and handler (the study itself: :mod:`twsbr_mj.paper.study`).
+
+Kept apart from :mod:`twsbr_mj.paper.study`, which imports NumPy, MuJoCo and the
+controllers, so that registering the command (``twsbr --help``) imports none
+of them. The output folders and plant names are defined here and imported by
+:mod:`twsbr_mj.paper.study`; an output folder that is a file is refused while the
+arguments are parsed, before anything heavy is imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from twsbr_mj.cli.options import PLANTS, Checked, add_robot_arguments, add_sensing_arguments, robot_from_args
+from twsbr_mj.core.errors import UsageError
+from twsbr_mj.core.validators import folder_option, output_dir
+
+DEFAULT_OUT = Path("out/paper")
+DEFAULT_SWEEP_OUT = Path("out/sweep")
+
+__all__ = ["DEFAULT_OUT", "DEFAULT_SWEEP_OUT", "PLANTS", "add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+  """``twsbr bench paper`` and ``twsbr bench sweep`` with their options."""
+  sub = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))
+  sub.required = True
+  paper = sub.add_parser(
+    "paper",
+    help="the paper's two cases: tables, JSON, PNG figures, logs",
+    description="the paper's two cases: tables, JSON, PNG figures, logs",
+  )
+  paper.add_argument(
+    "--out",
+    default=str(DEFAULT_OUT),
+    action=Checked,
+    check=folder_option,
+    help=f"output folder (default {DEFAULT_OUT})",
+  )
+  paper.add_argument(
+    "--plants", default=",".join(PLANTS), help=f"comma-separated: {', '.join(PLANTS)} (default both)"
+  )
+  paper.add_argument(
+    "--log-dir",
+    default=None,
+    action=Checked,
+    check=folder_option,
+    help="folder for one MCAP log per run (default: the output folder)",
+  )
+  paper.add_argument("--no-log", action="store_true", help="write no MCAP logs")
+  paper.add_argument("--no-figures", action="store_true", help="write no PNG figures")
+  # --sensing nxt: every run through the sensors and an estimator (rows labelled;
+  # default output folder out/paper_nxt)
+  add_sensing_arguments(paper)
+  add_robot_arguments(paper)
+  sweep = sub.add_parser(
+    "sweep",
+    help="horizons and pulse amplitude: largest pulse survived",
+    description="horizons and pulse amplitude: largest pulse survived",
+  )
+  sweep.add_argument(
+    "--out",
+    default=str(DEFAULT_SWEEP_OUT),
+    action=Checked,
+    check=folder_option,
+    help=f"output folder (default {DEFAULT_SWEEP_OUT})",
+  )
+  sweep.add_argument("--smoke", action="store_true", help="a few runs only (CI)")
+  add_robot_arguments(sweep)
+
+
+def run(args) -> int:
+  """``twsbr bench paper|sweep`` (options: :func:`add_arguments`)."""
+  from twsbr_mj.paper.study import run_paper, run_sweep
+
+  robot = robot_from_args(args)
+  if args.bench == "paper":
+    plants = tuple(s.strip() for s in args.plants.split(",") if s.strip())
+    bad = [p for p in plants if p not in PLANTS]
+    if bad or not plants:
+      raise UsageError(f"--plants must be a comma-separated list of {', '.join(PLANTS)}; got {args.plants!r}")
+    loop = None
+    if args.sensing.strip().lower() != "ideal" or args.delay or args.estimator not in (None, "none"):
+      from twsbr_mj.cli.options import loop_from_args
+
+      loop = loop_from_args(args, robot.params)
+      if args.out == str(DEFAULT_OUT):  # never overwrite the ideal study's folder by default
+        tail = f"_delay{loop['delay']:g}" if loop["delay"] else ""
+        args.out = str(DEFAULT_OUT.parent / f"paper_{loop['sensing'].name}{tail}")
+    out = output_dir("--out", args.out)  # checked before any work
+    log_dir = None if args.no_log else output_dir("--log-dir", args.log_dir) if args.log_dir else out
+    run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir, loop=loop)
+    return 0
+  run_sweep(out=output_dir("--out", args.out), robot=robot, smoke=args.smoke)
+  return 0

@@ -1,0 +1,1 @@
+"""Runs: the closed loop (runner), the plants it drives, scenarios, the run record, metrics and plots."""

@@ -1,0 +1,68 @@
+"""Ctrl-C and SIGTERM as a request to stop a run, not a crash.
+
+:class:`StopOnSignal` is owned by whoever drives the runner (the CLI, a
+script)::
+
+    with StopOnSignal() as stop:
+      rec = sim.run(robot, ctrl, sc, stop=stop)
+    if stop.signal is not None:
+      ...  # rec.status is INTERRUPTED; exit with stop.exit_code (130 / 143)
+
+The first SIGINT/SIGTERM sets a flag that the runner polls once per control
+period (the run ends INTERRUPTED, its record and log complete up to there);
+a second one stops at once, as the unhandled signal would
+(KeyboardInterrupt / SystemExit(128 + signal)). Outside the main thread
+(where Python cannot install handlers) it only polls and never fires.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopOnSignal:
+  """A ``stop`` callable for :func:`twsbr_mj.sim.runner.run` that turns into True
+  once SIGINT or SIGTERM arrived; a context manager that installs and
+  restores the handlers."""
+
+  def __init__(self):
+    self.signal: int | None = None
+    self._previous: dict[int, object] = {}
+
+  def __enter__(self) -> StopOnSignal:
+    if threading.current_thread() is threading.main_thread():
+      for sig in SIGNALS:
+        self._previous[sig] = signal.getsignal(sig)
+        signal.signal(sig, self._on_signal)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.restore()
+
+  def restore(self) -> None:
+    for sig, handler in self._previous.items():
+      signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+    self._previous = {}
+
+  def _on_signal(self, signum, frame) -> None:
+    if self.signal is not None:  # the second one: stop now
+      self.restore()
+      if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+      raise SystemExit(128 + signum)
+    self.signal = signum
+
+  def __call__(self) -> bool:
+    return self.signal is not None
+
+  @property
+  def name(self) -> str | None:
+    return None if self.signal is None else signal.Signals(self.signal).name
+
+  @property
+  def exit_code(self) -> int:
+    """The shell's code for death by this signal: 130 (SIGINT), 143 (SIGTERM)."""
+    return 0 if self.signal is None else 128 + int(self.signal)
