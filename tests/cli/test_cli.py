@@ -84,7 +84,7 @@ def test_a_fall_is_a_result_not_an_error(capsys, tmp_path, cli_run):
     (["run", "--scenario", "nope"], "unknown scenario 'nope'"),
     (["run", "--set", "M=abc"], "--set M"),
     (["run", "--set", "M"], "NAME=VALUE"),
-    (["run", "--set", "mass=1"], "unknown parameter 'mass'"),
+    (["run", "--set", "mass=1"], "unknown field 'mass'"),
     (["run", "--set", "M=-1"], "'M'"),
     (["run", "--Ts", "0.1003"], "not an integer multiple"),
     (["run", "--Ts", "0"], "Ts"),

@@ -200,7 +200,7 @@ def test_params_without_options_marks_nothing(capsys, cli_run):
 @pytest.mark.parametrize(
   "argv, needle",
   [
-    (["params", "--set", "mass=1"], "--set: unknown parameter 'mass'"),
+    (["params", "--set", "mass=1"], "--set: robot parameters: unknown field 'mass'"),
     (["params", "--set", "M=-1"], "--set: parameter 'M'"),
     (["params", "--params", "missing.toml"], "--params: parameter file 'missing.toml' does not exist"),
   ],
@@ -221,7 +221,7 @@ def test_params_file_that_is_a_folder_is_one_line(capsys, tmp_path, cli_run):
 
 
 def test_usage_error_is_an_input_error():
-  assert issubclass(cli.UsageError, InputError)
+  assert issubclass(UsageError, InputError)
 
 
 @pytest.mark.parametrize("exc", [ValueError("an internal bug"), OSError(5, "Input/output error")])

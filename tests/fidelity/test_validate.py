@@ -227,7 +227,7 @@ def test_a_run_that_falls_fails():
   [
     (["--analytic-set", "M"], "NAME=VALUE"),
     (["--analytic-set", "M=heavy"], "not a number"),
-    (["--analytic-set", "Q=1"], "unknown parameter"),
+    (["--analytic-set", "Q=1"], "unknown field 'Q'"),
     (["--lines", "1,9"], "--lines"),
   ],
 )

@@ -124,9 +124,20 @@ def test_run_paper_writes_tables_json_figures_and_logs(robot, tmp_path, capsys, 
   assert not list(out.glob("*.part"))
 
 
-def test_cli_rejects_bad_plants(capsys):
-  assert cli.main(["bench", "paper", "--plants", "gazebo", "--no-log"]) == cli.EXIT_USAGE
-  assert "--plants" in capsys.readouterr().err
+@pytest.mark.parametrize("plants", ["gazebo", "mujoco,", ""])
+def test_cli_rejects_bad_plants(capsys, plants):
+  """Refused while parsing (before any work), one line naming --plants, exit 2."""
+  with pytest.raises(SystemExit) as e:
+    cli.main(["bench", "paper", "--plants", plants, "--no-log"])
+  assert e.value.code == cli.EXIT_USAGE
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "--plants" in err[0], err
+
+
+def test_cli_plants_are_case_insensitive():
+  args = cli.build_parser().parse_args(["bench", "paper", "--plants", "MuJoCo, Analytic"])
+  assert args.plants == ("mujoco", "analytic")
+  assert cli.build_parser().parse_args(["bench", "paper"]).plants == ("mujoco", "analytic")
 
 
 def test_sweep_smoke(robot, tmp_path):

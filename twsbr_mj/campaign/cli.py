@@ -2,10 +2,14 @@
 
 ::
 
-  twsbr campaign SPEC.toml|robustness|push|pulse [--out DIR] [--smoke]
+  twsbr campaign [run] SPEC.toml|robustness|push|pulse [--out DIR] [--smoke]
                  [--workers N | --scheduler tcp://HOST:PORT] [--batch N] [--quiet]
   twsbr campaign report DIR [--no-figures]
   twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]
+
+(``run`` may be left out: ``twsbr campaign robustness`` runs it.) One parser
+takes every option, so that an option given to the wrong sub-command is
+refused in one line naming it.
 
 Rerunning the first form with the same spec and ``--out`` resumes: episodes
 that have a row are not run again. The report is written at the end of a
@@ -18,14 +22,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from twsbr_mj.cli.options import EXIT_OK, Checked
+from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
+from twsbr_mj.cli.options import Checked
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.validators import folder_option, output_dir
 
 DEFAULT_OUT = Path("out/campaign")
-ACTIONS = ("report", "replay")
-EXIT_INTERRUPTED = 130
+ACTIONS = ("run", "report", "replay")
 
 
 def _positive_int(name: str, value) -> int:
@@ -42,18 +46,20 @@ def _episode(name: str, value) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
   p.usage = (
-    "twsbr campaign SPEC.toml|robustness|push|pulse [--out DIR] [--smoke] "
+    "twsbr campaign [run] SPEC.toml|robustness|push|pulse [--out DIR] [--smoke] "
     "[--workers N | --scheduler ADDRESS] [--batch N] [--quiet] [--no-report]\n"
     "       twsbr campaign report DIR [--no-figures]\n"
     "       twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]"
   )
   p.add_argument(
     "what",
-    metavar="SPEC|NAME|report|replay",
-    help="a campaign file or built-in name (robustness, push, pulse) to run; or "
-    "report / replay followed by the campaign's folder",
+    metavar="run|report|replay|SPEC",
+    help="run SPEC (a campaign file or built-in name: robustness, push, pulse; 'run' may be "
+    "left out), or report / replay followed by the campaign's folder",
   )
-  p.add_argument("folder", nargs="?", metavar="DIR", help="the campaign folder (report, replay)")
+  p.add_argument(
+    "folder", nargs="?", metavar="SPEC|DIR", help="run: the spec; report, replay: the campaign folder"
+  )
   p.add_argument(
     "--out",
     default=None,
@@ -127,7 +133,10 @@ def _report(out: Path, *, figures: bool) -> None:
   print(f"report: {out / 'report'} ({len(paths)} files)")
 
 
-def cmd(args) -> int:
+def run(args) -> int:
+  """``twsbr campaign run|report|replay`` (in any case, as every name)."""
+  if args.what.strip().lower() in ACTIONS:
+    args.what = args.what.strip().lower()
   run_only = {
     "--smoke": args.smoke,
     "--workers": args.workers is not None,
@@ -150,17 +159,21 @@ def cmd(args) -> int:
   if args.what == "replay":
     _refuse(args, {**run_only, "--no-figures": args.no_figures}, "replay")
     return _replay(args)
-  _refuse(args, replay_only, "SPEC")
+  if args.what == "run":
+    if not args.folder:
+      raise UsageError("twsbr campaign run needs a spec: twsbr campaign run SPEC.toml|NAME")
+    args.what, args.folder = args.folder, None
+  _refuse(args, replay_only, "run")
   if args.folder is not None:
     raise UsageError(f"unexpected argument {args.folder!r}: give the output folder with --out")
   if args.workers is not None and args.scheduler is not None:
     raise UsageError(
       "--workers sizes the local cluster; with --scheduler the cluster's workers are used: give one of them"
     )
-  return _run(args)
+  return _run_spec(args)
 
 
-def _run(args) -> int:
+def _run_spec(args) -> int:
   from twsbr_mj.campaign import spec as specs
 
   spec = specs.load(args.what, smoke=args.smoke)
@@ -238,6 +251,6 @@ def _replay(args) -> int:
     return EXIT_OK
   if diffs:
     print("replay differs from the dataset row:\n  " + "\n  ".join(diffs), file=sys.stderr)
-    return 1
+    return EXIT_FAIL
   print("identical to the dataset row (every deterministic column)")
   return EXIT_OK

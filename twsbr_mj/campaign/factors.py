@@ -36,6 +36,7 @@ from typing import Any
 from twsbr_mj.core import validators
 from twsbr_mj.core.conventions import STATE_NAMES
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.core.toml import check_keys
 from twsbr_mj.robot.params import RobotParams
 from twsbr_mj.sim.scenarios import DISTURBANCES, SIGNALS, Scenario
 
@@ -145,11 +146,7 @@ def parse_distribution(where: str, table: Any) -> Distribution:
     raise CampaignError(f'{where} must be a table such as {{dist = "relative", spread = 0.2}}, got {table!r}')
   dist = validators.choice(f"{where}.dist", table.get("dist"), DISTRIBUTIONS, error=CampaignError)
   allowed = _DIST_FIELDS[dist]
-  for key in table:
-    if key != "dist" and key not in allowed:
-      raise CampaignError(
-        f"{where}: unknown field {key!r} for a {dist} distribution; fields: {', '.join(allowed)}"
-      )
+  check_keys(f"{where} (a {dist} distribution)", table, ("dist", *allowed), CampaignError)
   values = {
     k: validators.finite(f"{where}.{k}", table[k], error=CampaignError) for k in allowed if k in table
   }

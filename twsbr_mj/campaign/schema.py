@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 
+from twsbr_mj.core.metrics import METRICS
+
 SCHEMA_VERSION = 1
-MAX_EDGES = 2  # per-edge position figures kept for the first two reference changes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,40 +60,32 @@ _BOUNDS = (
   Field("violates_psi_ctrl", "bool", "|psi| beyond psi_bound at a control instant"),
   Field("violates_psi", "bool", "|psi| beyond psi_bound at a physics step"),
 )
-# the run record's metrics (twsbr_mj.sim.metrics.record_metrics), NaN where undefined
-_METRICS = (
-  Field("max_abs_psi", "float64", "max |psi| over every physics step", "rad"),
-  Field("max_abs_psi_ctrl", "float64", "max |psi| at the control instants (what the controller saw)", "rad"),
-  Field("max_abs_u", "float64", "max |u| applied", "V"),
-  Field("max_abs_u_cmd", "float64", "max |u| commanded", "V"),
-  Field("frac_at_limit", "float64", "fraction of steps with |u| at u_bound (NaN without one)"),
-  Field("supply_saturated", "bool", "the command exceeded the supply voltage"),
-  Field("rms_theta", "float64", "RMS wheel-angle tracking error", "rad"),
-  Field("rms_phi", "float64", "RMS yaw tracking error", "rad"),
-  Field("overshoot_theta_pct", "float64", "wheel-angle overshoot", "%"),
-  Field("settling_theta_s", "float64", "wheel-angle 5 % settling time", "s"),
-  Field("overshoot_phi_pct", "float64", "yaw overshoot", "%"),
-  Field("settling_phi_s", "float64", "yaw 5 % settling time", "s"),
-  Field("final_pos_error_m", "float64", "position error at the end", "m"),
-  Field("pos_edges", "int64", "number of position-reference changes"),
-  *(
-    f
-    for i in range(1, MAX_EDGES + 1)
-    for f in (
-      Field(f"overshoot_pos_edge{i}_pct", "float64", f"position overshoot after change {i}", "%"),
-      Field(f"settling2_pos_edge{i}_s", "float64", f"2 % settling after change {i}", "s"),
-    )
-  ),
-  Field("settling2_pos_s", "float64", "worst 2 % settling over the changes", "s"),
-  Field("solver_failures", "int64", "periods whose solver failed"),
-  Field("solver_inaccurate", "int64", "periods solved inaccurately"),
-  Field("periods", "int64", "control periods run"),
-  Field("psi_est_rms", "float64", "pitch estimation error RMS after 1 s (NaN: exact state)", "rad"),
-  Field("psi_est_max", "float64", "pitch estimation error max after 1 s", "rad"),
+# the run record's metrics (twsbr_mj.sim.metrics.record_metrics), NaN where undefined;
+# declared in twsbr_mj.core.metrics (status, message and end_time are identity
+# columns above; fell_at is end_time of a fall, preview_s the controller's,
+# frac_at_limit_pct a table's view of frac_at_limit; a campaign keeps the pitch
+# estimation errors only)
+_TABLE_ONLY = (
+  "status",
+  "message",
+  "end_time",
+  "fell_at",
+  "preview_s",
+  "frac_at_limit_pct",
+  "dpsi_est_rms",
+  "theta_est_rms",
+  "samples",
+)
+_METRICS = tuple(
+  Field(m.name, m.dtype, m.doc, m.unit)
+  for m in METRICS.values()
+  if m.deterministic and m.name not in _TABLE_ONLY
 )
 _MEASURED = (
-  Field("compute_median_us", "float64", "median controller call", "us", deterministic=False),
-  Field("compute_p99_us", "float64", "99th percentile controller call", "us", deterministic=False),
+  *(
+    Field(m.name, m.dtype, m.doc, m.unit, deterministic=False)
+    for m in (METRICS["compute_median_us"], METRICS["compute_p99_us"])
+  ),
   Field("wall_s", "float64", "wall time of the episode (build + run)", "s", deterministic=False),
   Field("worker", "string", "host:pid of the worker that ran it", deterministic=False),
 )

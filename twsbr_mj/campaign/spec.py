@@ -61,7 +61,8 @@ from twsbr_mj.campaign.factors import (
 )
 from twsbr_mj.core import choices, validators
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.robot.params import RobotParams, read_toml
+from twsbr_mj.core.toml import check_keys, read_toml, resolve
+from twsbr_mj.robot.params import RobotParams
 
 SPEC_VERSION = 1
 TOP_FIELDS = (
@@ -233,15 +234,6 @@ def _show(v: Any) -> str:
 # --- loading -----------------------------------------------------------------
 
 
-def _keys(where: str, table: Any, allowed: Sequence[str]) -> Mapping[str, Any]:
-  if not isinstance(table, Mapping):
-    raise CampaignError(f"{where} must be a table, got {validators.show(table)}")
-  for key in table:
-    if key not in allowed:
-      raise CampaignError(f"{where}: unknown field {key!r}; fields: {', '.join(allowed)}")
-  return table
-
-
 def _list(where: str, value: Any) -> list:
   if isinstance(value, (str, Mapping)):
     return [value]
@@ -261,8 +253,9 @@ def _scenarios(data: Mapping[str, Any], base: Path) -> tuple:
     where = f"scenarios[{i}]"
     try:
       if isinstance(e, str):
-        path = base / e if e.endswith(".toml") and not Path(e).is_absolute() else e
-        out.append(scenarios.load(path if e not in scenarios.BUILTIN else e))
+        out.append(
+          scenarios.load(resolve(e, scenarios.BUILTIN, "scenario", scenarios.ScenarioError, base=base))
+        )
       elif isinstance(e, Mapping):
         out.append(scenarios.from_dict(e, default_name=f"scenario{i}"))
       else:
@@ -285,13 +278,14 @@ def _sensing(data: Mapping[str, Any], base: Path) -> tuple[SensingEntry, ...]:
     where = f"sensing[{i}]"
     if isinstance(e, str):
       e = {"profile": e}
-    e = _keys(where, e, SENSING_FIELDS)
+    e = check_keys(where, e, SENSING_FIELDS, CampaignError)
     name = e.get("profile", "ideal")
     if not isinstance(name, str):
       raise CampaignError(f"{where}.profile must be a name or a path, got {validators.show(name)}")
     try:
-      path = base / name if name.endswith(".toml") and not Path(name).is_absolute() else name
-      prof = profiles.load(path if name not in profiles.BUILTIN else name)
+      prof = profiles.load(
+        resolve(name, profiles.BUILTIN, "sensing profile", profiles.SensingError, base=base)
+      )
       est = e.get("estimator", "none" if prof.ideal else "kf")
       est = validators.choice(f"{where}.estimator", est, estimators.ESTIMATORS, error=CampaignError)
       if est == "none" and not prof.ideal:
@@ -412,7 +406,7 @@ def from_dict(
   relative scenario and profile paths are resolved from.
   """
   base = Path(".") if base is None else base
-  data = _keys("campaign", data, TOP_FIELDS)
+  data = check_keys("campaign", data, TOP_FIELDS, CampaignError)
   name = data.get("name", default_name)
   if not isinstance(name, str) or not name:
     raise CampaignError(f"name must be a non-empty string, got {validators.show(name)}")
@@ -436,7 +430,7 @@ def from_dict(
   both = [n for n in sweep if n in factors]
   if both:
     raise CampaignError(f"factor {both[0]!r} is both sampled ([factors]) and swept ([sweep])")
-  smoke_table = _keys("smoke", data.get("smoke", {}), SMOKE_FIELDS)
+  smoke_table = check_keys("smoke", data.get("smoke", {}), SMOKE_FIELDS, CampaignError)
   if smoke:
     if "samples" in smoke_table:
       samples = validators.positive_int("smoke.samples", smoke_table["samples"], error=CampaignError)
@@ -472,21 +466,19 @@ def from_dict(
 
 
 def load(name_or_path: str | Path, *, smoke: bool = False) -> CampaignSpec:
-  """A built-in campaign by name (:data:`BUILTIN`) or a campaign TOML file."""
-  key = str(name_or_path)
-  if key in BUILTIN:
-    path = BUILTIN_DIR / f"{key}.toml"
+  """A built-in campaign by name (:data:`BUILTIN`, any case: ``PUSH`` is
+  ``push``) or a campaign TOML file (:func:`twsbr_mj.core.toml.resolve`)."""
+  found = resolve(name_or_path, BUILTIN, "campaign", CampaignError)
+  if isinstance(found, str):
+    path = BUILTIN_DIR / f"{found}.toml"
+    label = f"built-in campaign {found!r}"
   else:
-    path = Path(key)
-    if path.suffix != ".toml" and not path.exists():
-      raise CampaignError(
-        f"unknown campaign {key!r}; built-in: {', '.join(BUILTIN)}; or give a path to a .toml file"
-      )
-  data = read_toml(path, f"campaign file {key!r}", CampaignError)
+    path, label = found, f"campaign file {str(name_or_path)!r}"
+  data = read_toml(path, label, CampaignError)
   try:
     return from_dict(data, default_name=path.stem, smoke=smoke, base=path.parent)
   except CampaignError as e:
-    raise CampaignError(e if key in BUILTIN else f"campaign file {key!r}: {e}") from None
+    raise CampaignError(e if isinstance(found, str) else f"{label}: {e}") from None
 
 
 def from_identity(identity: Mapping[str, Any]) -> CampaignSpec:

@@ -22,6 +22,7 @@ import argparse
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
+from twsbr_mj.cli.exits import EXIT_USAGE
 from twsbr_mj.core import validators
 from twsbr_mj.core.choices import (
   CONTROLLERS,
@@ -41,12 +42,6 @@ from twsbr_mj.robot.params import ParameterError, RobotParams
 
 if TYPE_CHECKING:
   from twsbr_mj.robot.mjmodel import RobotModel
-
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
-
-# The choices offered on the command line. They repeat names defined next to
-# the code that implements them (which imports NumPy or MuJoCo);
-# tests/cli/test_cli_bad_input.py proves that both lists agree.
 
 
 class Checked(argparse.Action):
@@ -85,6 +80,24 @@ def add_choice(
   p.add_argument(
     option, action=Checked, check=check, default=default, metavar="{" + ",".join(choices) + "}", help=shown
   )
+
+
+def add_comma_list(
+  p: argparse.ArgumentParser,
+  option: str,
+  choices: Sequence[str] | None,
+  *,
+  default: tuple[str, ...] | None,
+  metavar: str,
+  help: str,
+) -> None:
+  """``option`` taking a comma-separated list (of ``choices``, in any case, when
+  given), stored as a tuple; checked while parsing."""
+
+  def check(name: str, value: str) -> tuple[str, ...]:
+    return validators.comma_list(name, value, choices, error=UsageError)
+
+  p.add_argument(option, action=Checked, check=check, default=default, metavar=metavar, help=help)
 
 
 def _seconds(name: str, value: float) -> float:

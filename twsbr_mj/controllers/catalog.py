@@ -16,6 +16,7 @@ from typing import Any
 
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.core.toml import check_keys
 
 KINDS = ("lqr", "mpc", "lqt")  # lqt: the LQ preview tracker
 # the prestabilised MPC's default horizon: it sees the braking distance (README "MPC")
@@ -59,12 +60,7 @@ def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where:
   kind = validators.choice(f"{where}.kind" if where else "controller kind", kind, KINDS)
   prefix = f"{where}: " if where else ""
   options = dict(options or {})
-  allowed = option_names(kind)
-  for name in options:
-    if name not in allowed:
-      raise InputError(
-        f"{prefix}unknown option {name!r} for a {kind} controller; options: {', '.join(allowed)}"
-      )
+  check_keys(f"{prefix}{kind} controller", options, option_names(kind), InputError)
   if kind == "mpc" and options.get("formulation") == "prestabilised":
     options.setdefault("p", PRESTABILISED_DEFAULT_N)
     options.setdefault("m", options["p"])

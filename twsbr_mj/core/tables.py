@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from twsbr_mj.core.metrics import columns
+
 
 def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
   """A plain-text table. columns: (key, header, format spec); a missing or NaN
@@ -29,13 +31,13 @@ def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 
 # The metrics table of one run: ``twsbr run`` and ``twsbr report``.
-RUN_COLUMNS = [
-  ("status", "status", "s"),
-  ("end_time", "t_end[s]", ".2f"),
-  ("max_abs_psi", "max|psi|[rad]", ".4f"),
-  ("max_abs_u", "max|u|[V]", ".3f"),
-  ("rms_theta", "rms e_theta[rad]", ".4f"),
-  ("rms_phi", "rms e_phi[rad]", ".4f"),
-  ("solver_failures", "solver fails", "d"),
-  ("compute_median_us", "ctrl median[us]", ".1f"),
-]
+RUN_COLUMNS = columns(
+  "status",
+  "end_time",
+  "max_abs_psi",
+  "max_abs_u",
+  "rms_theta",
+  "rms_phi",
+  "solver_failures",
+  "compute_median_us",
+)

@@ -121,6 +121,21 @@ def choice(name: str, value: Any, options: Iterable[str], *, error: type[InputEr
   raise error(f"{name} must be one of {', '.join(opts)}; got {show(value)}")
 
 
+def comma_list(
+  name: str, value: Any, options: Iterable[str] | None = None, *, error: type[InputError] = InputError
+) -> tuple[str, ...]:
+  """A comma-separated list (``"mujoco,analytic"``) as a tuple of its items, none
+  empty, each one of ``options`` (any case; canonical spelling) when given."""
+  items = [s.strip() for s in value.split(",")] if isinstance(value, str) else []
+  if not items or not all(items):
+    of = f" of {', '.join(options)}" if options is not None else ""
+    raise error(f"{name} must be a comma-separated list{of}; got {show(value)}")
+  if options is not None:
+    opts = tuple(options)
+    items = [choice(name, s, opts, error=error) for s in items]
+  return tuple(items)
+
+
 # --- output folders: checked before any work (the CLI while parsing, the library at the start) ---
 
 

@@ -9,7 +9,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from twsbr_mj.cli.options import Checked, add_robot_arguments, parse_assignments, robot_from_args
+from twsbr_mj.cli.options import (
+  Checked,
+  add_comma_list,
+  add_robot_arguments,
+  parse_assignments,
+  robot_from_args,
+)
 from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.validators import folder_option
 from twsbr_mj.fidelity.validate import DEFAULT_OUT
@@ -27,8 +33,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     check=folder_option,
     help=f"folder for the overlay plots (default {DEFAULT_OUT})",
   )
-  p.add_argument(
-    "--lines", default=None, metavar="1,2,...", help="run only these lines of the table (default: all)"
+  add_comma_list(
+    p,
+    "--lines",
+    None,
+    default=None,
+    metavar="1,2,...",
+    help="run only these lines of the table (default: all)",
   )
   # internal: perturb the analytic model only (tests prove that checks fail)
   p.add_argument("--analytic-set", metavar="NAME=VALUE", action="append", default=[], help=argparse.SUPPRESS)
@@ -45,9 +56,8 @@ def run(args) -> int:
 
   # every option before any work: a typo must not cost the seconds the checks take
   # (--out is checked while parsing)
-  lines = None
-  if args.lines is not None:
-    lines = [s.strip() for s in args.lines.split(",") if s.strip()]
+  lines = args.lines
+  if lines is not None:
     select(lines, name="--lines")
   overrides = parse_assignments(args.analytic_set, "--analytic-set")
   robot = robot_from_args(args)

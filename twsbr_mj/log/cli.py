@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_OK
 from twsbr_mj.cli.options import Checked
 from twsbr_mj.core.validators import folder_option
 
-EXIT_OK, EXIT_FAIL = 0, 1
 
-
-def _add_report(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
+  """``twsbr report``'s options."""
   p.add_argument("log", metavar="LOG.mcap", help="a log written by 'twsbr run --log' (or recovered)")
   p.add_argument(
     "--out",
@@ -28,7 +28,8 @@ def _add_report(p: argparse.ArgumentParser) -> None:
   p.add_argument("--json", action="store_true", help="print the recomputed metrics as one JSON object")
 
 
-def _cmd_report(args) -> int:
+def run(args) -> int:
+  """``twsbr report``: the log's metrics recomputed from it alone, and the standard plots."""
   from twsbr_mj.core.jsonio import dumps
   from twsbr_mj.core.tables import RUN_COLUMNS, format_table
   from twsbr_mj.core.validators import output_dir
@@ -88,15 +89,22 @@ def _cmd_report(args) -> int:
   return EXIT_OK
 
 
-def _add_recover(p: argparse.ArgumentParser) -> None:
+def add_recover_arguments(p: argparse.ArgumentParser) -> None:
+  """``twsbr recover``'s options (``--out``; ``-o`` / ``--output`` are the same option)."""
   p.add_argument("part", metavar="FILE.mcap.part", help="a log left unfinished by a killed run")
   p.add_argument(
-    "-o", "--output", metavar="FILE.mcap", help="where to write (default: the name without .part)"
+    "--out",
+    "-o",
+    "--output",
+    dest="output",
+    metavar="FILE.mcap",
+    help="where to write (default: the name without .part)",
   )
   p.add_argument("--force", action="store_true", help="replace the output file if it exists")
 
 
-def _cmd_recover(args) -> int:
+def run_recover(args) -> int:
+  """``twsbr recover``: exit 1 when the run record lost rows or chunks were corrupt."""
   from twsbr_mj.log.recover import recover
 
   res = recover(args.part, args.output, force=args.force)

@@ -12,8 +12,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from twsbr_mj.cli.options import PLANTS, Checked, add_robot_arguments, add_sensing_arguments, robot_from_args
-from twsbr_mj.core.errors import UsageError
+from twsbr_mj.cli.options import (
+  PLANTS,
+  Checked,
+  add_comma_list,
+  add_robot_arguments,
+  add_sensing_arguments,
+  robot_from_args,
+)
 from twsbr_mj.core.validators import folder_option, output_dir
 
 DEFAULT_OUT = Path("out/paper")
@@ -38,8 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     check=folder_option,
     help=f"output folder (default {DEFAULT_OUT})",
   )
-  paper.add_argument(
-    "--plants", default=",".join(PLANTS), help=f"comma-separated: {', '.join(PLANTS)} (default both)"
+  add_comma_list(
+    paper, "--plants", PLANTS, default=PLANTS, metavar="PLANT,...", help=f"{', '.join(PLANTS)} (default both)"
   )
   paper.add_argument(
     "--log-dir",
@@ -76,10 +82,7 @@ def run(args) -> int:
 
   robot = robot_from_args(args)
   if args.bench == "paper":
-    plants = tuple(s.strip() for s in args.plants.split(",") if s.strip())
-    bad = [p for p in plants if p not in PLANTS]
-    if bad or not plants:
-      raise UsageError(f"--plants must be a comma-separated list of {', '.join(PLANTS)}; got {args.plants!r}")
+    plants = args.plants
     loop = None
     if args.sensing.strip().lower() != "ideal" or args.delay or args.estimator not in (None, "none"):
       from twsbr_mj.cli.options import loop_from_args

@@ -54,6 +54,7 @@ from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.core.jsonio import write_json
+from twsbr_mj.core.metrics import columns
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.paper.cli import DEFAULT_OUT, DEFAULT_SWEEP_OUT, PLANTS
 from twsbr_mj.robot.params import RobotParams
@@ -251,28 +252,28 @@ def _status_cell(m: dict) -> str:
   return cell + ("*" if m.get("supply_saturated") else "")
 
 
-TABLE_COLUMNS = [
+TABLE_COLUMNS = columns(
   ("label", "controller", "s"),
   ("plant", "plant", "s"),
   ("status_cell", "status", "s"),
-  ("max_abs_psi", "max|psi|", ".4f"),
-  ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
-  ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"),
-  ("frac_at_limit_pct", "t@5V[%]", ".1f"),
-  ("rms_theta", "rms e_th[rad]", ".3f"),
-  ("overshoot_theta_pct", "os_th[%]", ".1f"),
-  ("settling_theta_s", "ts_th[s]", ".2f"),
+  "max_abs_psi",
+  "max_abs_psi_ctrl",
+  "max_abs_u_cmd",
+  "frac_at_limit_pct",
+  "rms_theta",
+  "overshoot_theta_pct",
+  "settling_theta_s",
   ("os_pos_edges", "os_pos[%] per edge", "s"),
   ("ts2_pos_edges", "ts2%_pos[s] per edge", "s"),
-  ("final_pos_error_m", "e_pos(end)[m]", "+.3f"),
-  ("rms_phi", "rms e_phi[rad]", ".3f"),
-  ("overshoot_phi_pct", "os_phi[%]", ".1f"),
-  ("settling_phi_s", "ts_phi[s]", ".2f"),
-  ("solver_failures", "fails", "d"),
-  ("compute_median_us", "med[us]", ".1f"),
-  ("compute_p99_us", "p99[us]", ".1f"),
+  "final_pos_error_m",
+  "rms_phi",
+  "overshoot_phi_pct",
+  "settling_phi_s",
+  "solver_failures",
+  "compute_median_us",
+  "compute_p99_us",
   ("paper", "paper", "s"),
-]
+)
 
 
 def _per_edge(m: dict, key: str, fmt: str) -> str | None:
@@ -515,21 +516,21 @@ def sweep_variants() -> list[tuple[str, dict]]:
   ]
 
 
-SWEEP_COLUMNS = [
+SWEEP_COLUMNS = columns(
   ("label", "controller", "s"),
   ("p", "p", "d"),
   ("m", "m", "d"),
   ("case2_status", "case2", "s"),
-  ("max_abs_psi", "max|psi|", ".4f"),
-  ("max_abs_psi_ctrl", "max|psi|@Ts", ".4f"),
-  ("max_abs_u_cmd", "max|u_cmd|[V]", ".2f"),
-  ("compute_median_us", "med[us]", ".1f"),
-  ("compute_p99_us", "p99[us]", ".1f"),
+  "max_abs_psi",
+  "max_abs_psi_ctrl",
+  "max_abs_u_cmd",
+  "compute_median_us",
+  "compute_p99_us",
   ("cond_P", "cond(P)", ".1e"),
   ("largest_m", "survives[m]", ".2f"),
   ("first_fall_m", "falls at[m]", ".2f"),
   ("largest_tracked_m", "tracks[m]", ".2f"),
-]
+)
 
 
 def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False, echo=print) -> dict:

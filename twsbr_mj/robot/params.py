@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.core.toml import check_keys, read_toml
 
 
 class ParameterError(InputError):
@@ -362,21 +362,5 @@ def _check_derived(p: RobotParams) -> None:
     )
 
 
-def read_toml(path: str | Path, label: str, error: type[ValueError]) -> dict[str, Any]:
-  """The TOML file at ``path`` as a dict; any failure raises ``error`` with a
-  one-line message starting with ``label`` (e.g. "parameter file 'x.toml'")."""
-  try:
-    return tomllib.loads(Path(path).read_text())
-  except FileNotFoundError:
-    raise error(f"{label} does not exist") from None
-  except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-    raise error(f"{label} is not valid TOML: {e}") from None
-  except OSError as e:  # a directory, no permission, ...
-    raise error(f"{label} cannot be read: {e.strerror or e}") from None
-
-
 def _check_names(values: Mapping[str, Any]) -> None:
-  known = {f.name for f in dataclasses.fields(RobotParams)}
-  for name in values:
-    if name not in known:
-      raise ParameterError(f"unknown parameter {name!r}; known parameters: {', '.join(sorted(known))}")
+  check_keys("robot parameters", values, (f.name for f in dataclasses.fields(RobotParams)), ParameterError)

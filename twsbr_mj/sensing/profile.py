@@ -45,7 +45,7 @@ from typing import Any
 
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.robot.params import read_toml
+from twsbr_mj.core.toml import check_keys, read_toml, resolve
 
 
 class SensingError(InputError):
@@ -169,9 +169,7 @@ class SensingProfile:
 def _channel(where: str, table: Any) -> Channel:
   if not isinstance(table, Mapping):
     raise SensingError(f"{where} must be a table ([{where}]), got {validators.show(table)}")
-  for key in table:
-    if key not in CHANNEL_FIELDS:
-      raise SensingError(f"{where}: unknown field {key!r}; allowed: {', '.join(CHANNEL_FIELDS)}")
+  check_keys(where, table, CHANNEL_FIELDS, SensingError)
   try:
     return Channel(**dict(table))
   except SensingError as e:
@@ -180,11 +178,7 @@ def _channel(where: str, table: Any) -> Channel:
 
 def from_dict(data: Mapping[str, Any], *, default_name: str = "sensing") -> SensingProfile:
   """Build and validate a profile from the TOML schema (module docstring)."""
-  if not isinstance(data, Mapping):
-    raise SensingError(f"sensing profile must be a table, got {validators.show(data)}")
-  for key in data:
-    if key not in TOP_FIELDS:
-      raise SensingError(f"sensing profile: unknown field {key!r}; allowed: {', '.join(TOP_FIELDS)}")
+  check_keys("sensing profile", data, TOP_FIELDS, SensingError)
   rate = data.get("rate")
   if rate is not None:
     rate = validators.positive("rate", rate, unit="Hz", error=SensingError)
@@ -198,19 +192,14 @@ BUILTIN = ("ideal", "nxt")
 
 
 def load(name_or_path: str | Path) -> SensingProfile:
-  """A built-in profile by name (any case), or a profile TOML file by path."""
-  key = str(name_or_path)
-  if key.strip().lower() in BUILTIN:
-    key = key.strip().lower()
-    data = read_toml(_DIR / f"{key}.toml", f"built-in sensing profile {key!r}", SensingError)
-    return from_dict(data, default_name=key)
-  path = Path(key)
-  if path.suffix != ".toml" and not path.exists():
-    raise SensingError(
-      f"unknown sensing profile {key!r}; built-in: {', '.join(BUILTIN)}; or give a path to a .toml file"
-    )
-  data = read_toml(path, f"sensing file {key!r}", SensingError)
-  return from_dict(data, default_name=path.stem)
+  """A built-in profile by name (any case), or a profile TOML file by path
+  (:func:`twsbr_mj.core.toml.resolve`)."""
+  found = resolve(name_or_path, BUILTIN, "sensing profile", SensingError)
+  if isinstance(found, str):
+    data = read_toml(_DIR / f"{found}.toml", f"built-in sensing profile {found!r}", SensingError)
+    return from_dict(data, default_name=found)
+  data = read_toml(found, f"sensing file {str(name_or_path)!r}", SensingError)
+  return from_dict(data, default_name=found.stem)
 
 
 IDEAL = SensingProfile(name="ideal", description="the exact state: no sensors, no noise")

@@ -51,7 +51,7 @@ The initial pitch must be inside the fall limit, ``|psi| <`` :data:`DEFAULT_PSI_
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,7 +64,7 @@ from twsbr_mj.core.conventions import STATE_NAMES
 # NumPy is imported inside the methods that compute: listing and validating
 # scenarios (`twsbr scenarios`, `twsbr --help`) starts without it.
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.robot.params import read_toml
+from twsbr_mj.core.toml import check_keys, read_toml, resolve
 
 # |psi| [rad] beyond which the robot counts as fallen: the runner's default
 # limit (twsbr_mj.sim.runner.run) and the bound of a scenario's initial pitch.
@@ -94,14 +94,6 @@ def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
   if not isinstance(value, (list, tuple)) or len(value) != n:
     raise ScenarioError(f"{where} must be a list of {n} numbers, got {value!r}")
   return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
-
-
-def _check_keys(where: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
-  if not isinstance(table, Mapping):
-    raise ScenarioError(f"{where} must be a table, got {table!r}")
-  for key in table:
-    if key not in allowed:
-      raise ScenarioError(f"{where}: unknown field {key!r}; allowed: {', '.join(allowed)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,15 +283,20 @@ def _array_of_tables(data: Mapping[str, Any], key: str) -> list:
 
 def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
   """Build and validate a scenario from the TOML schema (module docstring)."""
-  _check_keys("scenario", data, ("name", "description", "duration", "initial", "reference", "disturbance"))
+  check_keys(
+    "scenario",
+    data,
+    ("name", "description", "duration", "initial", "reference", "disturbance"),
+    ScenarioError,
+  )
   if "duration" not in data:
     raise ScenarioError("scenario: missing field 'duration'")
   initial = data.get("initial", {})
-  _check_keys("initial", initial, STATE_NAMES)
+  check_keys("initial", initial, STATE_NAMES, ScenarioError)
   x0 = tuple(_number(f"initial.{n}", initial.get(n, 0.0)) for n in STATE_NAMES)
   refs = []
   for i, r in enumerate(_array_of_tables(data, "reference")):
-    _check_keys(f"reference[{i}]", r, ("signal", "shape", "amplitude", "start", "width"))
+    check_keys(f"reference[{i}]", r, ("signal", "shape", "amplitude", "start", "width"), ScenarioError)
     for key in ("signal", "shape", "amplitude"):
       if key not in r:
         raise ScenarioError(f"reference[{i}]: missing field {key!r}")
@@ -317,7 +314,7 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
       raise ScenarioError(f"reference[{i}]: {e}") from None
   dists = []
   for i, d in enumerate(_array_of_tables(data, "disturbance")):
-    _check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"))
+    check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"), ScenarioError)
     kind = d.get("kind", "push")
     if kind not in DISTURBANCES:  # before looking for its value field, which depends on it
       raise ScenarioError(f"disturbance[{i}].kind must be one of {', '.join(DISTURBANCES)}; got {kind!r}")
@@ -352,17 +349,13 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
 
 
 def load(name_or_path: str | Path) -> Scenario:
-  """A built-in scenario by name, or a scenario TOML file by path."""
-  key = str(name_or_path)
-  if key in BUILTIN:
-    return BUILTIN[key]
-  path = Path(key)
-  if path.suffix != ".toml" and not path.exists():
-    raise ScenarioError(
-      f"unknown scenario {key!r}; built-in: {', '.join(BUILTIN)}; or give a path to a .toml file"
-    )
-  data = read_toml(path, f"scenario file {key!r}", ScenarioError)
-  return from_dict(data, default_name=path.stem)
+  """A built-in scenario by name (any case: ``TILT`` is ``tilt``), or a scenario
+  TOML file by path (:func:`twsbr_mj.core.toml.resolve`)."""
+  found = resolve(name_or_path, BUILTIN, "scenario", ScenarioError)
+  if isinstance(found, str):
+    return BUILTIN[found]
+  data = read_toml(found, f"scenario file {str(name_or_path)!r}", ScenarioError)
+  return from_dict(data, default_name=found.stem)
 
 
 # --- built-in scenarios ------------------------------------------------------
