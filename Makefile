@@ -23,7 +23,7 @@ install: setup
 	$(BIN)/pip install --quiet --no-deps --force-reinstall .
 
 test: install viewer-check
-	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider
+	cd tests && ../$(BIN)/pytest -q -p no:cacheprovider --durations=25
 	$(BIN)/python -m benchmarks --smoke --out $(OUT)/bench-smoke
 
 # the inner loop (< 2 min on 2 cores): no slow test, no browser, no cluster

@@ -26,6 +26,7 @@ is the same filter one sample at a time (the reference the tests compare with).
 from __future__ import annotations
 
 import dataclasses
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -38,6 +39,17 @@ class EstimatorInfo:
   """
 
   bias: float = 0.0
+
+
+@runtime_checkable
+class Estimator(Protocol):
+  """The estimator protocol (module docstring); any object with these members."""
+
+  h: float  # [s] sample period
+
+  def reset(self, x0: np.ndarray) -> None: ...
+
+  def update(self, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, EstimatorInfo]: ...
 
 
 class LinearFilter:

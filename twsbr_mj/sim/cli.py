@@ -61,8 +61,15 @@ def _plan(args) -> dict[str, Any]:
   loop = loop_from_args(args, robot.params)
   if loop["sensing"].measurements:
     plant.use_sensors(loop["sensing"].measurements)  # refuses what this plant cannot measure
-  runner.check_size(runner.run_settings(robot, controller, scenario, plant=plant, **loop))
-  return {"robot": robot, "scenario": scenario, "controller": controller, "plant": plant, "loop": loop}
+  run = runner.plan(robot, controller, scenario, plant=plant, **loop)  # checked once, here
+  return {
+    "robot": robot,
+    "scenario": scenario,
+    "controller": controller,
+    "plant": plant,
+    "loop": loop,
+    "run": run,
+  }
 
 
 def _open_outputs(args, robot):
@@ -157,15 +164,7 @@ def run(args) -> int:
   # that comes as the run ends lets the log complete, then exits 130
   with StopOnSignal() as stop:
     try:
-      rec = runner.run(
-        plan["robot"],
-        plan["controller"],
-        plan["scenario"],
-        plant=plan["plant"],
-        observers=observers,
-        stop=stop,
-        **plan["loop"],
-      )
+      rec = runner.execute(plan["run"], observers=observers, stop=stop)
     finally:
       try:
         if logger is not None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from typing import Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
@@ -61,6 +62,30 @@ MUJOCO_SENSORS = {
   "accel_x": ("accelerometer", 0),
   "accel_z": ("accelerometer", 2),
 }
+
+
+@runtime_checkable
+class Plant(Protocol):
+  """What the runner drives: :class:`MuJoCoPlant`, :class:`AnalyticPlant`, or your own.
+
+  ``advance(ctrl (N, 2) [V], force (N, 2) [N] or None)`` runs N physics steps
+  with the given inputs and returns their :class:`Block`; ``sense()`` the true
+  sensor values now (after ``use_sensors(names)``).
+  """
+
+  kind: str
+  dt: float  # [s] the physics step
+  v_supply: float  # [V] the motor driver's supply
+
+  def reset(self, x0: np.ndarray, position=(0.0, 0.0)) -> None: ...
+
+  def state(self) -> np.ndarray: ...
+
+  def use_sensors(self, names) -> None: ...
+
+  def sense(self) -> np.ndarray: ...
+
+  def advance(self, ctrl: np.ndarray, force: np.ndarray | None) -> Block: ...
 
 
 class MuJoCoPlant:

@@ -14,18 +14,21 @@ duration cuts short holds its input for the steps that remain.
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
 
-from twsbr_mj.controllers.base import ControlInfo, ControlStatus
+from twsbr_mj.controllers.base import ControlInfo, Controller, ControlStatus
 from twsbr_mj.core import choices, validators
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.estimators.base import Estimator
 from twsbr_mj.robot.mjmodel import RobotModel
 from twsbr_mj.sensing import loop as sensing_loop
-from twsbr_mj.sim.plants import AnalyticPlant, MuJoCoPlant
+from twsbr_mj.sensing.profile import SensingProfile
+from twsbr_mj.sim.plants import AnalyticPlant, MuJoCoPlant, Plant
 from twsbr_mj.sim.record import (
   CONTROL,
   PHYSICS,
@@ -127,6 +130,35 @@ def run_settings(
   delay: float = 0.0,
   seed: int | None = None,
 ) -> RunSettings:
+  """The :class:`RunSettings` a run will have (see :func:`plan`, which also
+  checks its size and keeps its sensing loop)."""
+  return _settings_and_loop(
+    robot,
+    controller,
+    scenario,
+    plant=plant,
+    psi_limit=psi_limit,
+    metrics=metrics,
+    sensing=sensing,
+    estimator=estimator,
+    delay=delay,
+    seed=seed,
+  )[0]
+
+
+def _settings_and_loop(
+  robot: RobotModel,
+  controller,
+  scenario: Scenario,
+  *,
+  plant,
+  psi_limit: float,
+  metrics: MetricOptions | None,
+  sensing,
+  estimator,
+  delay: float,
+  seed: int | None,
+) -> tuple[RunSettings, sensing_loop.Loop]:
   """The :class:`RunSettings` a run of ``controller`` on ``scenario`` will have.
 
   Validates what the run is given (Ts a multiple of dt, psi_limit, a
@@ -155,7 +187,7 @@ def run_settings(
     metrics = MetricOptions(u_limit=u_limit, lead=preview * Ts)
   nq = int(robot.model.nq) if isinstance(plant, MuJoCoPlant) else 0
   loop = sensing_loop.plan(sensing, estimator, delay=delay, seed=seed, dt=dt, Ts=Ts, n_steps=n_steps)
-  return RunSettings(
+  settings = RunSettings(
     dt=dt,
     Ts=Ts,
     n_steps=n_steps,
@@ -174,6 +206,7 @@ def run_settings(
     n_meas=loop.n_meas,
     n_bias=loop.n_bias,
   )
+  return settings, loop
 
 
 def check_size(settings: RunSettings, *, max_memory: float = DEFAULT_MAX_MEMORY) -> int:
@@ -230,23 +263,76 @@ def _call(controller, tk: float, xk: np.ndarray, rk: np.ndarray):
   return uk, info, None
 
 
-def run(
+@dataclasses.dataclass(frozen=True)
+class RunPlan:
+  """A run checked once, before any work: what :func:`execute` runs.
+
+  ``settings`` go into the record; ``loop`` is the sensing loop's timing
+  (:func:`twsbr_mj.sensing.loop.plan`); ``size`` the bytes the record will hold.
+  """
+
+  robot: RobotModel
+  controller: Controller
+  scenario: Scenario
+  plant: Plant
+  estimator: Estimator | None
+  settings: RunSettings
+  loop: sensing_loop.Loop
+  size: int
+
+
+def plan(
   robot: RobotModel,
-  controller,
+  controller: Controller,
   scenario: Scenario,
   *,
-  plant=None,
+  plant: Plant | None = None,
   psi_limit: float = DEFAULT_PSI_LIMIT,
-  observers: Sequence[Observer] = (),
-  stop=None,
   metrics: MetricOptions | None = None,
   max_memory: float = DEFAULT_MAX_MEMORY,
-  sensing=None,
-  estimator=None,
+  sensing: SensingProfile | None = None,
+  estimator: Estimator | None = None,
+  delay: float = 0.0,
+  seed: int | None = None,
+) -> RunPlan:
+  """Check everything a run is given (the arguments of :func:`run`) and
+  return its :class:`RunPlan`; an :class:`InputError` names what is wrong
+  (the run size: :class:`RunSizeError`)."""
+  plant = plant if plant is not None else MuJoCoPlant(robot)
+  settings, loop = _settings_and_loop(
+    robot,
+    controller,
+    scenario,
+    plant=plant,
+    psi_limit=psi_limit,
+    metrics=metrics,
+    sensing=sensing,
+    estimator=estimator,
+    delay=delay,
+    seed=seed,
+  )
+  size = check_size(settings, max_memory=max_memory)
+  return RunPlan(robot, controller, scenario, plant, estimator, settings, loop, size)
+
+
+def run(
+  robot: RobotModel,
+  controller: Controller,
+  scenario: Scenario,
+  *,
+  plant: Plant | None = None,
+  psi_limit: float = DEFAULT_PSI_LIMIT,
+  observers: Sequence[Observer] = (),
+  stop: Callable[[], bool] | None = None,
+  metrics: MetricOptions | None = None,
+  max_memory: float = DEFAULT_MAX_MEMORY,
+  sensing: SensingProfile | None = None,
+  estimator: Estimator | None = None,
   delay: float = 0.0,
   seed: int | None = None,
 ) -> RunRecord:
-  """Run ``controller`` on ``scenario`` and return its :class:`RunRecord`.
+  """Run ``controller`` on ``scenario`` and return its :class:`RunRecord`:
+  :func:`plan`, then :func:`execute`.
 
   Args:
     robot: the compiled robot (parameters, physics step).
@@ -270,20 +356,33 @@ def run(
       the input computed at t_k is applied from t_k + delay.
     seed: the sensor noise's seed (default 0; recorded in the settings).
   """
-  plant = plant if plant is not None else MuJoCoPlant(robot)
-  settings = run_settings(
+  p = plan(
     robot,
     controller,
     scenario,
     plant=plant,
     psi_limit=psi_limit,
     metrics=metrics,
+    max_memory=max_memory,
     sensing=sensing,
     estimator=estimator,
     delay=delay,
     seed=seed,
   )
-  check_size(settings, max_memory=max_memory)
+  return execute(p, observers=observers, stop=stop)
+
+
+def execute(
+  p: RunPlan, *, observers: Sequence[Observer] = (), stop: Callable[[], bool] | None = None
+) -> RunRecord:
+  """The closed loop of a checked :class:`RunPlan` (nothing is checked again)."""
+  controller, scenario, plant, estimator, settings = (
+    p.controller,
+    p.scenario,
+    p.plant,
+    p.estimator,
+    p.settings,
+  )
   dt, Ts, nstep, R = settings.dt, settings.Ts, settings.n_steps, settings.wheel_radius
   preview, psi_limit = settings.preview, settings.psi_limit
   n_phys = physics_rows(settings.duration, dt)
@@ -304,7 +403,7 @@ def run(
   offset = scenario.voltage_offset(t[:-1], dt)
   has_offset = bool(np.any(offset))
 
-  loop = sensing_loop.plan(sensing, estimator, delay=delay, seed=seed, dt=dt, Ts=Ts, n_steps=nstep)
+  loop = p.loop
   sensed, n_delay = loop.sensed, loop.n_delay
   controller.reset()
   plant.reset(scenario.x0)
