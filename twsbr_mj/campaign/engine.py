@@ -135,8 +135,6 @@ def run(
       A task that fails after that is dropped, not written as an error
       (Ctrl-C reaches the local workers too): a rerun runs it.
   """
-  from distributed import wait
-
   t0 = time.perf_counter()
   out = Path(out)
   dataset.open_folder(out, spec)
@@ -144,99 +142,155 @@ def run(
   total = spec.n_episodes
   if dataset.is_complete(out):
     dataset.finalise(out, spec)  # removes parts a kill during the last removal left
-    return Outcome("complete", out, total, 0, total, 0, 0, time.perf_counter() - t0, 0.0, 0, 0)
+    return Outcome(
+      status="complete",
+      out=out,
+      episodes=total,
+      ran=0,
+      skipped=total,
+      falls=0,
+      errors=0,
+      wall_s=time.perf_counter() - t0,
+      episode_s=0.0,
+      workers=0,
+      tasks=0,
+    )
   mask = dataset.done_mask(out, total)
-  skipped = int(mask.sum())
   writer = dataset.RowWriter(out, spec, flush_seconds=flush_seconds)
   writer.mark_done(mask)
   import numpy as np
 
   todo = np.flatnonzero(~mask)
-  size = batch or spec.batch or DEFAULT_BATCH
-  n_tasks = 0
-  identity, digest = spec.identity(), spec.digest()
-  ran = falls = errors = 0
-  episode_s = 0.0
-  n_workers = 0
-  status = "complete"
+  tally = _Tally(total=total, done=int(mask.sum()), on_progress=on_progress)
+  tally.report()
+  status, tasks, n_workers = "complete", None, 0
   client = cluster = None
-  done = skipped
-  if on_progress:
-    on_progress(done, total, falls)
   try:
     if todo.size:
       client, cluster = _client(workers, scheduler)
       n_workers = max(1, sum(client.nthreads().values()))
-      window = WINDOW_PER_WORKER * n_workers
-      pending = batches(todo, size)
-      owner = {}
-
-      def submit(eps):
-        nonlocal n_tasks
-        n_tasks += 1
-        f = client.submit(
-          run_batch, identity, digest, eps, pure=False, key=f"twsbr-episodes-{digest}-{eps[0]}-{eps[-1]}"
-        )
-        owner[f.key] = eps
-        return f
-
-      inflight = {submit(eps) for eps in _take(pending, window)}
-      while inflight:
-        if stop is not None and stop():
-          status = "interrupted"
-          break
-        try:  # a timeout, so that a stop request is seen while every worker is busy or gone
-          finished, _ = wait(inflight, timeout=POLL_SECONDS, return_when="FIRST_COMPLETED")
-        except TimeoutError:
-          continue
-        for fut in finished:
-          inflight.discard(fut)
-          eps = owner.pop(fut.key)
-          try:
-            rows = fut.result()
-          except Exception as e:  # noqa: BLE001 - a task that killed its workers: rows with the cause
-            rows = (
-              []
-              if stop is not None and stop()
-              else _failed_rows(spec, eps, f"task failed: {type(e).__name__}: {e}")
-            )
-          fut.release()
-          taken = writer.add(rows)
-          ran += len(taken)
-          done += len(taken)
-          for r in taken:
-            falls += r["status"] == "fell"
-            errors += r["status"] in ("error", "invalid")
-            episode_s += r["wall_s"] if r["wall_s"] == r["wall_s"] else 0.0
-          if on_progress:
-            on_progress(done, total, falls)
-          if stop is not None and stop():
-            continue
-          nxt = next(pending, None)
-          if nxt is not None:
-            inflight.add(submit(nxt))
+      tasks = _Tasks(client, spec)
+      status = _stream(
+        tasks, batches(todo, batch or spec.batch or DEFAULT_BATCH), writer, tally, n_workers, stop
+      )
     if not writer.written.all():  # stopped between the last task and the next submission
       status = "interrupted"
   except KeyboardInterrupt:
     status = "interrupted"
   finally:
     writer.flush()
-    if client is not None:
-      try:
-        client.close(timeout=10)
-      except Exception:  # noqa: BLE001 - closing after a stop or a lost scheduler: the rows are safe
-        pass
-      finally:
-        if cluster is not None:
-          try:
-            cluster.close(timeout=10)
-          except Exception:  # noqa: BLE001
-            pass
+    _close(client, cluster)
   if status == "complete":
     dataset.finalise(out, spec)
   return Outcome(
-    status, out, total, ran, skipped, falls, errors, time.perf_counter() - t0, episode_s, n_workers, n_tasks
+    status=status,
+    out=out,
+    episodes=total,
+    ran=tally.ran,
+    skipped=int(mask.sum()),
+    falls=tally.falls,
+    errors=tally.errors,
+    wall_s=time.perf_counter() - t0,
+    episode_s=tally.episode_s,
+    workers=n_workers,
+    tasks=0 if tasks is None else tasks.submitted,
   )
+
+
+@dataclasses.dataclass
+class _Tally:
+  """The rows written so far, for the outcome and the progress bar."""
+
+  total: int
+  done: int
+  on_progress: Callable[[int, int, int], None] | None
+  ran: int = 0
+  falls: int = 0
+  errors: int = 0
+  episode_s: float = 0.0
+
+  def add(self, rows: list[dict]) -> None:
+    self.ran += len(rows)
+    self.done += len(rows)
+    for r in rows:
+      self.falls += r["status"] == "fell"
+      self.errors += r["status"] in ("error", "invalid")
+      self.episode_s += r["wall_s"] if r["wall_s"] == r["wall_s"] else 0.0  # NaN: not timed
+    self.report()
+
+  def report(self) -> None:
+    if self.on_progress:
+      self.on_progress(self.done, self.total, self.falls)
+
+
+class _Tasks:
+  """Submits batches of episodes to the cluster and remembers which a future holds."""
+
+  def __init__(self, client, spec: CampaignSpec):
+    self.client, self.spec = client, spec
+    self.identity, self.digest = spec.identity(), spec.digest()
+    self.owner: dict = {}
+    self.submitted = 0
+
+  def submit(self, eps):
+    self.submitted += 1
+    key = f"twsbr-episodes-{self.digest}-{eps[0]}-{eps[-1]}"
+    f = self.client.submit(run_batch, self.identity, self.digest, eps, pure=False, key=key)
+    self.owner[f.key] = eps
+    return f
+
+  def rows(self, fut, *, stopping: bool) -> list[dict]:
+    """The rows of a finished task; a task that killed its workers gives rows
+    with the cause (none once a stop was asked: a rerun runs them)."""
+    eps = self.owner.pop(fut.key)
+    try:
+      rows = fut.result()
+    except Exception as e:  # noqa: BLE001 - a task that killed its workers: rows with the cause
+      rows = [] if stopping else _failed_rows(self.spec, eps, f"task failed: {type(e).__name__}: {e}")
+    fut.release()
+    return rows
+
+
+def _stream(tasks: _Tasks, pending, writer, tally: _Tally, n_workers: int, stop) -> str:
+  """Keep WINDOW_PER_WORKER tasks per worker in flight until none is left or a
+  stop is asked; write each task's rows as it ends. "complete" or "interrupted"."""
+  from distributed import wait
+
+  stopping = (lambda: False) if stop is None else stop
+  inflight = {tasks.submit(eps) for eps in _take(pending, WINDOW_PER_WORKER * n_workers)}
+  while inflight:
+    if stopping():
+      return "interrupted"
+    try:  # a timeout, so that a stop request is seen while every worker is busy or gone
+      finished, _ = wait(inflight, timeout=POLL_SECONDS, return_when="FIRST_COMPLETED")
+    except TimeoutError:
+      continue
+    for fut in finished:
+      inflight.discard(fut)
+      tally.add(writer.add(tasks.rows(fut, stopping=stopping())))
+      if stopping():
+        continue
+      nxt = next(pending, None)
+      if nxt is not None:
+        inflight.add(tasks.submit(nxt))
+  return "complete"
+
+
+def _close(client, cluster) -> None:
+  """Close the client and the local cluster; after a stop or a lost scheduler
+  closing may fail, and the rows are safe by then."""
+  if client is None:
+    return
+  try:
+    client.close(timeout=10)
+  except Exception:  # noqa: BLE001 - the rows are written
+    pass
+  finally:
+    if cluster is not None:
+      try:
+        cluster.close(timeout=10)
+      except Exception:  # noqa: BLE001
+        pass
 
 
 def _take(it, n: int) -> list:

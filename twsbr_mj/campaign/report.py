@@ -355,19 +355,9 @@ def _num(v, fmt=".4f") -> str:
   return format(v, fmt)
 
 
-def format_report(summary: dict[str, Any]) -> str:
-  """The summary as plain-text tables (``twsbr campaign report``)."""
-  c = summary["campaign"]
-  labels = {x["key"]: x["label"] for x in summary["controllers"]}
-  lines = [
-    f"campaign {c['name']} ({c['digest']}): {c['episodes_present']} of "
-    f"{c['episodes_expected']} episodes"
-    + ("" if c["complete"] else " (PARTIAL: statistics of the rows present)"),
-    "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(c["status"].items())),
-    "falls: k/n outcomes (completed + fell), % with 95 % Wilson interval; other statuses "
-    "counted in 'other', never dropped",
-    "",
-  ]
+def _cell_sections(summary: dict[str, Any]) -> list[str]:
+  """Per cell: falls and bound violations, then the quantiles and compute times."""
+  lines: list[str] = []
   for cell in summary["cells"]:
     rows = [r for r in summary["per_cell"] if r["cell"] == cell["cell"]]
     lines.append(f"== cell {cell['cell']}: {cell['label']}")
@@ -428,89 +418,133 @@ def format_report(summary: dict[str, Any]) -> str:
       )
     )
     lines.append("")
-  if summary["survival"]:
-    lines.append("== survival: fall probability vs the swept factor (95 % Wilson)")
-    groups: dict[tuple, list] = {}
-    for s in summary["survival"]:
-      groups.setdefault(
-        (s["factor"], s["scenario"], s["sensing"], json.dumps(s["fixed"], sort_keys=True)), []
-      ).append(s)
-    for (f, sc, se, fixed), series in groups.items():
-      values = sorted({p["value"] for s in series for p in s["points"]})
-      rows = []
-      for v in values:
-        row = {"value": v}
-        for s in series:
-          row[s["controller"]] = next((_ci(p) for p in s["points"] if p["value"] == v), "-")
-        rows.append(row)
-      fx = "" if fixed == "{}" else f" {fixed}"
-      lines.append(f"-- {f}: {sc} {se}{fx}")
-      lines.append(
-        format_table(rows, [("value", f, "g")] + [(s["controller"], s["controller"], "s") for s in series])
-      )
-      lines.append("")
-  if summary["sensitivity"]:
-    lines.append(
-      "== sensitivity: falls k/n and median max|psi| [rad] by equal-count bin of each sampled factor"
-    )
-    by_cell: dict[int, list] = {}
-    for s in summary["sensitivity"]:
-      by_cell.setdefault(s["cell"], []).append(s)
-    for cell, items in by_cell.items():
-      keys = list(dict.fromkeys(s["controller"] for s in items))
-      rows = []
-      for f in dict.fromkeys(s["factor"] for s in items):
-        per = {s["controller"]: s["bins"] for s in items if s["factor"] == f}
-        nb = max(len(b) for b in per.values())
-        for i in range(nb):
-          b0 = next(b[i] for b in per.values() if len(b) > i)
-          row = {"factor": f, "bin": f"{b0['lo']:.4g}..{b0['hi']:.4g}"}
-          for k in keys:
-            b = per.get(k, [])
-            row[k] = f"{b[i]['falls']}/{b[i]['n']} {_num(b[i]['metric_p50'])}" if len(b) > i else "-"
-          rows.append(row)
-      lines.append(f"-- cell {cell}: {items[0]['cell_label']}")
-      lines.append(
-        format_table(rows, [("factor", "factor", "s"), ("bin", "bin", "s")] + [(k, k, "s") for k in keys])
-      )
-      lines.append("")
-  if summary["paired"]:
-    lines.append(
-      "== paired: the same samples (robot, initial state, noise) for A and B; "
-      "falls: A only / B only, exact McNemar p; d = max|psi|_A - max|psi|_B [rad], "
-      "median with sign-test 95 % CI"
-    )
+  return lines
+
+
+def _survival_section(summary: dict[str, Any]) -> list[str]:
+  """Fall probability against a swept factor (none for an unswept campaign)."""
+  lines: list[str] = []
+  lines.append("== survival: fall probability vs the swept factor (95 % Wilson)")
+  groups: dict[tuple, list] = {}
+  for s in summary["survival"]:
+    groups.setdefault(
+      (s["factor"], s["scenario"], s["sensing"], json.dumps(s["fixed"], sort_keys=True)), []
+    ).append(s)
+  for (f, sc, se, fixed), series in groups.items():
+    values = sorted({p["value"] for s in series for p in s["points"]})
     rows = []
-    for p in summary["paired"]:
-      d = p["max_abs_psi"]
-      rows.append(
-        {
-          "cell": p["cell"],
-          "a": p["a"],
-          "b": p["b"],
-          "n": p["n"],
-          "disc": f"{p['falls']['a_only']} / {p['falls']['b_only']}",
-          "pv": _num(p["falls"]["p_value"], ".3g"),
-          "d": f"{_num(d['median_diff'], '+.4f')} [{_num(d['lo'], '+.4f')}, {_num(d['hi'], '+.4f')}]",
-          "less": _pct(d["frac_a_less"]),
-        }
-      )
+    for v in values:
+      row = {"value": v}
+      for s in series:
+        row[s["controller"]] = next((_ci(p) for p in s["points"] if p["value"] == v), "-")
+      rows.append(row)
+    fx = "" if fixed == "{}" else f" {fixed}"
+    lines.append(f"-- {f}: {sc} {se}{fx}")
     lines.append(
-      format_table(
-        rows,
-        [
-          ("cell", "cell", "d"),
-          ("a", "A", "s"),
-          ("b", "B", "s"),
-          ("n", "n", "d"),
-          ("disc", "falls A/B only", "s"),
-          ("pv", "McNemar p", "s"),
-          ("d", "median d [CI]", "s"),
-          ("less", "A<B %", "s"),
-        ],
-      )
+      format_table(rows, [("value", f, "g")] + [(s["controller"], s["controller"], "s") for s in series])
     )
     lines.append("")
+  return lines
+
+
+def _sensitivity_section(summary: dict[str, Any]) -> list[str]:
+  """Falls and median max|psi| per equal-count bin of each sampled factor."""
+  lines: list[str] = []
+  lines.append(
+    "== sensitivity: falls k/n and median max|psi| [rad] by equal-count bin of each sampled factor"
+  )
+  by_cell: dict[int, list] = {}
+  for s in summary["sensitivity"]:
+    by_cell.setdefault(s["cell"], []).append(s)
+  for cell, items in by_cell.items():
+    keys = list(dict.fromkeys(s["controller"] for s in items))
+    rows = []
+    for f in dict.fromkeys(s["factor"] for s in items):
+      per = {s["controller"]: s["bins"] for s in items if s["factor"] == f}
+      nb = max(len(b) for b in per.values())
+      for i in range(nb):
+        b0 = next(b[i] for b in per.values() if len(b) > i)
+        row = {"factor": f, "bin": f"{b0['lo']:.4g}..{b0['hi']:.4g}"}
+        for k in keys:
+          b = per.get(k, [])
+          row[k] = f"{b[i]['falls']}/{b[i]['n']} {_num(b[i]['metric_p50'])}" if len(b) > i else "-"
+        rows.append(row)
+    lines.append(f"-- cell {cell}: {items[0]['cell_label']}")
+    lines.append(
+      format_table(rows, [("factor", "factor", "s"), ("bin", "bin", "s")] + [(k, k, "s") for k in keys])
+    )
+    lines.append("")
+  return lines
+
+
+def _paired_section(summary: dict[str, Any]) -> list[str]:
+  """Every pair of controllers on the same samples: McNemar and the sign-test CI."""
+  lines: list[str] = []
+  lines.append(
+    "== paired: the same samples (robot, initial state, noise) for A and B; "
+    "falls: A only / B only, exact McNemar p; d = max|psi|_A - max|psi|_B [rad], "
+    "median with sign-test 95 % CI"
+  )
+  rows = []
+  for p in summary["paired"]:
+    d = p["max_abs_psi"]
+    rows.append(
+      {
+        "cell": p["cell"],
+        "a": p["a"],
+        "b": p["b"],
+        "n": p["n"],
+        "disc": f"{p['falls']['a_only']} / {p['falls']['b_only']}",
+        "pv": _num(p["falls"]["p_value"], ".3g"),
+        "d": f"{_num(d['median_diff'], '+.4f')} [{_num(d['lo'], '+.4f')}, {_num(d['hi'], '+.4f')}]",
+        "less": _pct(d["frac_a_less"]),
+      }
+    )
+  lines.append(
+    format_table(
+      rows,
+      [
+        ("cell", "cell", "d"),
+        ("a", "A", "s"),
+        ("b", "B", "s"),
+        ("n", "n", "d"),
+        ("disc", "falls A/B only", "s"),
+        ("pv", "McNemar p", "s"),
+        ("d", "median d [CI]", "s"),
+        ("less", "A<B %", "s"),
+      ],
+    )
+  )
+  lines.append("")
+  return lines
+
+
+# (summary key, section): a section is printed when its part of the summary is not empty
+_SECTIONS = (
+  ("cells", _cell_sections),
+  ("survival", _survival_section),
+  ("sensitivity", _sensitivity_section),
+  ("paired", _paired_section),
+)
+
+
+def format_report(summary: dict[str, Any]) -> str:
+  """The summary as plain-text tables (``twsbr campaign report``): the
+  campaign's header, then one section per part of the summary."""
+  c = summary["campaign"]
+  labels = {x["key"]: x["label"] for x in summary["controllers"]}
+  lines = [
+    f"campaign {c['name']} ({c['digest']}): {c['episodes_present']} of "
+    f"{c['episodes_expected']} episodes"
+    + ("" if c["complete"] else " (PARTIAL: statistics of the rows present)"),
+    "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(c["status"].items())),
+    "falls: k/n outcomes (completed + fell), % with 95 % Wilson interval; other statuses "
+    "counted in 'other', never dropped",
+    "",
+  ]
+  for key, section in _SECTIONS:
+    if summary[key]:
+      lines += section(summary)
   lines.append("controllers: " + "; ".join(f"{k} = {v}" for k, v in labels.items()))
   return "\n".join(lines) + "\n"
 
