@@ -213,3 +213,13 @@ def test_bad_toml_missing_file_unknown_name(tmp_path):
 def test_scenario_error_is_an_input_error():
   # the CLI maps InputError (a ValueError) to one line and exit code 2
   assert issubclass(ScenarioError, InputError) and issubclass(ScenarioError, ValueError)
+
+
+def test_the_docs_table_lists_every_built_in_with_its_duration():
+  """docs/scenarios.md's table of built-ins is the registry (it had lost two)."""
+  import re
+  from pathlib import Path
+
+  text = (Path(__file__).resolve().parents[2] / "docs" / "scenarios.md").read_text()
+  rows = re.findall(r"^\| (\w+) \| ([\d.]+) s \|", text, re.M)
+  assert {name: float(d) for name, d in rows} == {s.name: s.duration for s in scenarios.BUILTIN.values()}
