@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # make test-fast leaves it out
+
 SCRIPT = Path(sys.executable).with_name("twsbr")
 
 

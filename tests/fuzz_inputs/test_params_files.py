@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from strategies import (
@@ -20,6 +21,8 @@ from strategies import (
   path_name,
   toml_doc,
 )
+
+pytestmark = pytest.mark.slow  # make test-fast leaves it out
 
 TOML_OTHER = st.one_of(
   st.booleans(),

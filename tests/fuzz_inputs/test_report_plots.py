@@ -11,6 +11,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from strategies import Expect, _settings, check, invoke, toml_doc
 
+pytestmark = pytest.mark.slow  # make test-fast leaves it out
+
 # file names as a shell may hand them over: a byte that is no UTF-8 arrives as
 # a lone surrogate (os.fsdecode), and Path writes it back as that byte
 NAMES = st.sampled_from(["run", "my run", "caf\u00e9", "\udcffrun", "r\udce9sum\u00e9"])

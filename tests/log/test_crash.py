@@ -45,12 +45,12 @@ def _child(path: str, mode: str, log: str) -> int:
     def finish(self, rec):
       pass
 
-  run = sim.run
+  execute = sim.execute  # what `twsbr run` calls with its checked plan (sim.run calls it too)
 
-  def gated_run(*args, observers=(), stop=None, **kw):
-    return run(*args, observers=[*observers, Gate(stop)], stop=stop, **kw)
+  def gated_execute(plan, *, observers=(), stop=None):
+    return execute(plan, observers=[*observers, Gate(stop)], stop=stop)
 
-  sim.run = gated_run
+  sim.execute = gated_execute
   argv = ["run", "--scenario", SCENARIO, "--Ts", str(TS)]
   return cli.main(argv + (["--log", path] if log == "log" else []))
 

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # make test-fast leaves it out
+
 pytest.importorskip("atheris")  # the test extra installs it; without it, say so
 
 TARGET = Path(__file__).resolve().parents[1] / "fuzz" / "fuzz_log.py"

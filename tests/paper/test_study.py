@@ -140,6 +140,7 @@ def test_cli_plants_are_case_insensitive():
   assert cli.build_parser().parse_args(["bench", "paper"]).plants == ("mujoco", "analytic")
 
 
+@pytest.mark.slow
 def test_sweep_smoke(robot, tmp_path):
   res = bench.run_sweep(out=tmp_path, robot=robot, smoke=True, echo=lambda *_: None)
   assert (tmp_path / "sweep.json").exists()
