@@ -9,6 +9,8 @@ lists name the members of an enum, which Python declares in its class body:
 tests/core/test_choices.py holds them to each other.
 """
 
+from pathlib import Path
+
 CONTROLLERS = ("lqr", "mpc", "lqt")  # lqt: the LQ preview tracker
 LQR_DESIGNS = ("dlqr", "continuous")  # the names for continuous=False / True
 LQR_WEIGHTS = ("paper", "bryson")
@@ -21,3 +23,5 @@ MOTORS = ("affine", "callback", "dcmotor")
 ESTIMATORS = ("kf", "complementary", "none")
 DEFAULT_TS = 0.1  # [s] the control period (the paper's)
 DEFAULT_LIVE_PORT = 8765  # the Foxglove WebSocket default
+PAPER_OUT = Path("out/paper")  # `twsbr bench paper`'s output folder
+SWEEP_OUT = Path("out/sweep")  # `twsbr bench sweep`'s

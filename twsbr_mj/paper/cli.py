@@ -10,7 +10,6 @@ arguments are parsed, before anything heavy is imported.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from twsbr_mj.cli.options import (
   PLANTS,
@@ -20,10 +19,10 @@ from twsbr_mj.cli.options import (
   add_sensing_arguments,
   robot_from_args,
 )
+from twsbr_mj.core.choices import PAPER_OUT, SWEEP_OUT
 from twsbr_mj.core.validators import folder_option, output_dir
 
-DEFAULT_OUT = Path("out/paper")
-DEFAULT_SWEEP_OUT = Path("out/sweep")
+DEFAULT_OUT, DEFAULT_SWEEP_OUT = PAPER_OUT, SWEEP_OUT
 
 __all__ = ["DEFAULT_OUT", "DEFAULT_SWEEP_OUT", "PLANTS", "add_arguments", "run"]
 

@@ -52,11 +52,13 @@ from twsbr_mj.controllers.lq_tracker import LQTracker
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
+from twsbr_mj.core.choices import PAPER_OUT as DEFAULT_OUT
+from twsbr_mj.core.choices import PLANTS
+from twsbr_mj.core.choices import SWEEP_OUT as DEFAULT_SWEEP_OUT
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.core.jsonio import write_json
 from twsbr_mj.core.metrics import columns
 from twsbr_mj.core.tables import format_table
-from twsbr_mj.paper.cli import DEFAULT_OUT, DEFAULT_SWEEP_OUT, PLANTS
 from twsbr_mj.robot.params import RobotParams
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim.record import MetricOptions, RunRecord
