@@ -9,13 +9,13 @@ replays each control period as ``mj_setState`` + ``d.ctrl[:] = u`` +
 ``mj_step(m, d, nstep=Ts/dt)`` (one C call per period; 200 Python calls in
 all). A second reference, ``mj_step(m, d, nstep=N)`` in one call from rest, is
 shown for information. Cases are interleaved (A, B, A, B, ...) and the ratio
-is of medians. Target (issues 2 and 6): ratio <= 1.3.
+is of medians. Target: ratio <= 1.3.
 
 MPC: the reference is the bare physics plus the time the controller reports
 inside OSQP (``solve_time``, summed over the episode, taken from the same
 timed runs), so the ratio is the glue's cost over physics + solver.
 
-Sensing rows (issue 11): the LQR through the ``nxt`` sensors and the Kalman
+Sensing rows: the LQR through the ``nxt`` sensors and the Kalman
 filter (sensor sampling at 250 Hz, noise models, MuJoCo's position and velocity
 stages once per period for the sample at the control instant, the filter over
 the period's 25 samples), against the bare physics of the same trajectory.
@@ -42,8 +42,8 @@ from twsbr_mj.sim.plants import MuJoCoPlant
 
 NAME = "closed_loop"
 TARGET_RATIO = 1.3
-TARGET_SENSING = 1.5  # with sensors and an estimator in the loop (issue 11)
-DURATION = 20.0  # s: the episode issue 2 asks for
+TARGET_SENSING = 1.5  # with sensors and an estimator in the loop
+DURATION = 20.0  # s: the episode length of the target
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 

@@ -12,7 +12,7 @@ One 120 s LQR run (the "pulse" references repeated, 240 000 physics steps at
   version's reader rebuilt the record (a Python loop per message); this is
   the reference the ratio is taken against.
 
-Target (issue 9): ``read_log`` of the 120 s log <= 1 s (median).
+Target: ``read_log`` of the 120 s log <= 1 s (median).
 
 ``python -m benchmarks.log_readback [--smoke]`` (smoke: a 20 s log, 1 repeat)
 """

@@ -30,7 +30,7 @@ log's ``/state`` and ``/tf`` the stream leaves out.
 A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
 attachments, blocks, messages), and ``close()`` (last chunk, summary,
-rename). Figures are medians; ratio = logged / unlogged. Target (issue 9):
+rename). Figures are medians; ratio = logged / unlogged. Target:
 ratio <= 1.25 at the physics rate. Each logged file is read back whole
 (``read_log``) and its time reported beside.
 

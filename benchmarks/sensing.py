@@ -1,4 +1,4 @@
-"""The controllers through the NXT's sensors, an estimator and a delay (issue 11).
+"""The controllers through the NXT's sensors, an estimator and a delay.
 
 For the LQR and the paper-preset MPC (p = 10, m = 2, |u| <= 5 V) on ``tilt``,
 ``pulse`` and paper case 1, on MuJoCo, each with: ideal sensing (the exact

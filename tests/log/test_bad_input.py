@@ -1,5 +1,5 @@
-"""Damaged, foreign and still-written logs: each test names the defect it pins
-(issue 9, section 3). Damage is made by hand on real logs; what survives is
+"""Damaged, foreign and still-written logs: each test names the defect it pins.
+Damage is made by hand on real logs; what survives is
 compared with the run itself."""
 
 import os

@@ -47,8 +47,8 @@ def test_case2_unconstrained_controllers_exceed_the_limit(case2, robot):
   assert lqr["supply_saturated"] == (lqr["max_abs_u_cmd"] > robot.params.v_supply)
 
 
-def test_case2_pitch_bounded_mpc_done_when(case2):
-  """Issue 3's done-when on MuJoCo: never more than 5 V, no fall, |psi| <= 0.011
+def test_case2_pitch_bounded_mpc_keeps_both_bounds(case2):
+  """The paper's case 2 on MuJoCo: never more than 5 V, no fall, |psi| <= 0.011
   at every physics step; at the control instants the paper's bound is exceeded
   by the model error (measured 0.0101), the 2% back-off meets 0.01."""
   r = _row(case2, "mpc_u_psi")
@@ -64,7 +64,7 @@ def test_case2_pitch_bounded_mpc_done_when(case2):
 
 
 def test_case2_prestabilised_mpc_holds_both_bounds_and_tracks(case2):
-  """Issue 10's targets on MuJoCo: |u| <= 5 V; with the 5 % back-off |psi| <=
+  """The prestabilised MPC's targets on MuJoCo: |u| <= 5 V; with the 5 % back-off |psi| <=
   0.01 rad at every physics step and at every control instant; no fall;
   position overshoot <= 10 % on both edges, |position error| <= 1 cm at 15 s,
   settled (2 %) within 5 s after the return edge. After the first edge the

@@ -1,4 +1,4 @@
-"""The runner's edges: each test names the defect it pins (issue 9, section 3)."""
+"""The runner's edges: each test names the defect it pins."""
 
 import numpy as np
 import pytest
@@ -76,7 +76,7 @@ def test_a_duration_under_one_physics_step_is_refused(robot):
 
 def test_an_initial_pitch_beyond_the_fall_limit_is_refused(robot):
   """#14: psi0 = 1.5 was accepted and 'fell' at t = 0.0005. A scenario refuses
-  an initial pitch beyond the default limit itself (test_hardening_scenarios);
+  an initial pitch beyond the default limit itself (tests/sim/test_scenarios_bad_input.py);
   the runner refuses one beyond the limit it is given."""
   sc = Scenario(name="s", duration=1.0, initial=(0.0, 0.5, 0.0, 0.0, 0.0, 0.0))
   with pytest.raises(InputError, match=r"initial psi = 0.5 rad is beyond the fall limit 0.4 rad"):

@@ -1,4 +1,4 @@
-"""Scenario hardening (regressions): a disturbance shorter than a physics step
+"""Scenarios at their edges (regressions): a disturbance shorter than a physics step
 keeps its impulse; an initial pitch beyond the fall limit is refused."""
 
 import textwrap

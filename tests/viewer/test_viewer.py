@@ -13,7 +13,7 @@ different poses). A `twsbr run --sensing nxt --log` log is opened with the
 sensing layout (true vs estimated states): the same checks, without a 3D
 panel. A live run (`twsbr run --live`) is watched through the app's Foxglove
 WebSocket data source: read while it serves, then ended with Ctrl-C (SIGINT). The logs of the previous format
-(tests/data, with the three defects of issue 13) must make the same checks
+(tests/data, with the three defects the app refused) must make the same checks
 fail. Screenshots and CSVs: out/viewer/ (or $TWSBR_VIEWER_OUT).
 
 The app preloads a file in blocks and shows no sign of it: the plots of a file

@@ -604,7 +604,7 @@ def overlay_plots(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
 
 ESTIMATION_SCENARIO = "pulse"
 ESTIMATION_SEED = 0
-TOL_PSI_EST_RMS = 2e-3  # rad: pitch estimation error RMS after 1 s (issue 11's target)
+TOL_PSI_EST_RMS = 2e-3  # rad: pitch estimation error RMS after 1 s (the sensing target)
 TOL_PSI_EST_MAX = 1e-2  # rad: its maximum
 
 
