@@ -6,7 +6,8 @@ file). The file uses the format Foxglove exports (``configById`` +
 ``layout`` tree), which is what "Import from file" reads.
 
 :func:`build_layout` is the source; the JSON file next to this module is its
-output (tests/test_log_layout.py checks they agree). Regenerate with
+output (tests/log/test_encoding.py::test_shipped_layout_is_the_generated_one
+checks they agree). Regenerate with
 ``python -m twsbr_mj.log.layout``.
 """
 
