@@ -49,6 +49,10 @@ def _agrees(cell: str, value) -> bool:
 
 
 def _status(cell: str, m: dict) -> bool:
+  """'completed', 'fell at 1.04 s'; a '*' marks a run whose command exceeded the supply."""
+  if cell.endswith("*") and not m.get("supply_saturated"):
+    return False
+  cell = cell.rstrip("*")
   if m["status"] == "fell":
     return cell == f"fell at {m['end_time']:.2f} s"
   return cell == m["status"]
@@ -63,8 +67,11 @@ def paper_rows():
   robot = RobotModel()
   out = {}
   for case in ("case1", "case2"):
-    res = study.run_case(case, robot=robot, plants=("mujoco",))
-    out[case] = {r["controller"]: r for r in res["rows"]}
+    res = study.run_case(case, robot=robot)
+    out[case] = {r["controller"]: r for r in res["rows"] if r["plant"] == "mujoco"}
+    out[case].update({(r["controller"], r["plant"]): r for r in res["rows"]})
+    for m in res["rows"]:  # the pages show the time at the input limit in %
+      m["frac_at_limit_pct"] = None if m.get("frac_at_limit") is None else 100 * m["frac_at_limit"]
   return out
 
 
@@ -113,8 +120,6 @@ def test_the_paper_case_tables(paper_rows):
     "lqr_u",
     "lqr",
   ]
-  for m in paper_rows["case2"].values():  # the page shows the time at the limit in %
-    m["frac_at_limit_pct"] = None if m.get("frac_at_limit") is None else 100 * m["frac_at_limit"]
   _check(
     case2,
     keys,
@@ -126,6 +131,47 @@ def test_the_paper_case_tables(paper_rows):
       5: "frac_at_limit_pct",
       6: "rms_theta",
       9: "final_pos_error_m",
+    },
+    paper_rows["case2"],
+  )
+
+
+def test_the_paper_results_tables_of_both_plants(paper_rows):
+  text = (ROOT / "docs" / "paper.md").read_text()
+  text = text[text.index("## Results (`twsbr bench paper`)") :]
+  both = [(k, p) for k in ("lqr", "lqr_cont", "lqt", "mpc") for p in ("mujoco", "analytic")]
+  _check(
+    _table_after(text, "**Case 1** (paper:"),
+    both,
+    {
+      2: "status",
+      3: "max_abs_psi",
+      4: "max_abs_psi_ctrl",
+      5: "max_abs_u_cmd",
+      6: "rms_theta",
+      7: "settling_theta_s",
+      9: "rms_phi",
+      10: "settling_phi_s",
+    },
+    paper_rows["case1"],
+  )
+  keys = [
+    (k, p)
+    for k in ("mpc", "mpc_u", "mpc_u_psi", "mpc_u_psi_backoff", "lqr_u")
+    for p in ("mujoco", "analytic")
+  ]
+  _check(
+    _table_after(text, "**Case 2** (paper:"),
+    [*keys, ("lqr", "mujoco")],
+    {
+      2: "status",
+      3: "max_abs_psi",
+      4: "max_abs_psi_ctrl",
+      5: "max_abs_u_cmd",
+      6: "frac_at_limit_pct",
+      7: "rms_theta",
+      8: "overshoot_theta_pct",
+      9: "rms_phi",
     },
     paper_rows["case2"],
   )
