@@ -13,12 +13,6 @@ The rooms (subpackages) and their layering: CONTRIBUTING.md.
 """
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-  __version__ = version("twsbr-mj")
-except PackageNotFoundError:  # a source tree that is not installed
-  __version__ = "0+unknown"
 
 # name -> (module, attribute): the API, imported on first use
 _API = {
@@ -33,7 +27,21 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
+def _version() -> str:
+  from importlib.metadata import PackageNotFoundError, version
+
+  try:
+    return version("twsbr-mj")
+  except PackageNotFoundError:  # a source tree that is not installed
+    return "0+unknown"
+
+
 def __getattr__(name: str):
+  # looked up on first use, like the API: `import twsbr_mj` (every command's
+  # first step) stays a few milliseconds, so a Ctrl-C at start-up lands in main()
+  if name == "__version__":
+    globals()[name] = value = _version()
+    return value
   if name in _API:
     module, attr = _API[name]
     value = getattr(import_module(module), attr)

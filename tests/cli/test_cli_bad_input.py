@@ -17,7 +17,7 @@ import pytest
 from twsbr_mj import cli
 from twsbr_mj.cli import options as cli_args
 from twsbr_mj.core.errors import InputError, UsageError
-from twsbr_mj.core.validators import output_dir
+from twsbr_mj.core.outputs import output_dir
 from twsbr_mj.robot.params import RobotParams
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -161,8 +161,8 @@ def test_a_corrupt_viewer_chunk_is_reported_with_its_span(log, tmp_path, capsys)
   data = read_log(tmp_path / "fixed.mcap")
   np.testing.assert_array_equal(data.record.x, rec.x)
   assert data.record.status.value == "completed" and not data.gaps
-  # report on the damaged file names the damage and still gives the run's metrics
-  assert main(["report", str(p), "--no-plots"]) == 0
+  # report on the damaged file names the damage (exit 1) and still gives the run's metrics
+  assert main(["report", str(p), "--no-plots"]) == 1
   out = capsys.readouterr().out
   assert "viewer messages are damaged" in out and "equal the in-run metrics" in out
 

@@ -26,7 +26,7 @@ from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
 from twsbr_mj.cli.options import Checked
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import UsageError
-from twsbr_mj.core.validators import folder_option, output_dir
+from twsbr_mj.core.outputs import folder_option
 
 DEFAULT_OUT = Path("out/campaign")
 ACTIONS = ("run", "report", "replay")
@@ -178,23 +178,25 @@ def _run_spec(args) -> int:
 
   spec = specs.load(args.what, smoke=args.smoke)
   out = Path(args.out) if args.out else DEFAULT_OUT / (spec.name + ("_smoke" if args.smoke else ""))
-  output_dir("--out", out)
-  from twsbr_mj.campaign import dataset, engine
-
-  dataset.open_folder(out, spec)  # a different spec there: refused before a cluster starts
+  from twsbr_mj.campaign import engine
   from twsbr_mj.campaign.progress import Progress
 
   progress = Progress(enabled=False if args.quiet else None)
   where = args.scheduler or f"a local cluster of {args.workers or 'all'} workers"
-  print(
-    f"campaign {spec.name!r}: {spec.n_episodes} episodes ({spec.samples} samples x "
-    f"{len(spec.cells)} cells x {len(spec.controllers)} controllers) on {where}; rows in "
-    f"{out}",
-    file=sys.stderr,
-    flush=True,
-  )
+
+  def started() -> None:  # the folder checked and locked, the scheduler reached
+    print(
+      f"campaign {spec.name!r}: {spec.n_episodes} episodes ({spec.samples} samples x "
+      f"{len(spec.cells)} cells x {len(spec.controllers)} controllers) on {where}; rows in "
+      f"{out}",
+      file=sys.stderr,
+      flush=True,
+    )
+
   from twsbr_mj.sim.interrupt import StopOnSignal
 
+  # engine.run refuses a folder for another spec, a folder another run holds
+  # and a scheduler it cannot reach before it writes anything or calls started()
   try:
     with StopOnSignal() as stop:
       outcome = engine.run(
@@ -206,9 +208,12 @@ def _run_spec(args) -> int:
         on_progress=progress,
         flush_seconds=args.flush_seconds,
         stop=stop,
+        on_start=started,
       )
-  except OSError as e:  # the scheduler cannot be reached
-    raise UsageError(f"--scheduler {args.scheduler!r}: {e}") from None
+  except OSError as e:
+    if not args.scheduler:
+      raise
+    raise UsageError(f"--scheduler {args.scheduler!r}: {e}") from None  # the scheduler was lost
   finally:
     progress.close()
   print(
@@ -233,9 +238,7 @@ def _replay(args) -> int:
   out = _folder(args, "replay")
   if args.episode is None:
     raise UsageError("twsbr campaign replay needs --episode K")
-  log = Path(args.log) if args.log else None
-  if log is not None and log.exists() and not args.force:
-    raise UsageError(f"--log {args.log!r} exists; --force replaces it")
+  log = args.log  # checked by replay() before any work: an empty name, one too long, a non-file
   from twsbr_mj.campaign.replay import replay
 
   row, stored, diffs = replay(out, args.episode, log=log, force=args.force)

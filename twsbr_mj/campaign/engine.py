@@ -25,6 +25,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import socket
+import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -32,6 +34,7 @@ from pathlib import Path
 
 from twsbr_mj.campaign import dataset
 from twsbr_mj.campaign.episode import identity_row, run_batch
+from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.spec import CampaignSpec
 
 DEFAULT_BATCH = 4
@@ -42,6 +45,8 @@ POLL_SECONDS = 0.5  # how often a stop request is checked while tasks run
 # machine; benchmarks/campaign_scaling.py measures it). A cluster you start
 # yourself keeps its own configuration.
 LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+CONNECT_TIMEOUT = "20s"  # --scheduler: how long the client tries to reach it
+PROBE_SECONDS = 5.0
 
 
 @dataclasses.dataclass
@@ -80,11 +85,44 @@ def batches(todo, size: int):
     yield cur
 
 
-def _client(workers: int | None, scheduler: str | None):
+def _probe(scheduler: str) -> None:
+  """A tcp:// address nobody listens on is refused at once (the client would
+  retry for its whole timeout)."""
+  from urllib.parse import urlsplit
+
+  if not scheduler.startswith("tcp://"):
+    return
+  try:
+    u = urlsplit(scheduler)
+    host, port = u.hostname, u.port
+  except ValueError:
+    return  # the client names it
+  if not host or port is None:
+    return
+  try:
+    with socket.create_connection((host, port), timeout=PROBE_SECONDS):
+      pass
+  except ConnectionRefusedError as e:
+    raise CampaignError(f"--scheduler {scheduler!r}: cannot connect: {e.strerror or e}") from None
+  except OSError:
+    pass  # a name that does not resolve, a filtered port: the client's timeout says it
+
+
+def connect(scheduler: str):
+  """A client of the Dask scheduler at ``scheduler``; CampaignError (one line)
+  if it cannot be reached or is no address."""
+  from distributed import Client
+
+  _probe(scheduler)
+  try:
+    return Client(scheduler, timeout=CONNECT_TIMEOUT)
+  except (OSError, ValueError, TypeError) as e:
+    raise CampaignError(f"--scheduler {scheduler!r}: {' '.join(str(e).split())}") from None
+
+
+def _client(workers: int | None):
   from distributed import Client, LocalCluster
 
-  if scheduler:
-    return Client(scheduler, timeout="20s"), None
   n = workers or os.cpu_count() or 1
   import dask
 
@@ -119,6 +157,8 @@ def run(
   on_progress: Callable[[int, int, int], None] | None = None,
   flush_seconds: float = 5.0,
   stop: Callable[[], bool] | None = None,
+  on_start: Callable[[], None] | None = None,
+  on_note: Callable[[str], None] | None = None,
 ) -> Outcome:
   """Run ``spec``'s missing episodes into ``out`` and finalise it.
 
@@ -134,15 +174,49 @@ def run(
       run ends "interrupted" (:class:`twsbr_mj.sim.interrupt.StopOnSignal`).
       A task that fails after that is dropped, not written as an error
       (Ctrl-C reaches the local workers too): a rerun runs it.
+    on_start: called once the folder is checked, the scheduler reached, the
+      folder locked and repaired (:func:`.dataset.repair`), before any
+      episode runs (the CLI's status line).
+    on_note: where the one-line notes of the folder's repair go (a part set
+      aside, duplicate rows dropped; :func:`.dataset.repair`); default stderr.
+
+  One run per folder: the folder is locked for the whole run
+  (:class:`.dataset.FolderLock`) and a second run is refused (CampaignError)
+  naming the holder's pid and host, before it connects to anything.
   """
   t0 = time.perf_counter()
   out = Path(out)
+  # nothing is written to the folder before these checks: a folder for another
+  # spec, a folder another run holds, a scheduler that cannot be reached
+  dataset.check_folder(out, spec)
+  client = connect(scheduler) if scheduler else None
+  cluster = None
+  try:
+    with dataset.FolderLock(out):
+      outcome, client, cluster = _run_locked(
+        spec, out, t0, client, workers, batch, on_progress, flush_seconds, stop, on_start, on_note
+      )
+      return outcome
+  finally:
+    _close(client, cluster)
+
+
+def _note(line: str) -> None:
+  print(line, file=sys.stderr, flush=True)
+
+
+def _run_locked(spec, out, t0, client, workers, batch, on_progress, flush_seconds, stop, on_start, on_note):
+  """:func:`run` once the folder is locked; returns (outcome, client, cluster)."""
+  started = on_start or (lambda: None)
   dataset.open_folder(out, spec)
   dataset.clean_temporaries(out)
   total = spec.n_episodes
+  cluster = None
   if dataset.is_complete(out):
+    dataset.read_rows(out, columns=["episode"])  # a damaged episodes.parquet: one line naming it
+    started()
     dataset.finalise(out, spec)  # removes parts a kill during the last removal left
-    return Outcome(
+    outcome = Outcome(
       status="complete",
       out=out,
       episodes=total,
@@ -155,6 +229,11 @@ def run(
       workers=0,
       tasks=0,
     )
+    return outcome, client, cluster
+  notes = dataset.repair(out, spec)  # damaged parts set aside, duplicate rows dropped
+  started()
+  for line in notes:
+    (on_note or _note)(line)
   mask = dataset.done_mask(out, total)
   writer = dataset.RowWriter(out, spec, flush_seconds=flush_seconds)
   writer.mark_done(mask)
@@ -164,10 +243,10 @@ def run(
   tally = _Tally(total=total, done=int(mask.sum()), on_progress=on_progress)
   tally.report()
   status, tasks, n_workers = "complete", None, 0
-  client = cluster = None
   try:
     if todo.size:
-      client, cluster = _client(workers, scheduler)
+      if client is None:
+        client, cluster = _client(workers)
       n_workers = max(1, sum(client.nthreads().values()))
       tasks = _Tasks(client, spec)
       status = _stream(
@@ -180,9 +259,10 @@ def run(
   finally:
     writer.flush()
     _close(client, cluster)
+    client = cluster = None
   if status == "complete":
     dataset.finalise(out, spec)
-  return Outcome(
+  outcome = Outcome(
     status=status,
     out=out,
     episodes=total,
@@ -195,6 +275,7 @@ def run(
     workers=n_workers,
     tasks=0 if tasks is None else tasks.submitted,
   )
+  return outcome, client, cluster
 
 
 @dataclasses.dataclass

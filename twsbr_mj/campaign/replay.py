@@ -18,6 +18,9 @@ from twsbr_mj.campaign import dataset
 from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.schema import FIELDS
 from twsbr_mj.campaign.spec import from_identity
+from twsbr_mj.core import outputs
+
+OPTION = "--log"  # how the log is named in messages (twsbr campaign replay --log)
 
 
 def stored_row(out: Path, episode: int) -> dict[str, Any] | None:
@@ -46,11 +49,19 @@ def compare(stored: dict[str, Any], new: dict[str, Any]) -> list[str]:
   ]
 
 
-def replay(out: Path, episode: int, *, log: Path | None = None, force: bool = False):
+def replay(out: Path, episode: int, *, log: Path | str | None = None, force: bool = False):
   """Rerun ``episode`` of the campaign in ``out``; returns (row, stored row
-  or None, differences). ``log``: write the run to this MCAP file."""
+  or None, differences). ``log``: write the run to this MCAP file (``force``:
+  it may replace a regular file; anything else in the way, an empty name or
+  one too long is refused first, naming ``--log``). A log that cannot be
+  written (a full disk) raises :class:`~twsbr_mj.log.lifecycle.LogWriteError`
+  after the run, its ``.part`` kept."""
   from twsbr_mj.campaign.episode import run_episode
 
+  if log is not None:
+    from twsbr_mj.log.lifecycle import PART_SUFFIX
+
+    outputs.check_file(OPTION, log, force=force, reserve=len(PART_SUFFIX))
   record = dataset.read_record(out)
   spec = from_identity(record["identity"])
   if not 0 <= episode < spec.n_episodes:
@@ -63,7 +74,7 @@ def replay(out: Path, episode: int, *, log: Path | None = None, force: bool = Fa
       return ()
     from twsbr_mj.log.writer import McapLogger
 
-    loggers.append(McapLogger(log, robot=robot, force=force))
+    loggers.append(McapLogger(log, robot=robot, force=force, option=OPTION))
     return tuple(loggers)
 
   try:
@@ -71,5 +82,8 @@ def replay(out: Path, episode: int, *, log: Path | None = None, force: bool = Fa
   finally:
     for logger in loggers:
       logger.close()
+  for logger in loggers:
+    if logger.write_error is not None:
+      raise logger.write_error
   diffs = compare(stored, row) if stored is not None else []
   return row, stored, diffs

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from twsbr_mj.campaign import stats
+from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.schema import factor_columns
 from twsbr_mj.core import jsonio
 from twsbr_mj.core.tables import format_table
@@ -561,19 +562,23 @@ def write_report(out: Path, *, figures: bool = True) -> tuple[dict[str, Any], li
   table = read_rows(out)
   summary = summarise(table, record)
   rdir = out / REPORT_DIR
-  rdir.mkdir(parents=True, exist_ok=True)
-  paths = []
-  spath = rdir / SUMMARY_FILE
-  text = json.dumps(jsonio.json_safe(summary), indent=2, allow_nan=False)
-  tmp = spath.with_suffix(".json.tmp")
-  tmp.write_text(text + "\n")
-  tmp.replace(spath)
-  paths.append(spath)
-  tpath = rdir / TEXT_FILE
-  tpath.write_text(format_report(summary))
-  paths.append(tpath)
-  if figures:
-    from twsbr_mj.campaign import figures as figs
+  try:
+    rdir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    spath = rdir / SUMMARY_FILE
+    text = json.dumps(jsonio.json_safe(summary), indent=2, allow_nan=False)
+    tmp = spath.with_suffix(".json.tmp")
+    tmp.write_text(text + "\n")
+    tmp.replace(spath)
+    paths.append(spath)
+    tpath = rdir / TEXT_FILE
+    tpath.write_text(format_report(summary))
+    paths.append(tpath)
+    if figures:
+      from twsbr_mj.campaign import figures as figs
 
-    paths += figs.write_figures(summary, table, rdir)
+      paths += figs.write_figures(summary, table, rdir)
+  except OSError as e:  # a read-only folder, a full disk, a file named report
+    where = e.filename if isinstance(e.filename, str) else str(rdir)
+    raise CampaignError(f"cannot write the report: {where!r}: {e.strerror or e}") from None
   return summary, paths

@@ -12,6 +12,12 @@ other exception is a bug and keeps its traceback. When the reader of the
 output goes away (``twsbr run --json | head -c 20``) the command stops
 quietly with exit code 141 (128 + SIGPIPE, what a shell reports for a program
 killed by a broken pipe; argparse's ``--help`` ignores write errors and exits 0).
+A Ctrl-C outside a run's own handler (:mod:`twsbr_mj.sim.interrupt`), while
+the options are parsed or the handler's modules import, ends with one line
+``twsbr CMD: interrupted`` and exit code 130, whatever exception the import
+machinery made of it (pybind11: ``ImportError: initialization failed``), and
+even if C code swallowed it (it is remembered: a run that starts after it
+stops at once).
 """
 
 from __future__ import annotations
@@ -58,6 +64,45 @@ class _Parser(argparse.ArgumentParser):
   def format_help(self):
     self.populate()
     return super().format_help()
+
+  def parse_args(self, args=None, namespace=None):
+    """As argparse's, but an argument no parser knew is reported by the
+    parser of the command it was given to (its usage, the option named and the
+    likely one it meant), not by the top-level parser, as argparse does."""
+    argv = sys.argv[1:] if args is None else list(args)
+    ns, extras = self.parse_known_args(argv, namespace)
+    if extras:
+      parser = self._given_to(ns, argv, extras)
+      parser.error(parser.unrecognized(extras))
+    return ns
+
+  def _given_to(self, ns, argv: list[str], extras: list[str]) -> argparse.ArgumentParser:
+    """The deepest (sub)command parser chosen in ``ns`` such that every extra
+    argument comes after its name on the command line."""
+    parser: argparse.ArgumentParser = self
+    at = 0
+    while True:
+      sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+      name = getattr(ns, sub.dest, None) if sub is not None else None
+      if sub is None or name not in sub.choices or name not in argv[at:]:
+        return parser
+      at = argv.index(name, at) + 1
+      if any(e not in argv[at:] for e in extras):  # an extra before the command's name
+        return parser
+      parser = sub.choices[name]
+
+  def unrecognized(self, extras: list[str]) -> str:
+    """'unrecognized arguments: ...', with the closest option for a misspelt one."""
+    import difflib
+
+    known = [o for a in self._actions for o in a.option_strings if o.startswith("--")]
+    hints = []
+    for arg in extras:
+      option = arg.partition("=")[0]
+      close = difflib.get_close_matches(option, known, n=1, cutoff=0.8) if option.startswith("--") else []
+      if close:
+        hints.append(f"{option}: did you mean {close[0]}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
 
   def error(self, message):  # argparse exits 2 already; keep its one-line message
     self.print_usage(sys.stderr)
@@ -167,22 +212,62 @@ def _stdout_gone() -> int:
   return EXIT_PIPE
 
 
+def _interrupted(e: BaseException) -> bool:
+  """True if ``e`` is a Ctrl-C or was raised because of one: a KeyboardInterrupt
+  that lands in a C extension's module init (NumPy, MuJoCo, SciPy importing)
+  comes out as ``ImportError: initialization failed`` (pybind11) or another
+  error with the KeyboardInterrupt as its cause or context."""
+  seen: set[int] = set()
+  cur: BaseException | None = e
+  while cur is not None and id(cur) not in seen:
+    if isinstance(cur, KeyboardInterrupt):
+      return True
+    seen.add(id(cur))
+    cur = cur.__cause__ or cur.__context__
+  return False
+
+
+def _on_interrupt(command: str | None) -> int:
+  """The one line and exit code 130 of a Ctrl-C outside a run's own handler."""
+  # A KeyboardInterrupt that passed through exec() of a string (SciPy's
+  # array-API shim does that while it imports) leaves CPython's "unhandled Ctrl-C" flag
+  # set, and the interpreter then kills itself with SIGINT at exit instead of
+  # exiting 130; evaluating any string clears that flag.
+  exec("pass")
+  try:
+    print(f"twsbr{' ' + command if command else ''}: interrupted", file=sys.stderr)
+  except (OSError, ValueError):  # stderr gone too
+    pass
+  return EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
-  parser = build_parser()
+  command = None
   try:
-    args = parser.parse_args(argv)
-  except BrokenPipeError:  # --version into a closed pipe
-    return _stdout_gone()
-  try:
-    code = resolve(COMMANDS[args.command][1])(args)
-    sys.stdout.flush()  # a closed pipe shows here, not at exit
-    return code
-  except InputError as e:
-    message = " ".join(str(e).splitlines())
-    print(f"twsbr {args.command}: error: {message}", file=sys.stderr)
-    return EXIT_USAGE
-  except BrokenPipeError:
-    return _stdout_gone()
+    from twsbr_mj.sim.interrupt import RememberCtrlC, pending
+
+    with RememberCtrlC():
+      parser = build_parser()
+      try:
+        args = parser.parse_args(argv)
+      except BrokenPipeError:  # --version into a closed pipe
+        return _stdout_gone()
+      command = args.command
+      try:
+        code = resolve(COMMANDS[command][1])(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+      except InputError as e:
+        message = " ".join(str(e).splitlines())
+        print(f"twsbr {command}: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+      except BrokenPipeError:
+        return _stdout_gone()
+      if pending() is not None:  # a Ctrl-C whose KeyboardInterrupt some C code swallowed
+        return _on_interrupt(command)
+      return code
   except KeyboardInterrupt:
-    print(f"twsbr {args.command}: interrupted", file=sys.stderr)
-    return EXIT_INTERRUPTED
+    return _on_interrupt(command)
+  except Exception as e:
+    if _interrupted(e):  # the Ctrl-C came during an import: not a bug
+      return _on_interrupt(command)
+    raise

@@ -19,6 +19,7 @@ check given to :class:`Checked`, ends the parse with one line
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -61,8 +62,8 @@ class Checked(argparse.Action):
   def __call__(self, parser, namespace, values, option_string=None):
     try:
       value = self.check(option_string or self.dest, values)
-    except InputError as e:
-      parser.exit(EXIT_USAGE, f"{parser.prog}: error: {e}\n")
+    except InputError as e:  # one line, whatever the message quotes (as cli.main prints it)
+      parser.exit(EXIT_USAGE, f"{parser.prog}: error: {' '.join(str(e).splitlines())}\n")
     setattr(namespace, self.dest, value)
 
 
@@ -104,8 +105,19 @@ def _seconds(name: str, value: float) -> float:
   return validators.seconds(name, value, error=UsageError)
 
 
+# --u-limit at most U_LIMIT_MAX volts: the motor driver clips at the supply
+# (v_supply, 8 V by default), so a limit above any supply is no limit; 1e6 V
+# is far above every motor the benchmark models and keeps the MPC's input
+# box (its width 2 u_limit and the rows scaled by it) far from the float
+# maximum (--u-limit 1e308 overflowed in the QP stage).
+U_LIMIT_MAX = 1e6
+
+
 def _positive_volts(name: str, value: float) -> float:
-  return validators.positive(name, value, unit="volts", error=UsageError)
+  v = validators.positive(name, value, unit="volts", error=UsageError)
+  if v > U_LIMIT_MAX:
+    raise UsageError(f"{name} must be in (0, {U_LIMIT_MAX:g}] V (no supply is higher), got {value!r}")
+  return v
 
 
 def add_param_arguments(p: argparse.ArgumentParser) -> None:
@@ -190,8 +202,11 @@ def _positive_int(name: str, value) -> int:
   return validators.positive_int(name, value, error=UsageError)
 
 
-def _positive_rad(name: str, value: float) -> float:
-  return validators.positive(name, value, unit="rad", error=UsageError)
+def _pitch_bound(name: str, value: float) -> float:
+  """A bound on |psi| in (0, pi] rad: a pitch beyond pi is the body upside down
+  (the run's own fall limit is at most pi), so a larger bound is no bound;
+  --psi-limit 1e308 overflowed in the QP stage (upper - lower row bounds)."""
+  return validators.in_range(name, value, 0.0, math.pi, lo_open=True, unit="rad", error=UsageError)
 
 
 def _fraction(name: str, value: float) -> float:
@@ -235,7 +250,7 @@ def add_mpc_arguments(p: argparse.ArgumentParser) -> None:
     type=float,
     default=None,
     action=Checked,
-    check=_positive_rad,
+    check=_pitch_bound,
     metavar="RAD",
     help="mpc: soft pitch bound |psi| <= RAD (exact penalty)",
   )
@@ -261,10 +276,8 @@ def add_mpc_arguments(p: argparse.ArgumentParser) -> None:
 def mpc_options(args) -> dict:
   """The MPC options given on the command line, as MPCSettings fields."""
   opts = {field: getattr(args, opt[2:].replace("-", "_"), None) for opt, field in MPC_OPTIONS.items()}
-  opts = {k: v for k, v in opts.items() if v is not None}
-  if opts.get("formulation") == "prestabilised" and "p" in opts and "m" not in opts:
-    opts["m"] = opts["p"]
-  return opts
+  # the prestabilised form's m = p default is applied by controllers.catalog.build
+  return {k: v for k, v in opts.items() if v is not None}
 
 
 def parse_assignments(items: list[str], option: str) -> dict[str, float]:
@@ -415,6 +428,10 @@ def loop_from_args(args, params: RobotParams) -> dict[str, Any]:
 
   try:
     profile = load(args.sensing)
+  except InputError as e:
+    raise UsageError(f"--sensing: {e}") from None
+  try:  # before the estimator is designed at 1/rate (a slow rate has no Kalman gain)
+    profile.samples_per_period(getattr(args, "Ts", DEFAULT_TS))  # bench paper: the controllers' default
   except InputError as e:
     raise UsageError(f"--sensing: {e}") from None
   name = args.estimator or ("none" if profile.ideal else "kf")

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from twsbr_mj.controllers import qp
+from twsbr_mj.controllers import mpc_memory, qp
 from twsbr_mj.controllers.base import DEFAULT_TS, check_weight
 from twsbr_mj.controllers.mpc_formulation import MAX_CONDITION
 from twsbr_mj.controllers.mpc_prediction import FORMULATIONS
@@ -81,6 +81,11 @@ class MPCSettings:
       number exceeds this is refused (InputError naming the number).
     inaccurate_tol: largest primal/dual residual of a "solved inaccurate"
       result that is still applied (status INACCURATE).
+    max_memory: [bytes] the memory guard: settings whose controller would
+      need more (:meth:`memory_estimate`, :mod:`.mpc_memory`) are refused
+      here, before anything is built (:class:`~.mpc_memory.MPCSizeError`
+      naming the horizons, the size and the limit); default
+      :data:`~.mpc_memory.DEFAULT_MAX_MEMORY` (2 GiB).
 
   Compares by value; not hashable (``osqp_settings`` is a mapping).
   """
@@ -104,6 +109,7 @@ class MPCSettings:
   daqp_settings: Mapping | None = None
   inaccurate_tol: float = DEFAULT_INACCURATE_TOL
   max_condition: float = MAX_CONDITION
+  max_memory: float = mpc_memory.DEFAULT_MAX_MEMORY
 
   def __post_init__(self):
     def put(name, value):  # frozen: the normalised value replaces the given one
@@ -143,11 +149,29 @@ class MPCSettings:
     put("daqp_settings", types.MappingProxyType(qp.daqp_settings(self.daqp_settings)))
     put("inaccurate_tol", validators.positive("inaccurate_tol", self.inaccurate_tol))
     put("max_condition", validators.positive("max_condition", self.max_condition))
+    put("max_memory", validators.positive("max_memory", self.max_memory, unit="bytes"))
+    # last: the estimate needs the horizons, the formulation, the bounds and the solver
+    mpc_memory.check(**self._size(), max_memory=self.max_memory)
 
   @property
   def predicted_psi_limit(self) -> float | None:
     """The pitch bound the prediction keeps [rad]: psi_limit (1 - psi_backoff)."""
     return None if self.psi_limit is None else self.psi_limit * (1.0 - self.psi_backoff)
+
+  def memory_estimate(self) -> mpc_memory.MemoryEstimate:
+    """The memory the controller of these settings allocates (:func:`.mpc_memory.estimate`)."""
+    return mpc_memory.estimate(**self._size())
+
+  def _size(self) -> dict:
+    return {
+      "p": self.p,
+      "m": self.m,
+      "formulation": self.formulation,
+      "solver": self.solver,
+      "u_limit": self.u_limit is not None,
+      "du_limit": self.du_limit is not None,
+      "psi_limit": self.psi_limit is not None,
+    }
 
   def as_dict(self) -> dict:
     """Every field as plain JSON types (lists, dicts, floats, None)."""

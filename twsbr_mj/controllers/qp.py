@@ -164,6 +164,10 @@ class DAQPStage(_Stage):
   The workspace is set up once; each period only q, l, u are updated and the
   solve starts from the previous period's active set.
 
+  A QP without constraint rows (an MPC without bounds, solver="daqp") is
+  solved too: DAQP then returns the unconstrained minimiser -P^-1 q, the
+  closed form's answer to solver precision.
+
   Args:
     qp: the QP (P positive definite).
     settings: DAQP settings (:func:`daqp_settings`).
@@ -200,7 +204,10 @@ class DAQPStage(_Stage):
   def solve(self, w: np.ndarray, relax: float = 0.0) -> Outcome:
     self._fill(w, relax)
     model = self.model
-    model.update(f=self.q, bupper=self.u, blower=self.l)
+    if self.nc:
+      model.update(f=self.q, bupper=self.u, blower=self.l)
+    else:  # no rows: DAQP's update indexes the bounds' first entry (IndexError on empty ones)
+      model.update(f=self.q)
     x, _, flag, info = model.solve()
     self.iterations = int(info["iterations"])
     self.run_time = float(info["solve_time"])

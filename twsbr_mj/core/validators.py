@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
-from twsbr_mj.core.errors import InputError, UsageError
+from twsbr_mj.core.errors import InputError
 
 _REAL = (int, float)
 
@@ -103,6 +102,24 @@ def in_range(
   return v
 
 
+# how far n * step may be from a value that it is "equal" to: the rounding of
+# the two decimal inputs and of the product (about 1.5 ulp), with a margin;
+# anything further is a different value (0.1000000001 s is no 200 x 0.5 ms)
+MULTIPLE_RTOL = 8 * 2.0**-52
+
+
+def whole_multiple(value: float, step: float) -> int | None:
+  """n if ``value`` is n >= 1 whole ``step``s within floating-point rounding
+  (:data:`MULTIPLE_RTOL`), else None. Both are positive finite floats."""
+  ratio = value / step
+  if not ratio < 2**53:  # beyond any whole count a float holds (or inf)
+    return None
+  n = round(ratio)
+  if n < 1 or abs(n * step - value) > MULTIPLE_RTOL * value:
+    return None
+  return int(n)
+
+
 def positive_int(name: str, value: Any, *, minimum: int = 1, error: type[InputError] = InputError) -> int:
   """An integer >= ``minimum`` (a float with an integer value is accepted)."""
   v = _as_float(value)
@@ -134,40 +151,3 @@ def comma_list(
     opts = tuple(options)
     items = [choice(name, s, opts, error=error) for s in items]
   return tuple(items)
-
-
-# --- output folders: checked before any work (the CLI while parsing, the library at the start) ---
-
-
-def folder_option(option: str, value: str) -> str:
-  """An output folder given on the command line, checked while parsing (with
-  :class:`twsbr_mj.cli.options.Checked`, so before the command imports anything heavy): a path that
-  is a file, or lies below one, is a :class:`UsageError`. Nothing is created;
-  :func:`output_dir` does that when the command starts."""
-  path = Path(value)
-  if path.exists() and not path.is_dir():
-    raise UsageError(f"{option} {value!r} exists and is not a folder")
-  for parent in path.parents:
-    if parent.exists():
-      if not parent.is_dir():
-        raise UsageError(f"{option} {value!r}: {str(parent)!r} is not a folder")
-      break
-  return value
-
-
-def output_dir(option: str, path: str | Path) -> Path:
-  """``path`` as an output folder, checked before any work: created if missing;
-  a :class:`UsageError` naming ``option`` and the path if it is not a folder or
-  cannot be created or written to."""
-  import tempfile
-
-  path = Path(path)
-  if path.exists() and not path.is_dir():
-    raise UsageError(f"{option} {str(path)!r} exists and is not a folder")
-  try:
-    path.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryFile(dir=path):
-      pass
-  except OSError as e:
-    raise UsageError(f"{option} {str(path)!r}: cannot write there: {e.strerror or e}") from None
-  return path

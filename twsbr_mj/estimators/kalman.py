@@ -149,7 +149,16 @@ class KalmanFilter(_KalmanModel, LinearFilter):
     self._build(params, profile, accel_noise, bias_walk, initial_bias_std)
     A, B, C = self.A, self.B, self.C
     # dlqe: the a-priori steady-state covariance P of x[n+1] = A x + G w, y = C x + v
-    _, P, _ = control.dlqe(A, np.eye(NZ), C, self.Q, self.R)
+    try:
+      _, P, _ = control.dlqe(A, np.eye(NZ), C, self.Q, self.R)
+    except (np.linalg.LinAlgError, ValueError) as e:  # e.g. 3 Hz: no stabilising solution
+      from twsbr_mj.sensing.profile import SensingError
+
+      first = str(e).splitlines()[0] if str(e) else type(e).__name__
+      raise SensingError(
+        f"sensing profile {profile.name!r}: the Kalman filter has no steady-state gain at rate = "
+        f"{profile.rate!r} Hz (sample period {self.h:.6g} s): {first}; sample faster"
+      ) from None
     self.P_prior = np.asarray(P)
     S = C @ self.P_prior @ C.T + self.R
     self.K = np.linalg.solve(S, C @ self.P_prior).T  # P C^T S^-1

@@ -17,7 +17,7 @@ from twsbr_mj.cli.options import (
   robot_from_args,
 )
 from twsbr_mj.core.jsonio import dumps
-from twsbr_mj.core.validators import folder_option
+from twsbr_mj.core.outputs import folder_option
 from twsbr_mj.fidelity.validate import DEFAULT_OUT
 
 
@@ -55,7 +55,7 @@ def run(args) -> int:
   from twsbr_mj.robot.mjmodel import RobotModel
 
   # every option before any work: a typo must not cost the seconds the checks take
-  # (--out is checked while parsing)
+  # (--out is checked while parsing; validate() makes sure it can be written to before the checks)
   lines = args.lines
   if lines is not None:
     select(lines, name="--lines")

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
   from twsbr_mj.robot.params import RobotParams
 
 DEFAULT_OUT = "out/validate"
+OUT_OPTION = "--out"  # how ``out`` is named in messages
 
 
 @dataclasses.dataclass
@@ -99,15 +100,19 @@ def validate(
     cases: run only these trajectory cases ("4a", "4b.lqr", "4b.mpc", "4c";
       default all).
   Raises InputError (before any work) for an unknown line or case, or an
-  ``out`` that is a file or lies below one.
+  ``out`` that is a file, lies below one or cannot be created or written to
+  (it is created here, when a selected line plots).
   """
-  from twsbr_mj.core.validators import folder_option
+  from twsbr_mj.core import outputs
   from twsbr_mj.fidelity import checks
 
   t0 = time.perf_counter()
-  # the plots come last, after seconds of simulation: a file in the way fails now
-  folder = None if out is None else Path(folder_option("out", str(out)))
   groups = checks.select(lines)
+  # the plots come last, after seconds of simulation: a file in the way, a
+  # folder that cannot be written to, a name too long fail now
+  folder = None if out is None else Path(outputs.folder_option(OUT_OPTION, str(out)))
+  if folder is not None and any(g.run is checks.overlay_plots for g in groups):
+    outputs.output_dir(OUT_OPTION, folder)
   ctx = checks.Context.build(
     params=params, analytic_params=analytic_params, options=options, out=folder, cases=cases
   )

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_OK
 from twsbr_mj.cli.options import Checked
-from twsbr_mj.core.validators import folder_option
+from twsbr_mj.core.outputs import folder_option
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,15 +29,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-  """``twsbr report``: the log's metrics recomputed from it alone, and the standard plots."""
+  """``twsbr report``: the log's metrics recomputed from it alone, and the standard plots.
+
+  Exit 1 if the log is damaged (what is missing or corrupt named on stderr,
+  the metrics of what is left still printed) or its metrics differ from the
+  run's; 2 for what is no log, or a ``.part`` still being written.
+  """
+  import sys
+
   from twsbr_mj.core.jsonio import dumps
+  from twsbr_mj.core.outputs import output_dir
   from twsbr_mj.core.tables import RUN_COLUMNS, format_table
-  from twsbr_mj.core.validators import output_dir
   from twsbr_mj.log import report
-  from twsbr_mj.log.reader import read_log
+  from twsbr_mj.log.lifecycle import is_locked
+  from twsbr_mj.log.reader import LogError, read_log
+  from twsbr_mj.log.recover import _writer_of
 
   path = Path(args.log)
+  try:
+    locked = is_locked(path)
+  except OSError:  # a file system without locks: nothing can hold one
+    locked = False
+  if locked:
+    raise LogError(
+      f"{str(path)!r} is still being written by {_writer_of(path)}; wait until the run ends "
+      f"(it then renames it to {path.name.removesuffix('.part')}) or stop that process first"
+    )
   data = read_log(path)
+  damage = report.damage(data)
   m = report.recompute(data)
   ok, worst, bad = report.compare(m, data.stored_metrics)
   stem = path.name.removesuffix(".part").removesuffix(".mcap")
@@ -55,6 +74,8 @@ def run(args) -> int:
           "max_abs_diff": worst,
           "gaps": data.gaps,
           "damaged_viewer": data.damaged_viewer,
+          "damaged": bool(damage),
+          "damage": damage,
         }
       )
     )
@@ -77,16 +98,16 @@ def run(args) -> int:
       print(f"metrics recomputed from the log equal the in-run metrics (max |diff| {worst:.3g})")
     for f in files:
       print(f"wrote {f}")
+  if damage:
+    print(f"twsbr report: the log is damaged: {'; '.join(damage)}", file=sys.stderr)
   if data.stored_metrics is not None and not ok:
-    import sys
-
     print(
       f"twsbr report: recomputed metrics differ from the in-run metrics: {', '.join(bad)} "
       f"(max |diff| {worst:.3g}" + ("; the log lost rows" if data.gaps else "") + ")",
       file=sys.stderr,
     )
     return EXIT_FAIL
-  return EXIT_OK
+  return EXIT_FAIL if damage else EXIT_OK
 
 
 def add_recover_arguments(p: argparse.ArgumentParser) -> None:
@@ -116,8 +137,9 @@ def run_recover(args) -> int:
     f"complete chunks"
   )
   damage = []
-  if not s.complete:
-    damage.append(f"the file was cut short: {s.truncated_bytes} trailing bytes dropped")
+  if not s.footer:
+    dropped = f"; the {s.truncated_bytes} bytes of its incomplete last record dropped"
+    damage.append(f"the file was {s.cut_short()}" + (dropped if s.truncated_bytes else ""))
   if s.bad_chunks:
     damage.append(
       f"{s.bad_chunks} corrupt chunks skipped (viewer messages at "

@@ -58,6 +58,14 @@ class LogData:
     t_start <= t < t_stop.
   damaged_viewer: [(t_start, t_end)] [s] of viewer-message chunks that fail
     their CRC (Foxglove shows nothing there; the record does not need them).
+  bad_chunks: chunks that fail their CRC or decompression, or whose framing is
+    damaged (those have no span in ``damaged_viewer``).
+  bad_attachments: attachments that fail their CRC (a record block among
+    them: its rows are in ``gaps``).
+  cut_short: what the end of the file lacks, in words ("": it ends whole
+    with its footer), :meth:`twsbr_mj.log.scan.ScanStats.cut_short`.
+  missing_bytes: bytes the file lacks at its end (a lower bound unless the
+    message says the exact count).
   """
 
   path: Path
@@ -70,6 +78,10 @@ class LogData:
   gaps: list[tuple[float, float]]
   damaged_viewer: list[tuple[float, float]] = dataclasses.field(default_factory=list)
   profile: str = ""
+  bad_chunks: int = 0
+  bad_attachments: int = 0
+  cut_short: str = ""
+  missing_bytes: int = 0
 
 
 def decode_metadata(records) -> dict[str, dict[str, Any]]:
@@ -95,8 +107,11 @@ class _Raw:
   channels: dict[str, ChannelInfo]
   footer: bool
   profile: str
-  bad_blocks: int = 0
+  bad_blocks: int = 0  # attachments failing their CRC
   bad_chunk_spans: list = dataclasses.field(default_factory=list)  # [(start ns, end ns)]
+  bad_chunks: int = 0  # with those whose framing is damaged (no span)
+  cut_short: str = ""  # how the file's end is cut ("" if it ends whole)
+  missing_bytes: int = 0
 
 
 def _channel_info(ch, schema, count: int) -> ChannelInfo:
@@ -150,7 +165,7 @@ def _read_indexed(path: Path, check_chunks: bool) -> _Raw | None:
           ok = False
         if not ok:
           spans.append((index.message_start_time, index.message_end_time))
-    return _Raw(meta, atts, channels, True, profile, bad, spans)
+    return _Raw(meta, atts, channels, True, profile, bad, spans, len(spans))
 
 
 def _read_linear(path: Path, check_chunks: bool) -> _Raw:
@@ -174,7 +189,16 @@ def _read_linear(path: Path, check_chunks: bool) -> _Raw:
     for cid, ch in chans.items()
   }
   return _Raw(
-    meta, atts, channels, stats.complete, profile, len(stats.bad_attachments), list(stats.bad_chunk_spans)
+    meta,
+    atts,
+    channels,
+    stats.footer,
+    profile,
+    len(stats.bad_attachments),
+    list(stats.bad_chunk_spans),
+    stats.bad_chunks,
+    stats.cut_short(),
+    stats.missing_bytes,
   )
 
 
@@ -249,6 +273,10 @@ def read_log(path: str | os.PathLike, *, check_chunks: bool = True) -> LogData:
     gaps=gaps,
     damaged_viewer=[(a / 1e9, b / 1e9) for a, b in raw.bad_chunk_spans],
     profile=raw.profile,
+    bad_chunks=raw.bad_chunks,
+    bad_attachments=raw.bad_blocks,
+    cut_short=raw.cut_short,
+    missing_bytes=raw.missing_bytes,
   )
 
 

@@ -22,6 +22,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from twsbr_mj.core import outputs
 from twsbr_mj.log import blocks
 from twsbr_mj.log.lifecycle import PART_SUFFIX, is_locked
 from twsbr_mj.log.reader import decode_metadata, episode_of, settings_of
@@ -29,6 +30,7 @@ from twsbr_mj.log.scan import LogError, ScanStats, iter_records
 from twsbr_mj.sim.record import RunSettings
 
 PROFILE = "twsbr"
+OPTION = "output"  # how the output is named in messages (twsbr recover's -o)
 
 
 @dataclasses.dataclass
@@ -175,13 +177,21 @@ def recover(
     force: replace ``output`` if it exists.
   """
   path = Path(path)
+  if output is not None and (not isinstance(output, (str, os.PathLike)) or not os.fspath(output)):
+    raise LogError(f"{OPTION} must be a file name, got {output!r}")  # Path("") would be "."
   out = Path(output) if output is not None else default_output(path)
-  if not path.exists():
-    raise LogError(f"{str(path)!r} does not exist")
-  if out.exists() and out.resolve() == path.resolve():
-    raise LogError(f"output {str(out)!r} is the input file; choose another with -o")
-  if out.exists() and not force:
-    raise LogError(f"{str(out)!r} exists; pass --force to replace it or -o for another name")
+  try:
+    if not path.exists():
+      raise LogError(f"{outputs.quote(path)} does not exist")
+  except OSError as e:
+    raise outputs.os_error("input", path, e, error=LogError) from None
+  # regular files only, --force or not; the folder and the name's length: one line each
+  kind = outputs.kind_of(OPTION, out, error=LogError)
+  if kind is not None and os.path.realpath(out) == os.path.realpath(path):
+    raise LogError(f"{OPTION} {outputs.quote(out)} is the input file; choose another with -o")
+  if kind == "file" and not force:
+    raise LogError(f"{outputs.quote(out)} exists; pass --force to replace it or -o for another name")
+  outputs.check_file(OPTION, out, force=True, error=LogError)
   if is_locked(path):
     raise LogError(
       f"{str(path)!r} is still being written by {_writer_of(path)}; wait until the "
@@ -214,22 +224,18 @@ def recover(
           times[1] = max(times[1], lt)
       yield rec
 
-  tmp = out.with_name(out.name + ".recovering")
-  try:
+  # written under a temporary name in the output's folder, then put in place
+  # (without --force a link, not a rename: it fails if the output appeared
+  # meanwhile, a run that finished); the temporary file never stays behind
+  with outputs.replacing(
+    OPTION,
+    out,
+    force=force,
+    appeared="appeared while recovering (did the run finish?); it was not replaced: pass --force "
+    "to replace it or -o for another name",
+    error=LogError,
+  ) as tmp:
     counts = write_records(tmp, records())
-    if force:
-      os.replace(tmp, out)
-    else:
-      try:  # link, not rename: fails if the output appeared meanwhile (a run that finished)
-        os.link(tmp, out)
-      except FileExistsError:
-        raise LogError(
-          f"{str(out)!r} appeared while recovering (did the run finish?); it was "
-          f"not replaced: pass --force to replace it or -o for another name"
-        ) from None
-  finally:
-    if tmp.exists():
-      tmp.unlink()
   return RecoverResult(
     output=out,
     stats=stats,

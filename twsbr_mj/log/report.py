@@ -55,6 +55,33 @@ def compare(recomputed: dict, stored: dict | None) -> tuple[bool, float, list[st
   return not bad, worst, bad
 
 
+def _spans(spans) -> str:
+  return ", ".join(f"{a:.3f}-{b:.3f} s" for a, b in spans)
+
+
+def damage(data: LogData) -> list[str]:
+  """What is missing or corrupt in the log, one phrase each ([]: none):
+  the bytes its end lacks, rows of the run record lost (with the time they
+  span), corrupt chunks of viewer messages (with their span) and corrupt
+  attachments. The metrics are still recomputed from what is left."""
+  out = []
+  if data.cut_short:
+    out.append(data.cut_short)
+  if data.gaps:
+    lost = sum(b - a for a, b in data.gaps)
+    out.append(f"run record rows lost at t = {_spans(data.gaps)} ({lost:.3f} s, NaN in the record)")
+  n = max(data.bad_chunks, len(data.damaged_viewer))
+  if n:
+    what = f"{n} corrupt chunk{'s' if n != 1 else ''}"
+    if data.damaged_viewer:
+      what += f" (viewer messages at t = {_spans(data.damaged_viewer)})"
+    out.append(what)
+  n = data.bad_attachments
+  if n:
+    out.append(f"{n} corrupt attachment{'s' if n != 1 else ''}")
+  return out
+
+
 def _text(text: str) -> str:
   """``text`` as matplotlib can draw it: a file name that is not UTF-8 (its
   bytes as lone surrogates) gets U+FFFD for the bytes it cannot show."""

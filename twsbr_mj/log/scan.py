@@ -47,6 +47,83 @@ class ScanStats:
   truncated_bytes: int = 0  # bytes after the last complete record
   end_offset: int = 0  # where the last complete record ends
   message_counts: dict = dataclasses.field(default_factory=dict)  # channel id -> messages indexed
+  footer: bool = False  # the file ends whole: its footer record, then the closing magic bytes
+  missing_bytes: int = 0  # bytes the file lacks at its end (0 if it ends whole; see missing_exact)
+  missing_exact: bool = True  # missing_bytes is the exact count, not only a lower bound
+  cut_in: str = ""  # where the file ends, if it does not end whole ("the data section", "its footer"...)
+
+  def cut_short(self) -> str:
+    """What the end of the file lacks, in words ("" if it ends whole)."""
+    if self.footer:
+      return ""
+    n = self.missing_bytes
+    count = f"{n} bytes missing" if self.missing_exact else f"at least {n} bytes missing"
+    return f"cut short: {count} ({self.cut_in})"
+
+
+# the fixed sizes of what closes a file: DataEnd (opcode, length, CRC), Footer
+# (opcode, length, summary start, summary offset start, CRC), the magic bytes
+_DATA_END_SIZE, _FOOTER_SIZE = 13, 29
+_LENGTH_LIMIT = 1 << 32  # mcap's own limit on a record's length
+
+
+def _record_at(buf, pos: int) -> tuple[int, int] | None:
+  """(opcode, end) of the record starting at ``pos``; None if its framing is cut."""
+  if pos + 9 > len(buf):
+    return None
+  return buf[pos], pos + 9 + int.from_bytes(buf[pos + 1 : pos + 9], "little")
+
+
+def _check_end(buf, stats: ScanStats, pos: int) -> None:
+  """Fill in how the file ends (``footer``, ``missing_bytes``, ``cut_in``);
+  ``pos``: where the scan of the data section stopped (a DataEnd or Footer
+  record if ``stats.complete``, else the first record not written whole)."""
+  n, magic = len(buf), len(MCAP_MAGIC)
+  if not stats.complete:  # cut in the data section: at least the rest of that record and the end
+    rec = _record_at(buf, pos)
+    rest = 0 if rec is None else rec[1] - n
+    closing = _DATA_END_SIZE + _FOOTER_SIZE + magic
+    stats.missing_exact = False
+    if pos >= n:
+      stats.missing_bytes = closing
+      stats.cut_in = (
+        f"it ends after its last complete record, at byte {pos}: no end-of-data record, summary or footer"
+      )
+    elif rec is not None and rec[1] - pos > _LENGTH_LIMIT:
+      stats.missing_bytes = closing
+      stats.cut_in = f"the record at byte {pos} has a length past any file's end: cut there, or damaged"
+    else:
+      stats.missing_bytes = max(rest, pos + 9 - n, 0) + closing
+      stats.cut_in = f"it ends inside a record of its data section at byte {pos}: no summary or footer"
+    return
+  if buf[pos] != _FOOTER:  # after DataEnd: walk the summary's framing to the footer
+    rec = _record_at(buf, pos)
+    pos = rec[1] if rec else n
+    while (rec := _record_at(buf, pos)) is not None and rec[1] <= n and rec[0] != _FOOTER:
+      pos = rec[1]
+  rec = _record_at(buf, pos)
+  if rec is not None and rec[0] == _FOOTER and rec[1] <= n:  # the footer is whole: then the magic
+    tail = bytes(buf[rec[1] :])
+    if len(tail) < magic and MCAP_MAGIC.startswith(tail):
+      stats.missing_bytes = magic - len(tail)
+      stats.cut_in = "it ends inside its closing magic bytes"
+    else:
+      stats.footer = True  # (bytes after the magic, if any, are not ours to judge)
+    return
+  if rec is not None and rec[0] == _FOOTER and rec[1] - pos == _FOOTER_SIZE:
+    stats.missing_bytes = rec[1] - n + magic
+    stats.cut_in = "it ends inside its footer"
+    return
+  stats.missing_exact = False
+  if pos >= n:
+    stats.missing_bytes = _FOOTER_SIZE + magic
+    stats.cut_in = f"its summary ends at byte {pos} with no footer"
+  elif rec is None or rec[1] - pos > _LENGTH_LIMIT:
+    stats.missing_bytes = max(pos + 9 - n, 0) + _FOOTER_SIZE + magic
+    stats.cut_in = f"it ends inside its summary at byte {pos}: no footer"
+  else:
+    stats.missing_bytes = rec[1] - n + _FOOTER_SIZE + magic
+    stats.cut_in = f"it ends inside its summary at byte {pos}: no footer"
 
 
 def check_file(path: Path) -> None:
@@ -140,6 +217,7 @@ def iter_records(
       if opcode in (_FOOTER, _DATA_END):
         stats.complete = True
         stats.end_offset = end
+        _check_end(buf, stats, pos)
         break
       if opcode == _MESSAGE_INDEX and length >= 6:
         cid = int.from_bytes(buf[pos + 9 : pos + 11], "little")
@@ -182,6 +260,8 @@ def iter_records(
       stats.end_offset = end
     if first:
       raise LogError(f"{str(path)!r} holds no complete MCAP record")
+    if not stats.complete:
+      _check_end(buf, stats, pos)
     stats.truncated_bytes = 0 if stats.complete else n - stats.end_offset
   except McapError as e:
     raise LogError(f"{str(path)!r} is a damaged MCAP file: {e}") from None

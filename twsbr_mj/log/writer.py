@@ -37,12 +37,15 @@ from the record's declaration
 ``/tf`` is logged at ``tf_rate`` (each message costs one SDK call, ~1 us).
 
 Crash safety: the file is written as ``NAME.mcap.part`` (locked while written,
-:mod:`twsbr_mj.log.lifecycle`) and renamed to ``NAME.mcap`` by :meth:`close`
-once the run has finished. Rows are buffered for at most ``flush_every``
-simulated seconds, then written and flushed to the OS: a ``kill -9`` loses at
-most that much (``twsbr recover`` restores the rest). A run that raises leaves
-the ``.part``, closed as valid MCAP. Signals are not the logger's business:
-the caller stops the run (:mod:`twsbr_mj.sim.interrupt`).
+:mod:`twsbr_mj.log.lifecycle`; both names checked by
+:mod:`twsbr_mj.core.outputs`: regular files only) and renamed to ``NAME.mcap``
+by :meth:`close` once the run has finished. A file that cannot be written (a
+full disk) does not stop the run: :attr:`McapLogger.write_error` says why and
+the ``.part`` is kept. Rows are buffered for at most ``flush_every`` simulated
+seconds, then written and flushed to the OS: a ``kill -9`` loses at most that
+much (``twsbr recover`` restores the rest). A run that raises leaves the
+``.part``, closed as valid MCAP. Signals are not the logger's business: the
+caller stops the run (:mod:`twsbr_mj.sim.interrupt`).
 
 Streaming (:mod:`twsbr_mj.log.live`): the file's cadence does not change with
 a live server. Blocks, ``/scene`` and ``/limits`` follow ``flush_every`` as for
@@ -88,7 +91,7 @@ from foxglove.messages import (
   Vector3,
 )
 
-from twsbr_mj.core import validators
+from twsbr_mj.core import outputs, validators
 from twsbr_mj.log import blocks, metajson
 from twsbr_mj.log import encoding as enc
 from twsbr_mj.log.layout import LAYOUT_FILE, build_layout, render
@@ -210,6 +213,75 @@ class _NoFile:
     pass
 
 
+class _Guarded:
+  """The SDK's MCAP writer, whose first failure (a full disk, a file size
+  limit: the SDK raises ``RuntimeError: FoxgloveError: ...``) is kept as one
+  :class:`LogWriteError` line instead of ending the run: the writer is then
+  closed and every later call does nothing (the channels, and a live stream
+  on them, go on). The run's metrics are still computed and
+  shown; the ``.part`` holds every chunk written before the failure, for
+  ``twsbr recover``."""
+
+  def __init__(self, writer, *, option: str, part: Path, fd: int | None):
+    self._writer, self.option, self.part, self.fd = writer, option, part, fd
+    self.error: LogWriteError | None = None
+
+  def _call(self, method: str, /, *args, **kwargs) -> None:
+    if self.error is not None:
+      return
+    try:
+      getattr(self._writer, method)(*args, **kwargs)
+    except (RuntimeError, OSError) as e:
+      self._failed(e)
+
+  def _failed(self, e: BaseException) -> None:
+    reason = _os_reason(self.fd) or (e.strerror if isinstance(e, OSError) else None) or str(e)
+    self.error = LogWriteError(
+      f"cannot write {self.option} {outputs.quote(self.part)}: {reason}; what was written before is "
+      f"kept there: twsbr recover {self.part}"
+    )
+    with contextlib.suppress(RuntimeError, OSError):
+      self._writer.close()
+
+  def write_metadata(self, *args, **kwargs) -> None:
+    self._call("write_metadata", *args, **kwargs)
+
+  def attach(self, *args, **kwargs) -> None:
+    self._call("attach", *args, **kwargs)
+
+  def flush(self) -> None:
+    self._call("flush")
+
+  def close(self) -> None:
+    self._call("close")
+
+
+def _os_reason(fd: int | None) -> str | None:
+  """The OS's reason a write to ``fd`` fails (the SDK's message does not give
+  it): one byte written past the end and truncated away again; None if that
+  byte could be written."""
+  if fd is None:
+    return None
+  try:
+    size = os.fstat(fd).st_size
+    os.pwrite(fd, b"\0", size)
+  except OSError as e:
+    return e.strerror
+  with contextlib.suppress(OSError):
+    os.ftruncate(fd, size)
+  return None
+
+
+def _sdk_path(file: PartFile) -> str:
+  """The name the SDK opens: the locked descriptor itself where the OS has
+  /proc/self/fd (the very file checked and locked, whatever its name), else
+  the ``.part``'s name."""
+  fd = file.fd
+  if fd is not None and os.path.isdir("/proc/self/fd"):
+    return f"/proc/self/fd/{fd}"
+  return os.fspath(file.part)
+
+
 class McapLogger:
   """Writes one run to an MCAP file that Foxglove opens (3D robot, plots).
 
@@ -233,7 +305,9 @@ class McapLogger:
     seed: recorded in the metadata (the runs are deterministic; None if unused).
     extra: more metadata (str -> JSON-able), recorded as the "extra" record.
     compression: chunk compression: "lz4" (default), "zstd" or None.
-    force: replace an existing NAME.mcap (refused otherwise, at once).
+    force: replace an existing regular NAME.mcap (refused otherwise, at
+      once); anything there that is not a regular file is always refused.
+    option: how ``path`` is named in messages (the CLI: "--log").
     context: the foxglove.Context for the channels (default: a new one, so
       runs in one process never mix); the live server passes its own.
     stream_rates: with a live server on ``context``: {"state" | "tf": Hz},
@@ -258,9 +332,10 @@ class McapLogger:
     force: bool = False,
     context=None,
     stream_rates: Mapping[str, float] | None = None,
+    option: str = "log",
   ):
-    if path is not None and (not isinstance(path, (str, os.PathLike)) or not str(path)):
-      raise LogWriteError(f"log path must be a file name, got {path!r}")
+    if path is not None and (not isinstance(path, (str, os.PathLike)) or not os.fspath(path)):
+      raise LogWriteError(f"{option} must be a file name, got {path!r}")
     if scalar_encoding == "json":
       raise validators.InputError(
         "scalar_encoding = 'json' is no longer offered (JSON has no NaN "
@@ -308,23 +383,33 @@ class McapLogger:
       self._writer = _NoFile()
       self._open_channels()
       return
-    self._file = PartFile(path, force=force)
+    self._file = PartFile(path, force=force, option=option)
     self.path, self.part = self._file.path, self._file.part
     opts = MCAPWriteOptions(
       compression=COMPRESSIONS[compression], profile=PROFILE, chunk_size=4 * 2**20, compression_threads=0
     )
     try:
-      self._writer = foxglove.open_mcap(
-        str(self.part),
+      sdk = foxglove.open_mcap(
+        _sdk_path(self._file),
         allow_overwrite=True,
         context=self._ctx,
         writer_options=opts,
         channel_filter=lambda ch: STREAM_KEY not in ch.metadata,
       )
-    except OSError as e:  # the SDK's message does not name the file
+    except (OSError, RuntimeError) as e:  # the SDK's message does not name the file
       self._file.release()
-      raise LogWriteError(f"cannot write log {str(self.part)!r}: {e}") from None
+      reason = e.strerror if isinstance(e, OSError) and e.strerror else e
+      raise LogWriteError(f"cannot write {option} {outputs.quote(self.part)}: {reason}") from None
+    self._writer = _Guarded(sdk, option=option, part=self.part, fd=self._file.fd)
     self._open_channels()
+
+  @property
+  def write_error(self) -> LogWriteError | None:
+    """Why the file could not be written (a full disk, a file size limit, the
+    final name taken by something else), or None. The run is not stopped by
+    it: :meth:`close` then leaves NAME.mcap.part (every chunk written before
+    the failure, for ``twsbr recover``) and returns its name."""
+    return self._writer.error if isinstance(self._writer, _Guarded) else None
 
   @property
   def context(self):
@@ -594,8 +679,9 @@ class McapLogger:
     self._last_push = time.perf_counter()
 
   def _attach_block(self, rec, rate: str, a: int, b: int, t: float, now: int) -> None:
-    """Rows a..b of ``rate`` as an exact Arrow block attachment (none without a file)."""
-    if self._file is None:
+    """Rows a..b of ``rate`` as an exact Arrow block attachment (none without a
+    file, or once the file could not be written)."""
+    if self._file is None or self.write_error is not None:
       return
     self._writer.attach(
       log_time=int(_ns(t)),
@@ -642,8 +728,11 @@ class McapLogger:
 
   def close(self) -> Path:
     """Finish the file. After :meth:`finish` it is renamed to its final name;
-    otherwise (the run raised) it stays NAME.mcap.part, a valid MCAP holding
-    every row that was final. Returns the path written. Safe to call twice."""
+    otherwise (the run raised, or the file could not be written:
+    :attr:`write_error`) it stays NAME.mcap.part, holding every row that was
+    final (a valid MCAP unless the writing failed). Returns the path written.
+    Safe to call twice; a failure to write is kept in :attr:`write_error`,
+    never raised."""
     if self._closed:
       return self.written
     self._closed = True
@@ -653,7 +742,13 @@ class McapLogger:
       finally:
         self._writer.close()
       if self._file is not None:
-        self.written = self._file.commit() if self._finished else self.part
+        self.written = self.part
+        if self._finished and self.write_error is None:
+          try:
+            self.written = self._file.commit()
+          except LogWriteError as e:  # the final name was taken meanwhile: the .part is kept
+            assert isinstance(self._writer, _Guarded)
+            self._writer.error = e
     finally:
       if self._file is not None:
         self._file.release()

@@ -20,7 +20,7 @@ from twsbr_mj.cli.options import (
   robot_from_args,
 )
 from twsbr_mj.core.choices import PAPER_OUT, SWEEP_OUT
-from twsbr_mj.core.validators import folder_option, output_dir
+from twsbr_mj.core.outputs import folder_option, output_dir
 
 DEFAULT_OUT, DEFAULT_SWEEP_OUT = PAPER_OUT, SWEEP_OUT
 

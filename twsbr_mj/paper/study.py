@@ -52,11 +52,12 @@ from twsbr_mj.controllers.lq_tracker import LQTracker
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
+from twsbr_mj.core import outputs
 from twsbr_mj.core.choices import PAPER_OUT as DEFAULT_OUT
 from twsbr_mj.core.choices import PLANTS
 from twsbr_mj.core.choices import SWEEP_OUT as DEFAULT_SWEEP_OUT
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.core.jsonio import write_json
+from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.metrics import columns
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.robot.params import RobotParams
@@ -354,9 +355,16 @@ def run_paper(
 
   t0 = time.perf_counter()
   robot = robot if robot is not None else RobotModel()
-  out = Path(out)
-  out.mkdir(parents=True, exist_ok=True)
-  factory = _logger_factory(robot, log_dir) if log_dir is not None else None
+  # every file the study writes is checked before the first run: a folder, a
+  # FIFO or a device named like one of them fails now, not after the study
+  out = outputs.output_dir("--out", out)
+  targets = [out / "paper.json"]
+  if figures:
+    targets += [out / f"{case}_{plant}.png" for case in CASES for plant in plants]
+  for path in targets:
+    outputs.check_file("--out", path, force=True)
+  loggers: list = []
+  factory = _logger_factory(robot, log_dir, plants, loggers) if log_dir is not None else None
   result: dict = {
     "robot": "NXTway-GS (Yamamoto 2008) default parameters; the paper's own parameter set is not legible",
     "params": robot.params.as_dict(),
@@ -409,20 +417,21 @@ def run_paper(
         }
         path = out / f"{case}_{plant}.png"
         through = f", {result['sensing']['label']}" if loop else ""
-        plots.paper_figure(
-          eps,
-          path,
-          title=f"{case} ({plant}{through}): {sc.description}",
-          u_limit=U_LIMIT,
-          psi_bound=PSI_BOUND if case == "case2" else None,
-          v_supply=robot.params.v_supply,
-          wheel_radius=robot.params.R,
-        )
+        with outputs.replacing("--out", path, force=True) as tmp:  # whole, or the old one stays
+          plots.paper_figure(
+            eps,
+            tmp,
+            title=f"{case} ({plant}{through}): {sc.description}",
+            u_limit=U_LIMIT,
+            psi_bound=PSI_BOUND if case == "case2" else None,
+            v_supply=robot.params.v_supply,
+            wheel_radius=robot.params.R,
+          )
         entry["figures"].append(str(path))
     result["cases"][case] = entry
   result["wall_s"] = time.perf_counter() - t0
   path = out / "paper.json"
-  write_json(path, result)
+  _write_json("--out", path, result)
   echo(
     "\nrobot: NXTway-GS defaults (not the paper's parameter set, which is not legible); "
     "pulses: see README; paper figures beside."
@@ -433,21 +442,55 @@ def run_paper(
     + (f"; logs in {log_dir}/" if log_dir is not None else "")
     + f" ({result['wall_s']:.1f} s)"
   )
+  failed = [lg.write_error for lg in loggers if lg.write_error is not None]
+  if failed:  # a full disk: the study is done and its JSON written; the logs' .part are kept
+    raise failed[0]
   return result
 
 
-def _logger_factory(robot, log_dir: Path):
+def _write_json(option: str, path: Path, data: Any) -> Path:
+  """``data`` as indented JSON at ``path``, atomically (a temporary file in the
+  folder, then renamed): a full disk leaves the previous file whole."""
+  with outputs.writing(option, path, force=True) as f:
+    f.write(dumps(data, indent=2) + "\n")
+  return path
+
+
+def _log_path(log_dir: Path, case: str, key: str, plant: str) -> Path:
+  return log_dir / f"{case}_{key}_{plant}.mcap"
+
+
+def _logger_factory(robot, log_dir: Path, plants: Sequence[str], loggers: list):
+  """The observers factory of :func:`run_case` writing one log per run to
+  ``log_dir``; every name checked first (a re-run replaces its own earlier
+  logs, regular files only); the loggers are appended to ``loggers``."""
   from twsbr_mj.log.writer import McapLogger, part_path
 
-  log_dir = Path(log_dir)
-  log_dir.mkdir(parents=True, exist_ok=True)
+  log_dir = outputs.output_dir("--log-dir", log_dir)
+  for case in CASES:
+    for spec in case_controllers(case):
+      for plant in plants:
+        path = _log_path(log_dir, case, spec.key, plant)
+        outputs.check_file("--log-dir", path, force=True, reserve=len(".part"))
+        outputs.check_file("--log-dir", part_path(path), force=True)
 
   def factory(case, spec, plant, controller):
-    path = log_dir / f"{case}_{spec.key}_{plant}.mcap"
-    for old in (path, part_path(path)):  # a re-run replaces its own earlier log
-      if old.exists():
-        old.unlink()
-    return [McapLogger(path, robot=robot, extra={"bench": "paper", "case": case, "controller_key": spec.key})]
+    path = _log_path(log_dir, case, spec.key, plant)
+    part = part_path(path)
+    if outputs.kind_of("--log-dir", part) == "file":  # a re-run replaces its own earlier log
+      try:
+        part.unlink()
+      except OSError as e:
+        raise outputs.os_error("--log-dir", part, e) from None
+    logger = McapLogger(
+      path,
+      robot=robot,
+      force=True,
+      option="--log-dir",
+      extra={"bench": "paper", "case": case, "controller_key": spec.key},
+    )
+    loggers.append(logger)
+    return [logger]
 
   return factory
 
@@ -540,6 +583,8 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   from twsbr_mj.robot.mjmodel import RobotModel
 
   t0 = time.perf_counter()
+  path = outputs.output_dir("--out", out) / "sweep.json"
+  outputs.check_file("--out", path, force=True)  # before the sweep, not after it
   robot = robot if robot is not None else RobotModel()
   params = robot.params
   amps = SMOKE_AMPLITUDES if smoke else AMPLITUDES
@@ -591,10 +636,7 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   echo(f"== sweep: case 2 and position pulses {amps[0]:g}..{amps[-1]:g} m (1-9 s, no yaw), MuJoCo ==")
   echo(table)
   result = {"smoke": smoke, "amplitudes_m": list(amps), "rows": rows, "wall_s": time.perf_counter() - t0}
-  out = Path(out)
-  out.mkdir(parents=True, exist_ok=True)
-  path = out / "sweep.json"
-  write_json(path, result)
+  _write_json("--out", path, result)
   echo(f"wrote {path} ({result['wall_s']:.1f} s)")
   return result
 

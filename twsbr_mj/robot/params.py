@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -163,11 +164,13 @@ class RobotParams:
         )
       data, table = data["robot"], "robot."
       if not isinstance(data, dict):
-        raise ParameterError(f"{label}: [robot] must be a table, got {data!r}")
+        raise ParameterError(f"{label}: [robot] must be a table, got {validators.show(data)}")
     for key, value in data.items():
       if isinstance(value, dict):
+        # a bare key as TOML writes it, any other with repr: one line whatever it holds
+        shown = key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else validators.show(key)
         raise ParameterError(
-          f"{label}: unknown table [{table}{key}]; the parameters are "
+          f"{label}: unknown table [{table}{shown}]; the parameters are "
           f"top-level keys or the keys of one [robot] table"
         )
     try:

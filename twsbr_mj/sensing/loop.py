@@ -29,11 +29,15 @@ from twsbr_mj.sensing.profile import IDEAL, SensingError, SensingProfile
 
 
 def _steps(name: str, value: float, dt: float) -> int:
-  """``value`` [s] as a whole number of physics steps, or an InputError."""
-  n = round(value / dt)
-  if abs(n * dt - value) > 1e-9 * max(value, dt):
+  """``value`` [s] as a whole number of physics steps (within floating-point
+  rounding, as the control period: :func:`twsbr_mj.sim.runner.compute_n_steps`),
+  or an InputError."""
+  if value == 0:
+    return 0
+  n = validators.whole_multiple(value, dt)
+  if n is None:
     raise InputError(f"{name} = {value!r} s is not an integer multiple of the physics timestep {dt!r} s")
-  return int(n)
+  return n
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,9 +105,10 @@ def plan(
       f"sensing profile {profile.name!r} measures, it does not give the state: "
       f"choose an estimator (kf or complementary)"
     )
-  h = 1.0 / float(profile.rate)
+  h = 1.0 / float(profile.rate)  # type: ignore[arg-type]
   n_sample = _steps(f"sensing profile {profile.name!r}: sample period 1/rate", h, dt)
-  if n_sample < 1 or n_steps % n_sample:
+  if n_sample < 1 or n_steps % n_sample or profile.samples_per_period(Ts) * n_sample != n_steps:
+    profile.samples_per_period(Ts)  # the message naming the rate and the rates allowed
     raise SensingError(
       f"sensing profile {profile.name!r}: the control period Ts = {Ts!r} s is not "
       f"an integer multiple of the sample period 1/rate = {h!r} s"

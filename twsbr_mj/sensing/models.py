@@ -57,7 +57,13 @@ class SensorSuite:
     pick = lambda a, c: None if c is None else a[c].copy()  # noqa: E731
     self._walk_k, self._noise_k = pick(self.walk, self._walk), pick(self.noise, self._noise)
     self._res = pick(self.resolution, self._quant)
-    self._inv_res = None if self._res is None else 1.0 / self._res
+    # |reading| / step beyond 2^53: the reading is already on the grid to the
+    # float's precision, and the quotient may overflow (a step of 5e-324 has
+    # no finite inverse): such readings are kept as they are (read())
+    self._on_grid = None if self._res is None else self._res * 2.0**53
+    self._fast = self._on_grid is not None and bool(np.all(self._res >= 1.0 / np.finfo(float).max))
+    self._inv_res = 1.0 / self._res if self._fast else None
+    self._grid_min = float(self._on_grid.min()) if self._on_grid is not None else np.inf
     self._hi = pick(self.range, self._clip)
     self._lo = None if self._hi is None else -self._hi
     self.reset()
@@ -93,9 +99,16 @@ class SensorSuite:
     if self._quant is not None:
       c = self._quant
       q = y[:, c]  # a view for a slice, a copy for an index array
-      q *= self._inv_res
-      q.round(out=q)
-      q *= self._res
+      if self._fast and not np.abs(q).max() >= self._grid_min:  # no quotient beyond 2^53
+        q *= self._inv_res
+        q.round(out=q)
+        q *= self._res
+      else:  # huge readings or a tiny step (see __init__): quantise the others only
+        keep = np.abs(q) >= self._on_grid
+        with np.errstate(over="ignore"):
+          r = np.round(q / self._res) * self._res
+        q = np.where(keep, q, r)
+        y[:, c] = q
       if not isinstance(c, slice):
         y[:, c] = q
     if self._clip is not None:

@@ -62,6 +62,23 @@ MEASUREMENTS = ("encoder_l", "encoder_r", "gyro")
 ACCELEROMETER_MEASUREMENTS = ("accel_x", "accel_z")
 _DIR = Path(__file__).resolve().parent
 
+# Upper bounds, so that a profile's numbers stay far from the float maximum
+# wherever they go (1e308 overflowed: noise**2, the quantiser, the sample
+# period 1/rate cast to an index):
+# - CHANNEL_MAX for resolution, noise, |bias|, bias_std [the sensor's unit]
+#   and bias_walk [unit/sqrt(s)]: 1e3 rad is 160 wheel turns of error per
+#   sample, 1e3 rad/s 160 times the NXT gyro's range, 1e3 m/s^2 100 g: beyond
+#   any sensor worth modelling, so nothing meaningful is refused; and small
+#   enough that the variances (1e6, the Kalman filter's R and Q), the readings
+#   and the offset's walk over any run that fits in memory stay finite and the
+#   filter's Riccati equation solvable.
+# - RATE_MAX [Hz]: a sample period of 1 us, 500 times shorter than the default
+#   physics step; the period must be a whole number of physics steps anyway
+#   (twsbr_mj.sensing.loop), and a run at a shorter step is beyond the memory
+#   limit within seconds.
+CHANNEL_MAX = 1e3
+RATE_MAX = 1e6
+
 
 @dataclasses.dataclass(frozen=True)
 class Channel:
@@ -82,8 +99,8 @@ class Channel:
 
   def __post_init__(self):
     for name in ("resolution", "noise", "bias_std", "bias_walk"):
-      validators.non_negative(name, getattr(self, name), error=SensingError)
-    validators.finite("bias", self.bias, error=SensingError)
+      validators.in_range(name, getattr(self, name), 0.0, CHANNEL_MAX, error=SensingError)
+    validators.in_range("bias", self.bias, -CHANNEL_MAX, CHANNEL_MAX, error=SensingError)
     v = validators._as_float(self.range)
     if v is None or not v > 0 or math.isnan(v):
       raise SensingError(
@@ -130,9 +147,28 @@ class SensingProfile:
           )
       if self.rate is None:
         raise SensingError(f"sensing profile {self.name!r}: missing field 'rate' (Hz)")
-      validators.positive("rate", self.rate, unit="Hz", error=SensingError)
+      _rate(self.rate)
     elif self.rate is not None:
-      validators.positive("rate", self.rate, unit="Hz", error=SensingError)
+      _rate(self.rate)
+
+  def samples_per_period(self, Ts: float) -> int:
+    """Samples per control period Ts [s]: rate * Ts, which must be a whole
+    number, at least one (0 for an ideal profile); else a SensingError naming
+    the rate, Ts and the rates allowed (the multiples of 1/Ts)."""
+    if self.ideal:
+      return 0
+    rate = float(self.rate)  # type: ignore[arg-type]
+    n = validators.whole_multiple(rate * Ts, 1.0)
+    if n is None:
+      base = 1.0 / Ts
+      raise SensingError(
+        f"sensing profile {self.name!r}: rate = {validators.show(self.rate)} Hz gives {rate * Ts:.6g} "
+        f"samples per control period Ts = {Ts!r} s (Ts is not an integer multiple of the sample "
+        f"period 1/rate = {1.0 / rate:.6g} s); it must give a whole number, at least one: "
+        f"a multiple of 1/Ts = {base:g} Hz ({base:g}, {2 * base:g}, {3 * base:g}, ... Hz, "
+        f"at most {RATE_MAX:g})"
+      )
+    return n
 
   @property
   def ideal(self) -> bool:
@@ -166,6 +202,10 @@ class SensingProfile:
     return out
 
 
+def _rate(value: Any) -> float:
+  return validators.in_range("rate", value, 0.0, RATE_MAX, lo_open=True, unit="Hz", error=SensingError)
+
+
 def _channel(where: str, table: Any) -> Channel:
   if not isinstance(table, Mapping):
     raise SensingError(f"{where} must be a table ([{where}]), got {validators.show(table)}")
@@ -181,7 +221,7 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "sensing") -> Sens
   check_keys("sensing profile", data, TOP_FIELDS, SensingError)
   rate = data.get("rate")
   if rate is not None:
-    rate = validators.positive("rate", rate, unit="Hz", error=SensingError)
+    rate = _rate(rate)
   sensors = {s: _channel(s, data[s]) for s in SENSORS if s in data}
   return SensingProfile(
     name=data.get("name", default_name), description=data.get("description", ""), rate=rate, **sensors

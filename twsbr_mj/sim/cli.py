@@ -10,7 +10,7 @@ import argparse
 import sys
 from typing import Any
 
-from twsbr_mj.cli.exits import EXIT_OK
+from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_OK
 from twsbr_mj.cli.options import (
   DEFAULT_LIVE_PORT,
   add_control_arguments,
@@ -23,6 +23,7 @@ from twsbr_mj.cli.options import (
   mpc_options,
   robot_from_args,
 )
+from twsbr_mj.core import outputs
 from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.tables import RUN_COLUMNS, format_table
@@ -46,6 +47,12 @@ def _plan(args) -> dict[str, Any]:
 
   if (args.realtime or args.speed is not None or args.port != DEFAULT_LIVE_PORT) and not args.live:
     raise UsageError("--realtime, --speed and --port go with --live")
+  if args.log is not None:  # "" too: a log asked for and not named is refused, not skipped
+    from twsbr_mj.log.lifecycle import PART_SUFFIX
+
+    # a device, a FIFO or a folder is refused even with --force; so is a name
+    # too long for its .part: before the run, with one line
+    outputs.check_file("--log", args.log, force=args.force, reserve=len(PART_SUFFIX))
   robot = robot_from_args(args)
   scenario = scenarios.load(args.scenario)
   controller = make_controller(
@@ -79,13 +86,17 @@ def _open_outputs(args, robot):
     from twsbr_mj.log.live import LiveServer
 
     live = LiveServer(port=args.port)  # a taken port: one line, exit 2, before any file
-  if args.log or live is not None:
+  if args.log is not None or live is not None:
     from twsbr_mj.log.writer import McapLogger
 
     # refuses an existing file without --force: a typo such as --log README.md destroys nothing
     try:
       logger = McapLogger(
-        args.log or None, robot=robot, force=args.force, **(live.logger_options() if live is not None else {})
+        args.log,
+        robot=robot,
+        force=args.force,
+        option="--log",
+        **(live.logger_options() if live is not None else {}),
       )
     except BaseException:
       if live is not None:
@@ -143,11 +154,13 @@ def _print_table(m: dict[str, Any], rec, plan: dict, logger) -> None:
       f"saturated at the {rec.settings.v_supply:g} V supply (max|u| is what it applied)"
     )
   if logger is not None:
-    print(f"log: {logger.written}")
+    print(f"log: {logger.written}" + (" (incomplete: it could not be written)" if logger.write_error else ""))
 
 
 def run(args) -> int:
-  """``twsbr run``: exit 0 whatever the episode's status (a fall is a result)."""
+  """``twsbr run``: exit 0 whatever the episode's status (a fall is a result);
+  1 when the run completed but its log could not be written (a full disk:
+  the metrics are printed, then one line naming the ``.part`` kept)."""
   from twsbr_mj.sim import runner
   from twsbr_mj.sim.interrupt import StopOnSignal
 
@@ -179,10 +192,14 @@ def run(args) -> int:
     print(dumps(m))
   else:
     _print_table(m, rec, plan, logger)
+  failed = logger.write_error if logger is not None else None
+  if failed is not None:
+    sys.stdout.flush()  # the table first, then the line that says what became of the log
+    print(f"twsbr run: error: {' '.join(str(failed).splitlines())}", file=sys.stderr)
   if stop.signal is not None:
     print(f"twsbr run: interrupted by {stop.name}", file=sys.stderr)
     return stop.exit_code
-  return EXIT_OK
+  return EXIT_FAIL if failed is not None else EXIT_OK
 
 
 def add_scenarios_arguments(p: argparse.ArgumentParser) -> None:

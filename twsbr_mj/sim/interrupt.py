@@ -13,6 +13,13 @@ period (the run ends INTERRUPTED, its record and log complete up to there);
 a second one stops at once, as the unhandled signal would
 (KeyboardInterrupt / SystemExit(128 + signal)). Outside the main thread
 (where Python cannot install handlers) it only polls and never fires.
+
+Before a run's handler is installed (while the command line is parsed and
+NumPy, SciPy and MuJoCo import), :class:`RememberCtrlC` keeps Ctrl-C's usual
+KeyboardInterrupt but also remembers it: C code that swallows the exception
+(a ``hasattr`` from C clears any error) cannot lose it, as the next
+:class:`StopOnSignal` takes it over (the run stops at its first poll), and
+the command line asks :func:`pending` once the command is done.
 """
 
 from __future__ import annotations
@@ -21,6 +28,49 @@ import signal
 import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_pending: int | None = None  # a SIGINT that RememberCtrlC saw and no StopOnSignal took over
+
+
+def pending(*, clear: bool = True) -> int | None:
+  """The SIGINT :class:`RememberCtrlC` saw since it was installed and that no
+  :class:`StopOnSignal` took over (None if none); ``clear``: forget it."""
+  global _pending
+  sig = _pending
+  if clear:
+    _pending = None
+  return sig
+
+
+class RememberCtrlC:
+  """A context manager: SIGINT still raises KeyboardInterrupt and is also
+  remembered (see :func:`pending`). Installed only over Python's default
+  handler in the main thread (an ignored SIGINT stays ignored, a caller's
+  handler stays); the previous handler is restored on exit."""
+
+  def __init__(self):
+    self._previous: object = None
+    self._installed = False
+
+  def __enter__(self) -> RememberCtrlC:
+    global _pending
+    _pending = None
+    if threading.current_thread() is threading.main_thread():
+      previous = signal.getsignal(signal.SIGINT)
+      if previous is signal.default_int_handler:
+        self._previous, self._installed = previous, True
+        signal.signal(signal.SIGINT, _remember)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    if self._installed:
+      signal.signal(signal.SIGINT, self._previous)  # type: ignore[arg-type]
+      self._installed = False
+
+
+def _remember(signum, frame) -> None:
+  global _pending
+  _pending = signum
+  raise KeyboardInterrupt
 
 
 class StopOnSignal:
@@ -33,6 +83,9 @@ class StopOnSignal:
     self._previous: dict[int, object] = {}
 
   def __enter__(self) -> StopOnSignal:
+    early = pending()
+    if early is not None:  # a Ctrl-C before the run whose KeyboardInterrupt was lost: stop at once
+      self.signal = early
     if threading.current_thread() is threading.main_thread():
       for sig in SIGNALS:
         self._previous[sig] = signal.getsignal(sig)

@@ -66,7 +66,15 @@ class RunSizeError(InputError):
 
 
 def compute_n_steps(control_period: float, physics_timestep: float) -> int:
-  """Physics steps per control period; refuses a period that is no multiple of the step."""
+  """Physics steps per control period; refuses a period that is no multiple of the step.
+
+  "A multiple" within floating-point rounding only (:data:`twsbr_mj.core.validators.MULTIPLE_RTOL`):
+  a period such as 0.1000000001 s, 200 steps of 0.5 ms only within 1e-9, is
+  refused rather than run as 0.1 s. Recording the effective period n*dt
+  instead would not make the run agree with itself: the controller was
+  designed (discretised, its MPC predicted) at the Ts it was given, and the
+  runner cannot rebuild an arbitrary controller at n*dt.
+  """
   validators.seconds("control period Ts", control_period)
   validators.seconds("physics timestep", physics_timestep)
   ratio = control_period / physics_timestep
@@ -75,13 +83,15 @@ def compute_n_steps(control_period: float, physics_timestep: float) -> int:
       f"control period Ts = {control_period!r} s is {ratio:.3g} physics steps of "
       f"{physics_timestep!r} s: choose a longer physics timestep"
     )
-  n = round(ratio)
-  if n < 1 or abs(n * physics_timestep - control_period) > 1e-9 * control_period:
+  n = validators.whole_multiple(control_period, physics_timestep)
+  if n is None:
+    below = max(1, int(ratio))
+    near = ", ".join(f"{k * physics_timestep:.12g} s" for k in sorted({below, below + 1}))
     raise InputError(
       f"control period Ts = {control_period!r} s is not an integer multiple of the "
-      f"physics timestep {physics_timestep!r} s"
+      f"physics timestep {physics_timestep!r} s (nearest: {near})"
     )
-  return int(n)
+  return n
 
 
 class Observer(Protocol):
@@ -312,6 +322,7 @@ def plan(
     seed=seed,
   )
   size = check_size(settings, max_memory=max_memory)
+  scenario.check_limits()  # values only too large: after everything wrong outright
   return RunPlan(robot, controller, scenario, plant, estimator, settings, loop, size)
 
 

@@ -45,7 +45,10 @@ supply limit clips it).
 
 The initial pitch must be inside the fall limit, ``|psi| <`` :data:`DEFAULT_PSI_LIMIT`
 (1 rad): beyond it the runner counts the robot as fallen
-(:func:`twsbr_mj.sim.runner.run`'s default ``psi_limit``).
+(:func:`twsbr_mj.sim.runner.run`'s default ``psi_limit``). Initial angles and
+reference amplitudes are at most :data:`LIMIT` (1e6 rad or m), initial rates
+at most :data:`RATE_LIMIT` (:meth:`Scenario.check_limits`, which the runner
+calls); a disturbance takes only its own kind's value field.
 """
 
 from __future__ import annotations
@@ -78,6 +81,27 @@ class ScenarioError(InputError):
 SIGNALS = ("theta", "position", "phi")
 SHAPES = ("step", "pulse", "constant")
 DISTURBANCES = ("push", "voltage")
+# the field holding each kind of disturbance's value (no other kind takes it)
+VALUE_FIELD = {"push": "force", "voltage": "offset"}
+UNITS = {"theta": "rad", "position": "m", "phi": "rad"}
+STATE_UNITS = ("rad", "rad", "rad/s", "rad/s", "rad", "rad/s")
+
+# |initial angle| (theta, phi) and |reference amplitude| at most LIMIT (rad
+# or m): an angle or position this large is still resolved to ulp(1e6) ~ 1e-10,
+# far below an encoder count (0.017 rad); beyond it the float's resolution
+# swallows the robot's motion (at 1e300 rad a wheel's turn is lost entirely:
+# silently wrong output), and the gains times the reference, the sum of
+# references and position / R approach the float maximum (1e308: overflow).
+# 1e6 rad is 160,000 wheel turns, 1e6 m a thousand km: nothing meaningful is
+# refused.
+LIMIT = 1e6
+# |initial rate| (dtheta, dpsi, dphi) at most RATE_LIMIT [rad/s]: an absurd
+# start is a legitimate way to make a run diverge (it reports DIVERGED, and
+# tests/sim/test_plants.py starts at dpsi = 1e300), but the state map adds
+# the three rates (twsbr_mj.robot.mjmodel) and 1e308 overflowed there; 1e300
+# keeps every such sum 8 orders of magnitude below the float maximum.
+RATE_LIMIT = 1e300
+STATE_LIMITS = (LIMIT, None, RATE_LIMIT, RATE_LIMIT, LIMIT, RATE_LIMIT)  # psi: the fall limit
 
 
 def _number(
@@ -88,6 +112,11 @@ def _number(
   if non_negative:
     return validators.non_negative(where, value, unit=unit, error=ScenarioError)
   return validators.finite(where, value, error=ScenarioError)
+
+
+def _bounded(where: str, value: float, unit: str, limit: float = LIMIT) -> float:
+  """A number with |value| <= limit (see LIMIT), checked after its type and finiteness."""
+  return validators.in_range(where, value, -limit, limit, unit=unit, error=ScenarioError)
 
 
 def _vector(where: str, value: Any, n: int) -> tuple[float, ...]:
@@ -141,7 +170,7 @@ class Disturbance:
   def __post_init__(self):
     if self.kind not in DISTURBANCES:
       raise ScenarioError(f"disturbance.kind must be one of {', '.join(DISTURBANCES)}; got {self.kind!r}")
-    _vector(f"disturbance.{'force' if self.kind == 'push' else 'offset'}", list(self.value), 2)
+    _vector(f"disturbance.{VALUE_FIELD[self.kind]}", list(self.value), 2)
     _number("disturbance.start", self.start, non_negative=True, unit="seconds")
     _number("disturbance.duration", self.duration, positive=True, unit="seconds")
 
@@ -162,8 +191,9 @@ class Disturbance:
 
     t = np.asarray(t, dtype=float)
     end = self.start + self.duration
-    f = (np.minimum(t + dt, end) - np.maximum(t, self.start)) / dt
-    f = np.clip(f, 0.0, 1.0)
+    # the covered time clipped to [0, dt] before dividing: a start far beyond
+    # the step (1e308 s) would overflow the quotient
+    f = np.clip(np.minimum(t + dt, end) - np.maximum(t, self.start), 0.0, dt) / dt
     f[f < 1e-9] = 0.0
     f[f > 1.0 - 1e-9] = 1.0
     return f
@@ -191,6 +221,17 @@ class Scenario:
         f"initial.psi must be inside the fall limit, |psi| < {DEFAULT_PSI_LIMIT:g} rad (beyond "
         f"it the robot counts as fallen), got {self.initial[1]!r}"
       )
+
+  def check_limits(self) -> None:
+    """Refuse (ScenarioError) an initial value or a reference amplitude beyond
+    LIMIT / RATE_LIMIT, naming it. The runner calls it last, once everything
+    that is wrong outright (a type, a duration, the run's size) is refused:
+    a value of the right type that is only too large comes after."""
+    for name, v, unit, limit in zip(STATE_NAMES, self.initial, STATE_UNITS, STATE_LIMITS):
+      if limit is not None:
+        _bounded(f"initial.{name}", v, unit, limit)
+    for i, r in enumerate(self.references):
+      _bounded(f"reference[{i}].amplitude", r.amplitude, UNITS[r.signal])
 
   @property
   def x0(self) -> np.ndarray:
@@ -265,7 +306,7 @@ class Scenario:
     out["disturbance"] = [
       {
         "kind": d.kind,
-        ("force" if d.kind == "push" else "offset"): list(d.value),
+        VALUE_FIELD[d.kind]: list(d.value),
         "start": d.start,
         "duration": d.duration,
       }
@@ -279,6 +320,18 @@ def _array_of_tables(data: Mapping[str, Any], key: str) -> list:
   if not isinstance(value, (list, tuple)):
     raise ScenarioError(f"{key} must be an array of tables ([[{key}]]), got {value!r}")
   return value
+
+
+def _indexed(e: ScenarioError, table: str, i: int) -> ScenarioError:
+  """``e`` naming the entry ``table[i]`` once: a message about ``table.FIELD``
+  (from the dataclass) becomes ``table[i].FIELD``; one already naming
+  ``table[i]`` is kept; any other gets the prefix ``table[i]: ``."""
+  msg, at = str(e), f"{table}[{i}]"
+  if msg.startswith(f"{table}."):
+    return ScenarioError(at + msg[len(table) :])
+  if msg.startswith(at):
+    return e
+  return ScenarioError(f"{at}: {msg}")
 
 
 def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
@@ -311,14 +364,20 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
         )
       )
     except ScenarioError as e:
-      raise ScenarioError(f"reference[{i}]: {e}") from None
+      raise _indexed(e, "reference", i) from None
   dists = []
   for i, d in enumerate(_array_of_tables(data, "disturbance")):
     check_keys(f"disturbance[{i}]", d, ("kind", "force", "offset", "start", "duration"), ScenarioError)
     kind = d.get("kind", "push")
     if kind not in DISTURBANCES:  # before looking for its value field, which depends on it
       raise ScenarioError(f"disturbance[{i}].kind must be one of {', '.join(DISTURBANCES)}; got {kind!r}")
-    key = "force" if kind == "push" else "offset"
+    key = VALUE_FIELD[kind]
+    for other_kind, other in VALUE_FIELD.items():
+      if other != key and other in d:  # it would be ignored: say so
+        raise ScenarioError(
+          f"disturbance[{i}]: field {other!r} does not belong to kind {kind!r} (a {kind!r} "
+          f"disturbance takes {key!r}; {other!r} belongs to kind {other_kind!r})"
+        )
     if key not in d:
       raise ScenarioError(f"disturbance[{i}]: missing field {key!r}")
     try:
@@ -331,10 +390,7 @@ def from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Sce
         )
       )
     except ScenarioError as e:
-      msg = str(e)
-      raise ScenarioError(
-        msg if msg.startswith(f"disturbance[{i}]") else f"disturbance[{i}]: {msg}"
-      ) from None
+      raise _indexed(e, "disturbance", i) from None
   desc = data.get("description", "")
   if not isinstance(desc, str):
     raise ScenarioError(f"description must be a string, got {desc!r}")

@@ -1,0 +1,107 @@
+"""Ctrl-C at any moment of `twsbr run`, and the usage a misspelt option gets
+(issue items 13 and 15)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ARGV = ["run", "--scenario", "balance"]
+# the child imports the package (twsbr_mj/__init__.py, twsbr_mj/cli), says so
+# on stdout, then does what `python -m twsbr_mj.cli run --scenario balance`
+# does: sys.exit(main())
+READY_THEN_MAIN = (
+  "import os, sys; from twsbr_mj.cli import main; os.write(1, b'ready\\n'); sys.exit(main(sys.argv[1:]))"
+)
+
+
+def _env():
+  env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+  env.pop("PYTHONWARNINGS", None)
+  return env
+
+
+def _check(delay, proc, out, err, failures):
+  text = err.decode(errors="replace")
+  if proc.returncode != 130 or "Traceback" in text or "Error" in text:
+    failures.append((delay, proc.returncode, text[-600:]))
+  elif "status" not in out.decode():  # not the run's own table: the one line
+    if not text.strip().splitlines()[-1].endswith("interrupted"):
+      failures.append((delay, proc.returncode, text[-600:]))
+
+
+def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
+  """#13: SIGINT ~0.2 s after `twsbr run` started gave 'ImportError:
+  initialization failed' and a traceback, exit 1, in 2 of 12 tries (the
+  Ctrl-C landed in a C extension's module init while NumPy/MuJoCo/SciPy
+  imported: pybind11 turns the KeyboardInterrupt into that ImportError), a
+  KeyboardInterrupt traceback while the command's options were built, or
+  death by SIGINT (-2) after 'interrupted' (a KeyboardInterrupt through
+  SciPy's exec() leaves CPython's flag for it set). Wherever it lands from
+  main() on (parsing, the handler's imports, the robot's build, the run):
+  exit 130, no traceback, one line unless the run's own handler printed its
+  table. 13 delays after the package imported, 0.02 to 1 s."""
+  failures: list = []
+  for delay in [0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.8, 1.0]:
+    proc = subprocess.Popen(
+      [sys.executable, "-c", READY_THEN_MAIN, *ARGV],
+      stdout=subprocess.PIPE,
+      stderr=subprocess.PIPE,
+      cwd=tmp_path,
+      env=_env(),
+    )
+    assert proc.stdout is not None
+    assert proc.stdout.readline() == b"ready\n"
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    _check(delay, proc, out, err, failures)
+  assert not failures, failures
+
+
+def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
+  """As reported: `python -m twsbr_mj.cli run --scenario balance`, SIGINT
+  0.05-0.3 s after the start (twsbr_mj/__init__.py looks its version up lazily,
+  so the signal lands in main(), not in an import before it)."""
+  failures: list = []
+  for delay in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3]:
+    proc = subprocess.Popen(
+      [sys.executable, "-m", "twsbr_mj.cli", *ARGV],
+      stdout=subprocess.PIPE,
+      stderr=subprocess.PIPE,
+      cwd=tmp_path,
+      env=_env(),
+    )
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    _check(delay, proc, out, err, failures)
+  assert not failures, failures
+
+
+@pytest.mark.parametrize(
+  "argv, command, named",
+  [
+    (["run", "--controler", "lqr"], "run", "--controler"),
+    (["run", "--controler=lqr"], "run", "--controler=lqr"),
+    (["report", "x.mcap", "--no-plts"], "report", "--no-plts"),
+  ],
+)
+def test_a_misspelt_option_gets_its_commands_usage(cli_run, argv, command, named):
+  """#15: `twsbr run --controler lqr` printed the top-level usage ('usage:
+  twsbr [-h] [--version] COMMAND ...'): argparse reports unrecognized
+  arguments from the top parser. Now the command's usage, and the option
+  named (with the likely one)."""
+  code, out, err = cli_run(argv)
+  assert code == 2 and out == ""
+  lines = err.strip().splitlines()
+  assert lines[0].startswith(f"usage: twsbr {command} ")
+  assert lines[-1].startswith("twsbr: error: unrecognized arguments:") and named in lines[-1]
+  assert "Traceback" not in err
+  if command == "run":
+    assert "did you mean --controller?" in lines[-1]
