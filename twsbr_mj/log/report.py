@@ -82,12 +82,6 @@ def damage(data: LogData) -> list[str]:
   return out
 
 
-def _text(text: str) -> str:
-  """``text`` as matplotlib can draw it: a file name that is not UTF-8 (its
-  bytes as lone surrogates) gets U+FFFD for the bytes it cannot show."""
-  return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
-
-
 def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """PNG plots of the episode into ``out``; returns the files written.
 
@@ -98,17 +92,17 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """
   from matplotlib.figure import Figure  # Agg canvas, no display needed
 
-  from twsbr_mj.sim.plots import paper_figure
+  from twsbr_mj.sim.plots import drawable, paper_figure
 
   ep = data.record
   s = ep.settings
   out.mkdir(parents=True, exist_ok=True)
   files = []
-  title = _text(f"{stem}: {s.controller_name} on {s.scenario_name} ({s.plant}, {ep.status.value})")
+  title = drawable(f"{stem}: {s.controller_name} on {s.scenario_name} ({s.plant}, {ep.status.value})")
   path = out / f"{stem}_response.png"
   u_limit = s.u_limit if s.u_limit is not None else s.metrics.u_limit
   paper_figure(
-    {_text(s.controller_name or stem): ep},
+    {drawable(s.controller_name or stem): ep},
     path,
     title=title,
     u_limit=u_limit,

@@ -8,8 +8,28 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import functools  # noqa: E402
+
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
+
+
+@functools.cache
+def _font_charmap() -> frozenset[int]:
+  """The code points matplotlib's default font draws."""
+  from matplotlib import font_manager, ft2font
+
+  font = ft2font.FT2Font(font_manager.findfont(font_manager.FontProperties()))
+  return frozenset(font.get_charmap())
+
+
+def drawable(text: str) -> str:
+  """``text`` as the default font can draw it: a file name that is not UTF-8
+  (its bytes as lone surrogates) and a character the font lacks (an emoji)
+  become U+FFFD, instead of a warning on stderr and an empty box."""
+  text = text.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+  known = _font_charmap()
+  return "".join(c if ord(c) in known or c in "\n\t" else "\ufffd" for c in text)
 
 
 def paper_figure(
