@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from twsbr_mj.sim.plots import save_figure
+
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 MAX_PANELS = 24  # max|psi| panels per figure (cells beyond are left out, said in the title)
 
@@ -102,7 +104,7 @@ def survival_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
       ax.legend(fontsize=7, loc="best")
     fig.suptitle(f"{summary['campaign']['name']}: falls vs {f}", fontsize=10)
     path = rdir / f"survival_{_slug(f)}.png"
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     paths.append(path)
   return paths
 
@@ -201,7 +203,7 @@ def sensitivity_figures(summary: dict[str, Any], rdir: Path) -> list[Path]:
       fontsize=9,
     )
     path = rdir / f"sensitivity_cell{cell}.png"
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     paths.append(path)
   return paths
 
@@ -274,7 +276,7 @@ def psi_distribution_figure(summary: dict[str, Any], table, rdir: Path) -> Path 
     f"{summary['campaign']['name']}: max|psi| per episode (completed + fell; 1 rad = fell){more}", fontsize=10
   )
   path = rdir / "max_abs_psi.png"
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path)
   return path
 
 

@@ -43,9 +43,13 @@ def dumps(o: Any, **kwargs) -> str:
   return json.dumps(json_safe(o), default=_plain, **kwargs)
 
 
-def write_json(path: str | Path, data: Any) -> Path:
-  """Write ``data`` as indented JSON, creating the folder; returns the path."""
-  path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(dumps(data, indent=2) + "\n")
-  return path
+def write_json(path: str | Path, data: Any, *, option: str = "--out") -> Path:
+  """Write ``data`` as indented JSON at ``path`` (its folder created),
+  atomically: a temporary file in the folder, then renamed, so a full disk
+  leaves the previous file whole; an OSError is one line naming ``option``
+  and the path. Returns the path."""
+  from twsbr_mj.core import outputs
+
+  with outputs.writing(option, path, force=True) as f:
+    f.write(dumps(data, indent=2) + "\n")
+  return Path(path)

@@ -92,7 +92,7 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   """
   from matplotlib.figure import Figure  # Agg canvas, no display needed
 
-  from twsbr_mj.sim.plots import drawable, paper_figure
+  from twsbr_mj.sim.plots import drawable, paper_figure, save_figure
 
   ep = data.record
   s = ep.settings
@@ -134,7 +134,7 @@ def write_plots(data: LogData, out: Path, *, stem: str) -> list[Path]:
   a2.grid(True, alpha=0.3)
   a2.legend(fontsize=8)
   path = out / f"{stem}_path_timing.png"
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path)
   files.append(path)
   return files
 

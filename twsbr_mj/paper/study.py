@@ -57,7 +57,7 @@ from twsbr_mj.core.choices import PAPER_OUT as DEFAULT_OUT
 from twsbr_mj.core.choices import PLANTS
 from twsbr_mj.core.choices import SWEEP_OUT as DEFAULT_SWEEP_OUT
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.core.jsonio import dumps
+from twsbr_mj.core.jsonio import write_json
 from twsbr_mj.core.metrics import columns
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.robot.params import RobotParams
@@ -431,7 +431,7 @@ def run_paper(
     result["cases"][case] = entry
   result["wall_s"] = time.perf_counter() - t0
   path = out / "paper.json"
-  _write_json("--out", path, result)
+  write_json(path, result, option="--out")
   echo(
     "\nrobot: NXTway-GS defaults (not the paper's parameter set, which is not legible); "
     "pulses: see README; paper figures beside."
@@ -446,14 +446,6 @@ def run_paper(
   if failed:  # a full disk: the study is done and its JSON written; the logs' .part are kept
     raise failed[0]
   return result
-
-
-def _write_json(option: str, path: Path, data: Any) -> Path:
-  """``data`` as indented JSON at ``path``, atomically (a temporary file in the
-  folder, then renamed): a full disk leaves the previous file whole."""
-  with outputs.writing(option, path, force=True) as f:
-    f.write(dumps(data, indent=2) + "\n")
-  return path
 
 
 def _log_path(log_dir: Path, case: str, key: str, plant: str) -> Path:
@@ -636,7 +628,7 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
   echo(f"== sweep: case 2 and position pulses {amps[0]:g}..{amps[-1]:g} m (1-9 s, no yaw), MuJoCo ==")
   echo(table)
   result = {"smoke": smoke, "amplitudes_m": list(amps), "rows": rows, "wall_s": time.perf_counter() - t0}
-  _write_json("--out", path, result)
+  write_json(path, result, option="--out")
   echo(f"wrote {path} ({result['wall_s']:.1f} s)")
   return result
 

@@ -23,6 +23,17 @@ def _font_charmap() -> frozenset[int]:
   return frozenset(font.get_charmap())
 
 
+def save_figure(fig, path: str | Path, *, option: str = "--out") -> Path:
+  """``fig`` as a PNG at ``path``, atomically (a temporary file in the folder,
+  then renamed); an OSError (a full disk) is one line naming ``option`` and
+  the path, and the previous file stays whole."""
+  from twsbr_mj.core import outputs
+
+  with outputs.replacing(option, path, force=True) as tmp:
+    fig.savefig(tmp, dpi=110)
+  return Path(path)
+
+
 def drawable(text: str) -> str:
   """``text`` as the default font can draw it: a file name that is not UTF-8
   (its bytes as lone surrogates) and a character the font lacks (an emoji)
@@ -133,7 +144,7 @@ def paper_figure(
   ax_vl.legend(fontsize=8, loc="upper right")
   if title:
     fig.suptitle(title, fontsize=10)
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path)
   plt.close(fig)
   return path
 
@@ -178,5 +189,5 @@ def overlay_figure(
   if title:
     fig.suptitle(title)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path)
   return path
