@@ -43,6 +43,7 @@ from twsbr_mj.robot.params import ParameterError, RobotParams
 
 if TYPE_CHECKING:
   from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.sensing.loop import SensingSetup
 
 
 class Checked(argparse.Action):
@@ -420,10 +421,11 @@ def add_sensing_arguments(p: argparse.ArgumentParser) -> None:
   )
 
 
-def loop_from_args(args, params: RobotParams) -> dict[str, Any]:
-  """The sensing keyword arguments of :func:`twsbr_mj.sim.runner.run` (``sensing``,
-  ``estimator``, ``delay``, ``seed``) from :func:`add_sensing_arguments`' options."""
+def loop_from_args(args, params: RobotParams) -> SensingSetup:
+  """The :class:`~twsbr_mj.sensing.loop.SensingSetup` of :func:`add_sensing_arguments`'
+  options (``.kwargs()``: the sensing keyword arguments of :func:`twsbr_mj.sim.runner.run`)."""
   from twsbr_mj import estimators
+  from twsbr_mj.sensing.loop import SensingSetup
   from twsbr_mj.sensing.profile import load
 
   try:
@@ -444,7 +446,7 @@ def loop_from_args(args, params: RobotParams) -> dict[str, Any]:
       f"--estimator none: sensing profile {profile.name!r} measures, it does not "
       f"give the state; choose kf or complementary"
     )
-  return {"sensing": profile, "estimator": estimator, "delay": args.delay, "seed": args.seed}
+  return SensingSetup(sensing=profile, estimator=estimator, delay=args.delay, seed=args.seed)
 
 
 # --- live streaming (twsbr run --live) ---------------------------------------------

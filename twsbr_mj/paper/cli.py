@@ -86,10 +86,11 @@ def run(args) -> int:
     if args.sensing.strip().lower() != "ideal" or args.delay or args.estimator not in (None, "none"):
       from twsbr_mj.cli.options import loop_from_args
 
-      loop = loop_from_args(args, robot.params)
+      setup = loop_from_args(args, robot.params)
+      loop = setup.kwargs()
       if args.out == str(DEFAULT_OUT):  # never overwrite the ideal study's folder by default
-        tail = f"_delay{loop['delay']:g}" if loop["delay"] else ""
-        args.out = str(DEFAULT_OUT.parent / f"paper_{loop['sensing'].name}{tail}")
+        tail = f"_delay{setup.delay:g}" if setup.delay else ""
+        args.out = str(DEFAULT_OUT.parent / f"paper_{setup.sensing.name}{tail}")
     out = output_dir("--out", args.out)  # checked before any work
     log_dir = None if args.no_log else output_dir("--log-dir", args.log_dir) if args.log_dir else out
     run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir, loop=loop)

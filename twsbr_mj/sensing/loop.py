@@ -41,6 +41,26 @@ def _steps(name: str, value: float, dt: float) -> int:
 
 
 @dataclasses.dataclass(frozen=True)
+class SensingSetup:
+  """What a run senses through, as asked for (not yet checked against the run's
+  timing: :func:`plan` does that): the profile, the estimator, the delay [s]
+  and the noise seed. :meth:`kwargs` gives the keyword arguments of
+  :func:`twsbr_mj.sim.runner.run`."""
+
+  sensing: SensingProfile = IDEAL
+  estimator: Any = None
+  delay: float = 0.0
+  seed: int | None = None
+
+  def kwargs(self) -> dict[str, Any]:
+    return {"sensing": self.sensing, "estimator": self.estimator, "delay": self.delay, "seed": self.seed}
+
+  @property
+  def estimator_name(self) -> str:
+    return str(getattr(self.estimator, "name", "none"))
+
+
+@dataclasses.dataclass(frozen=True)
 class Loop:
   """A checked sensing loop (module docstring). n_sample is 0 when ideal."""
 

@@ -66,9 +66,9 @@ def _plan(args) -> dict[str, Any]:
   )
   plant = runner.make_plant(robot, args.plant)
   loop = loop_from_args(args, robot.params)
-  if loop["sensing"].measurements:
-    plant.use_sensors(loop["sensing"].measurements)  # refuses what this plant cannot measure
-  run = runner.plan(robot, controller, scenario, plant=plant, **loop)  # checked once, here
+  if loop.sensing.measurements:
+    plant.use_sensors(loop.sensing.measurements)  # refuses what this plant cannot measure
+  run = runner.plan(robot, controller, scenario, plant=plant, **loop.kwargs())  # checked once, here
   return {
     "robot": robot,
     "scenario": scenario,
@@ -116,14 +116,14 @@ def _summary(rec, plan: dict, logger) -> dict[str, Any]:
       "plant": rec.settings.plant,
     }
   )
-  if rec.settings.n_meas or loop["delay"]:
+  if rec.settings.n_meas or loop.delay:
     from twsbr_mj.sensing.quality import estimation_error
 
     m.update(
       {
-        "sensing": loop["sensing"].name,
-        "estimator": getattr(loop["estimator"], "name", "none"),
-        "delay": loop["delay"],
+        "sensing": loop.sensing.name,
+        "estimator": loop.estimator_name,
+        "delay": loop.delay,
         "seed": rec.settings.sensing.get("seed"),
         **estimation_error(rec),
       }
@@ -146,8 +146,8 @@ def _print_table(m: dict[str, Any], rec, plan: dict, logger) -> None:
       f"sensing {m['sensing']}, estimator {m['estimator']}, seed {m['seed']}, delay "
       f"{m['delay']:g} s: pitch estimation error after 1 s {shown}"
     )
-  elif plan["loop"]["delay"]:
-    print(f"delay {plan['loop']['delay']:g} s")
+  elif plan["loop"].delay:
+    print(f"delay {plan['loop'].delay:g} s")
   if m["supply_saturated"]:
     print(
       f"note: the controller commanded up to {m['max_abs_u_cmd']:.3g} V; the motor driver "
