@@ -171,7 +171,7 @@ def fixed_costs(workers: int, *, imports: bool, noop_tasks: int) -> dict:
   from twsbr_mj.campaign import engine
 
   t0 = time.perf_counter()
-  client, cluster = engine._client(workers, None)
+  client, cluster = engine.local_cluster(workers)
   start = time.perf_counter() - t0
   try:
     env = client.run(probe.blas_env)

@@ -1,5 +1,4 @@
-"""Ctrl-C at any moment of `twsbr run`, and the usage a misspelt option gets
-(issue items 13 and 15)."""
+"""Ctrl-C at any moment of `twsbr run`, and the usage a misspelt option gets."""
 
 import os
 import signal
@@ -68,8 +67,18 @@ def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
   """As reported: `python -m twsbr_mj.cli run --scenario balance`, SIGINT
   0.05-0.3 s after the start (twsbr_mj/__init__.py looks its version up lazily,
   so the signal lands in main(), not in an import before it)."""
+  # A SIGINT while the interpreter itself starts (site, encodings, runpy) is
+  # CPython's own traceback, before any line of the package runs: the delays
+  # start after that start-up, measured here (on a loaded machine it exceeds 0.05 s)
+  (tmp_path / "noop.py").write_text("")
+  starts = []
+  for _ in range(3):  # `python -m` of an empty module: the interpreter's and runpy's part
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "noop"], check=True, env=_env(), cwd=tmp_path)
+    starts.append(time.perf_counter() - t0)
+  start = max(starts)
   failures: list = []
-  for delay in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3]:
+  for delay in [start + d for d in (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)]:
     proc = subprocess.Popen(
       [sys.executable, "-m", "twsbr_mj.cli", *ARGV],
       stdout=subprocess.PIPE,

@@ -120,7 +120,9 @@ def connect(scheduler: str):
     raise CampaignError(f"--scheduler {scheduler!r}: {' '.join(str(e).split())}") from None
 
 
-def _client(workers: int | None):
+def local_cluster(workers: int | None):
+  """(client, cluster): a LocalCluster of ``workers`` processes (default: the
+  cores), one thread each, started as `twsbr campaign` starts it."""
   from distributed import Client, LocalCluster
 
   n = workers or os.cpu_count() or 1
@@ -246,7 +248,7 @@ def _run_locked(spec, out, t0, client, workers, batch, on_progress, flush_second
   try:
     if todo.size:
       if client is None:
-        client, cluster = _client(workers)
+        client, cluster = local_cluster(workers)
       n_workers = max(1, sum(client.nthreads().values()))
       tasks = _Tasks(client, spec)
       status = _stream(

@@ -156,7 +156,7 @@ class CampaignSpec:
   @functools.cached_property
   def cells(self) -> tuple[Cell, ...]:
     points = list(itertools.product(*self.sweep.values())) if self.sweep else [()]
-    out = []
+    out: list[Cell] = []
     for sc, se, pt in itertools.product(self.scenarios, self.sensing, points):
       out.append(Cell(len(out), sc, se, dict(zip(self.sweep, pt))))
     return tuple(out)

@@ -22,7 +22,9 @@ stops at once).
 
 from __future__ import annotations
 
-import argparse
+# Only what Python has loaded before any line of ours runs, and two small
+# modules of the package: argparse and the rest are imported inside main(),
+# where a Ctrl-C is one line and exit 130, not a traceback from an import
 import importlib
 import os
 import sys
@@ -34,109 +36,6 @@ from twsbr_mj.core.errors import InputError
 __all__ = ["COMMANDS", "EXIT_FAIL", "EXIT_OK", "EXIT_PIPE", "EXIT_USAGE", "build_parser", "main"]
 
 
-class _Parser(argparse.ArgumentParser):
-  """An ArgumentParser whose arguments may be added on first use.
-
-  ``populate(parser)``, if given, is called once, just before the parser
-  parses or formats its usage or help; so building the top-level parser does
-  not import the modules that define each command's options.
-  """
-
-  def __init__(self, *args, populate: Callable[[argparse.ArgumentParser], None] | None = None, **kwargs):
-    super().__init__(*args, **kwargs)
-    self._populate = populate
-
-  def populate(self) -> _Parser:
-    """Add the arguments now (idempotent)."""
-    if self._populate is not None:
-      populate, self._populate = self._populate, None
-      populate(self)
-    return self
-
-  def parse_known_args(self, args=None, namespace=None):
-    self.populate()
-    return super().parse_known_args(args, namespace)
-
-  def format_usage(self):
-    self.populate()
-    return super().format_usage()
-
-  def format_help(self):
-    self.populate()
-    return super().format_help()
-
-  def parse_args(self, args=None, namespace=None):
-    """As argparse's, but an argument no parser knew is reported by the
-    parser of the command it was given to (its usage, the option named and the
-    likely one it meant), not by the top-level parser, as argparse does."""
-    argv = sys.argv[1:] if args is None else list(args)
-    ns, extras = self.parse_known_args(argv, namespace)
-    if extras:
-      parser = self._given_to(ns, argv, extras)
-      parser.error(parser.unrecognized(extras))
-    return ns
-
-  def _given_to(self, ns, argv: list[str], extras: list[str]) -> argparse.ArgumentParser:
-    """The deepest (sub)command parser chosen in ``ns`` such that every extra
-    argument comes after its name on the command line."""
-    parser: argparse.ArgumentParser = self
-    at = 0
-    while True:
-      sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
-      name = getattr(ns, sub.dest, None) if sub is not None else None
-      if sub is None or name not in sub.choices or name not in argv[at:]:
-        return parser
-      at = argv.index(name, at) + 1
-      if any(e not in argv[at:] for e in extras):  # an extra before the command's name
-        return parser
-      parser = sub.choices[name]
-
-  def unrecognized(self, extras: list[str]) -> str:
-    """'unrecognized arguments: ...', with the closest option for a misspelt one."""
-    import difflib
-
-    known = [o for a in self._actions for o in a.option_strings if o.startswith("--")]
-    hints = []
-    for arg in extras:
-      option = arg.partition("=")[0]
-      close = difflib.get_close_matches(option, known, n=1, cutoff=0.8) if option.startswith("--") else []
-      if close:
-        hints.append(f"{option}: did you mean {close[0]}?")
-    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
-
-  def error(self, message):  # argparse exits 2 already; keep its one-line message
-    self.print_usage(sys.stderr)
-    print(f"twsbr: error: {message}", file=sys.stderr)
-    raise SystemExit(EXIT_USAGE)
-
-
-class _Version(argparse.Action):
-  """``--version``: the installed distribution's version, looked up only when asked."""
-
-  def __init__(
-    self,
-    option_strings,
-    dest=argparse.SUPPRESS,
-    default=argparse.SUPPRESS,
-    help="print the version of twsbr-mj and exit",
-  ):
-    super().__init__(option_strings, dest, nargs=0, default=default, help=help)
-
-  def __call__(self, parser, namespace, values, option_string=None):
-    import importlib.metadata
-
-    try:
-      version = importlib.metadata.version("twsbr-mj")
-    except importlib.metadata.PackageNotFoundError:
-      version = "unknown (twsbr-mj is not installed)"
-    print(f"twsbr {version}")  # on stdout, like --help
-    parser.exit(EXIT_OK)
-
-
-# name -> (add_arguments, handler, help): each command area's cli.py has
-# add_arguments(parser) and run(args) (an area with a second command:
-# add_NAME_arguments, run_NAME). Named as "module:function", imported only when
-# the command is parsed or run: a cli.py imports nothing heavy at module level.
 COMMANDS: dict[str, tuple[Callable | str, Callable | str, str]] = {
   "run": (
     "twsbr_mj.sim.cli:add_arguments",
@@ -189,15 +88,12 @@ def resolve(ref: Callable | str) -> Callable:
   return getattr(importlib.import_module(module), name)
 
 
-def build_parser() -> argparse.ArgumentParser:
-  """The ``twsbr`` parser; each command's arguments are added when it is used."""
-  parser = _Parser(prog="twsbr", description="Two-wheeled self-balancing robot benchmark (MuJoCo)")
-  parser.add_argument("--version", action=_Version)
-  sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-  sub.required = True
-  for name, (add, _, help_) in COMMANDS.items():
-    sub.add_parser(name, help=help_, description=help_, populate=lambda p, add=add: resolve(add)(p))
-  return parser
+def build_parser():
+  """The ``twsbr`` parser (:mod:`twsbr_mj.cli.parser`); each command's arguments
+  are added when it is used."""
+  from twsbr_mj.cli.parser import build_parser as build
+
+  return build()
 
 
 def _stdout_gone() -> int:
@@ -244,17 +140,27 @@ def _on_interrupt(command: str | None) -> int:
 def main(argv: list[str] | None = None) -> int:
   command = None
   try:
-    from twsbr_mj.sim.interrupt import RememberCtrlC, pending
+    from twsbr_mj.sim.interrupt import DeferCtrlC, RememberCtrlC, pending
 
     with RememberCtrlC():
-      parser = build_parser()
+      # the command's own imports (NumPy, SciPy, MuJoCo: its module's PRELOAD)
+      # in a window where a Ctrl-C is kept, then acted on, not raised inside them
+      with DeferCtrlC():
+        parser = build_parser()
+        try:
+          args = parser.parse_args(argv)
+        except BrokenPipeError:  # --version into a closed pipe
+          return _stdout_gone()
+        command = args.command
+        handler = resolve(COMMANDS[command][1])
+        preload = getattr(sys.modules.get(getattr(handler, "__module__", "")), "PRELOAD", {})
+        for name in preload.get(getattr(handler, "__name__", ""), ()):
+          importlib.import_module(name)
+      if pending(clear=False) is not None:
+        pending()
+        return _on_interrupt(command)
       try:
-        args = parser.parse_args(argv)
-      except BrokenPipeError:  # --version into a closed pipe
-        return _stdout_gone()
-      command = args.command
-      try:
-        code = resolve(COMMANDS[command][1])(args)
+        code = handler(args)
         sys.stdout.flush()  # a closed pipe shows here, not at exit
       except InputError as e:
         message = " ".join(str(e).splitlines())

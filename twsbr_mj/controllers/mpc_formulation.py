@@ -165,7 +165,9 @@ def build_condensed_qp(
     P[nv, nv] = 2 * soft_weights[1]
     Gq[nv, i1] = soft_weights[0]
 
-  A_rows, Gl_rows, Gu_rows = [], [], []
+  A_rows: list[np.ndarray] = []
+  Gl_rows: list[np.ndarray] = []
+  Gu_rows: list[np.ndarray] = []
   rows = {}
 
   def add(name, A_blk, Gl_blk, Gu_blk):

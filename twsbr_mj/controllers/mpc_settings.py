@@ -204,7 +204,8 @@ def _volts(name: str, value) -> tuple[float, float]:
     return (0.0, 0.0)
   if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != analytic.NU:
     raise InputError(f"{name} must be 2 finite volts [v_l, v_r], got {value!r}")
-  return tuple(validators.finite(f"{name}[{i}]", v) for i, v in enumerate(value))
+  v_l, v_r = (validators.finite(f"{name}[{i}]", v) for i, v in enumerate(value))
+  return (v_l, v_r)
 
 
 def _plain(value):

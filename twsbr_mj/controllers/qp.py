@@ -153,6 +153,7 @@ class _Stage:
     if self._unpaired.size:
       self.l[self._unpaired] = self._lower
     if relax:
+      assert self.relax_rows is not None  # relax is asked of a stage with a relaxable row only
       a, b = self.relax_rows
       self.l[a:b] -= relax
       self.u[a:b] += relax

@@ -56,6 +56,7 @@ class ComplementaryFilter(LinearFilter):
 
       raise InputError(f"a complementary filter needs sensors; sensing profile {profile.name!r} has none")
     self.params, self.profile = params, profile
+    assert profile.rate is not None  # a profile with sensors has a rate
     self.h = h = 1.0 / float(profile.rate)
     self.offset_tc = validators.positive("offset_tc", offset_tc, unit="seconds")
     self.rate_filter = validators.in_range("rate_filter", rate_filter, 0.0, 1.0, hi_open=True)

@@ -20,6 +20,10 @@ from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.outputs import folder_option
 from twsbr_mj.fidelity.validate import DEFAULT_OUT
 
+# handler -> the modules the command line imports before it runs, in a window where a
+# Ctrl-C is kept rather than raised inside an extension's initialisation (twsbr_mj.cli.main)
+PRELOAD = {"run": ("twsbr_mj.fidelity.checks",)}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
   """``twsbr validate``'s options."""

@@ -118,7 +118,8 @@ def assemble(
   rows: dict[str, int] = {}
   for rate in RATES:
     ends = [first + len(next(iter(cols.values()))) for first, cols in decoded[rate] if cols]
-    rows[rate] = want[rate] if want[rate] is not None else max(ends, default=0)
+    wanted = want[rate]
+    rows[rate] = wanted if wanted is not None else max(ends, default=0)
   rec = RunRecord.allocate(settings, rows[record.PHYSICS], rows[record.CONTROL])
   covered = {r: np.zeros(rows[r], bool) for r in RATES}
   for rate in RATES:

@@ -27,6 +27,11 @@ DEFAULT_OUT, DEFAULT_SWEEP_OUT = PAPER_OUT, SWEEP_OUT
 __all__ = ["DEFAULT_OUT", "DEFAULT_SWEEP_OUT", "PLANTS", "add_arguments", "run"]
 
 
+# handler -> the modules the command line imports before it runs, in a window where a
+# Ctrl-C is kept rather than raised inside an extension's initialisation (twsbr_mj.cli.main)
+PRELOAD = {"run": ("twsbr_mj.paper.study",)}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
   """``twsbr bench paper`` and ``twsbr bench sweep`` with their options."""
   sub = p.add_subparsers(dest="bench", metavar="BENCH", parser_class=type(p))

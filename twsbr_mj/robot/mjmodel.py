@@ -430,9 +430,9 @@ def _compile(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions):
       xml = spec.to_xml()
       error = None
     except ValueError as e:  # mujoco raises ValueError with the compiler's message
-      error = _one_line(e).removeprefix("Error: ")
+      error = _one_line(str(e)).removeprefix("Error: ")
   if error is None:
-    said = [_one_line(w.message) for w in caught] + [_one_line(s) for s in mj.messages]
+    said = [_one_line(str(w.message)) for w in caught] + [_one_line(s) for s in mj.messages]
     if not said:
       return model, xml
     error = f"MuJoCo warns: {said[0]}"

@@ -191,7 +191,7 @@ class RobotParams:
     }
 
   @classmethod
-  def field_table(cls) -> list[tuple[str, float, str, str]]:
+  def field_table(cls) -> list[tuple[str, Any, str, str]]:
     """(name, default, unit, description) for every field, for docs and CLI."""
     return [(f.name, f.default, f.metadata["unit"], f.metadata["doc"]) for f in dataclasses.fields(cls)]
 

@@ -28,6 +28,10 @@ from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.tables import RUN_COLUMNS, format_table
 
+# handler -> the modules the command line imports before it runs, in a window where a
+# Ctrl-C is kept rather than raised inside an extension's initialisation (twsbr_mj.cli.main)
+PRELOAD = {"run": ("twsbr_mj.sim.runner", "twsbr_mj.sim.scenarios")}
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
   """``twsbr run``'s options."""

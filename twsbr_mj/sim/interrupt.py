@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from typing import Any
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _pending: int | None = None  # a SIGINT that RememberCtrlC saw and no StopOnSignal took over
@@ -73,6 +74,38 @@ def _remember(signum, frame) -> None:
   raise KeyboardInterrupt
 
 
+class DeferCtrlC:
+  """A context manager for a window of imports: a SIGINT in it is only
+  remembered (:func:`pending`), not raised, so no KeyboardInterrupt unwinds
+  through an extension module's initialisation (MuJoCo's pybind11 turns it
+  into ``ImportError: initialization failed``; one through an ``exec`` of a
+  string makes CPython kill itself with SIGINT at exit). The caller asks
+  :func:`pending` when the window closes. Main thread only, over Python's
+  default handler or :class:`RememberCtrlC`'s."""
+
+  def __init__(self):
+    self._previous: Any = None
+    self._installed = False
+
+  def __enter__(self) -> DeferCtrlC:
+    if threading.current_thread() is threading.main_thread():
+      previous = signal.getsignal(signal.SIGINT)
+      if previous in (signal.default_int_handler, _remember):
+        self._previous, self._installed = previous, True
+        signal.signal(signal.SIGINT, _keep)
+    return self
+
+  def __exit__(self, *exc) -> None:
+    if self._installed:
+      signal.signal(signal.SIGINT, self._previous)
+      self._installed = False
+
+
+def _keep(signum, frame) -> None:
+  global _pending
+  _pending = signum
+
+
 class StopOnSignal:
   """A ``stop`` callable for :func:`twsbr_mj.sim.runner.run` that turns into True
   once SIGINT or SIGTERM arrived; a context manager that installs and
@@ -80,7 +113,7 @@ class StopOnSignal:
 
   def __init__(self):
     self.signal: int | None = None
-    self._previous: dict[int, object] = {}
+    self._previous: dict[int, Any] = {}
 
   def __enter__(self) -> StopOnSignal:
     early = pending()

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 from collections.abc import Iterator, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -436,6 +436,10 @@ class RunRecord:
       with t_start <= t < t_stop (their values are NaN); empty for a run.
   """
 
+  if TYPE_CHECKING:  # one property per column is set below, from COLUMNS
+
+    def __getattr__(self, name: str) -> np.ndarray: ...
+
   def __init__(
     self,
     settings: RunSettings,
@@ -480,7 +484,8 @@ class RunRecord:
   ) -> RunRecord:
     """A record holding exactly ``columns`` (e.g. read back from a log); every
     present column must be given with a consistent number of rows."""
-    bufs, rows = {}, {}
+    bufs: dict[str, np.ndarray] = {}
+    rows: dict[str, int] = {}
     for c in COLUMNS:
       if not c.present(settings):
         continue

@@ -315,7 +315,7 @@ class Scenario:
     return out
 
 
-def _array_of_tables(data: Mapping[str, Any], key: str) -> list:
+def _array_of_tables(data: Mapping[str, Any], key: str) -> list | tuple:
   value = data.get(key, [])
   if not isinstance(value, (list, tuple)):
     raise ScenarioError(f"{key} must be an array of tables ([[{key}]]), got {value!r}")
