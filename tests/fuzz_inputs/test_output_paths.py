@@ -29,40 +29,7 @@ from strategies import Expect, _settings, check, invoke
 from twsbr_mj import cli
 
 MAGIC = b"\x89MCAP0\r\n"
-DEVICES = ("/dev/null", "/dev/full")
-
-
-def _under_dev(path) -> bool:
-  try:
-    return os.path.abspath(os.fsdecode(path)).startswith("/dev/")
-  except (TypeError, ValueError):
-    return False
-
-
-@pytest.fixture
-def no_device_writes(monkeypatch):
-  real_open, real_replace, real_rename, real_link = os.open, os.replace, os.rename, os.link
-
-  def guarded_open(path, flags, *args, **kwargs):
-    if flags & os.O_CREAT and _under_dev(path):
-      raise AssertionError(f"would create {path!r}")
-    return real_open(path, flags, *args, **kwargs)
-
-  def guarded(real):
-    def move(src, dst, *args, **kwargs):
-      if _under_dev(dst) or _under_dev(src):
-        raise AssertionError(f"would replace {dst!r}")
-      return real(src, dst, *args, **kwargs)
-
-    return move
-
-  monkeypatch.setattr(os, "open", guarded_open)
-  monkeypatch.setattr(os, "replace", guarded(real_replace))
-  monkeypatch.setattr(os, "rename", guarded(real_rename))
-  monkeypatch.setattr(os, "link", guarded(real_link))
-  yield
-  for dev in DEVICES:
-    assert stat.S_ISCHR(os.stat(dev).st_mode)
+DEVICES = ("/dev/null", "/dev/full")  # what the guard of tests/conftest.py checks too
 
 
 @pytest.fixture(scope="module")

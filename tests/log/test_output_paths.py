@@ -35,40 +35,7 @@ DEVICES = ("/dev/null", "/dev/full")
 LONG = "a" * 300 + ".mcap"
 
 
-def _under_dev(path) -> bool:
-  try:
-    return os.path.abspath(os.fsdecode(path)).startswith("/dev/")
-  except (TypeError, ValueError):
-    return False
-
-
-@pytest.fixture(autouse=True)
-def no_device_writes(monkeypatch):
-  """A write that would create, replace or link a file under /dev fails the
-  test (raises AssertionError) instead of touching the machine's devices."""
-  real_open, real_replace, real_rename, real_link = os.open, os.replace, os.rename, os.link
-
-  def guarded_open(path, flags, *args, **kwargs):
-    if flags & os.O_CREAT and _under_dev(path):
-      raise AssertionError(f"would create {path!r}")
-    return real_open(path, flags, *args, **kwargs)
-
-  def guarded(real):
-    def move(src, dst, *args, **kwargs):
-      if _under_dev(dst) or _under_dev(src):
-        raise AssertionError(f"would replace {dst!r}")
-      return real(src, dst, *args, **kwargs)
-
-    return move
-
-  monkeypatch.setattr(os, "open", guarded_open)
-  monkeypatch.setattr(os, "replace", guarded(real_replace))
-  monkeypatch.setattr(os, "rename", guarded(real_rename))
-  monkeypatch.setattr(os, "link", guarded(real_link))
-  yield
-  for dev in DEVICES:
-    assert stat.S_ISCHR(os.stat(dev).st_mode), f"{dev} is no longer a character device"
-    assert not os.path.exists(dev + ".part")
+pytestmark = pytest.mark.usefixtures("no_device_writes")  # the guard: tests/conftest.py
 
 
 @pytest.fixture(scope="module")
