@@ -172,6 +172,7 @@ def test_report_on_a_folder_it_cannot_write_names_the_path(tiny, tmp_path, cli_r
   assert len(lines) == 1 and str(out / "report") in lines[0] and "Permission denied" in lines[0], stderr
 
 
+@pytest.mark.slow
 def test_a_bad_scheduler_is_refused_before_anything_is_written(tiny, tmp_path):
   path, spec, rows = tiny
   new = tmp_path / "new"

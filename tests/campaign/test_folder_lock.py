@@ -149,6 +149,7 @@ def test_identical_duplicates_are_dropped_by_the_next_run(tiny, tmp_path):
   assert dataset.part_files(out) == []
 
 
+@pytest.mark.slow
 def test_differing_duplicates_are_refused_naming_the_parts_to_remove(tiny, tmp_path):
   path, spec, rows = tiny
   out = tmp_path / "c"

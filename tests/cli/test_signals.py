@@ -34,6 +34,7 @@ def _check(delay, proc, out, err, failures):
       failures.append((delay, proc.returncode, text[-600:]))
 
 
+@pytest.mark.slow
 def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
   """#13: SIGINT ~0.2 s after `twsbr run` started gave 'ImportError:
   initialization failed' and a traceback, exit 1, in 2 of 12 tries (the
@@ -63,6 +64,7 @@ def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
   assert not failures, failures
 
 
+@pytest.mark.slow
 def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
   """As reported: `python -m twsbr_mj.cli run --scenario balance`, SIGINT
   0.05-0.3 s after the start (twsbr_mj/__init__.py looks its version up lazily,

@@ -329,6 +329,7 @@ def _limited(max_bytes: int):
   return limit
 
 
+@pytest.mark.slow
 def test_run_with_a_full_disk_keeps_the_part_and_prints_the_metrics(tmp_path):
   """#6: ``ulimit -f 1000; twsbr run --scenario balance --log x.mcap`` gave
   three chained FoxgloveError tracebacks, exit 1 and no metrics table. Now:
@@ -365,6 +366,7 @@ def test_run_with_a_full_disk_keeps_the_part_and_prints_the_metrics(tmp_path):
   assert (tmp_path / "x.mcap").exists() and part.exists()
 
 
+@pytest.mark.slow
 def test_run_with_a_full_disk_json(tmp_path):
   """#6 with --json: the one JSON object still printed, the error on stderr."""
   import json

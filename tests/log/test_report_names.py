@@ -3,9 +3,12 @@
 import subprocess
 import sys
 
+import pytest
+
 from twsbr_mj.sim.plots import drawable
 
 
+@pytest.mark.slow
 def test_a_name_with_an_emoji_is_plotted_without_a_warning(tmp_path):
   log = tmp_path / "run\N{ROCKET}.mcap"
   run = [sys.executable, "-m", "twsbr_mj.cli"]
@@ -25,6 +28,7 @@ def test_drawable_keeps_what_the_font_has_and_marks_the_rest():
   assert drawable("a\udcff") == "a\N{REPLACEMENT CHARACTER}"  # a non-UTF-8 byte of a file name
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_plotting_is_one_line_and_keeps_the_previous_plots(tmp_path):
   """The plots and the metrics JSON are written to a temporary file and renamed:
   a write that fails (here: a file-size limit, as a full disk) is one line
