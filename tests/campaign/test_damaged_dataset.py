@@ -19,29 +19,10 @@ from pathlib import Path
 
 import pytest
 
-from twsbr_mj.campaign import dataset, episode, replay
-from twsbr_mj.campaign import spec as specs
+from twsbr_mj.campaign import dataset, replay
 from twsbr_mj.campaign.factors import CampaignError
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = """
-name = "damage_test"
-samples = 3
-seed = 5
-batch = 2
-[[scenario]]
-name = "tilt3"
-duration = 0.2
-initial = {psi = 0.05}
-[[controller]]
-key = "lqr"
-kind = "lqr"
-[[controller]]
-key = "lqr2"
-kind = "lqr"
-[factors]
-"robot.M" = {dist = "relative", spread = 0.2}
-"""
 
 
 def _twsbr(*args, timeout=120):
@@ -60,14 +41,6 @@ def _one_line(r, *needles):
   for n in needles:
     assert n in lines[0], lines[0]
   return lines[0]
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-  path = tmp_path_factory.mktemp("spec") / "damage_test.toml"
-  path.write_text(SPEC)
-  spec = specs.load(path)
-  return path, spec, episode.run_batch(spec.identity(), spec.digest(), range(spec.n_episodes))
 
 
 def _folder(out: Path, spec, rows, *, flush_rows=10_000) -> None:

@@ -22,29 +22,10 @@ from pathlib import Path
 
 import pytest
 
-from twsbr_mj.campaign import dataset, episode, replay
-from twsbr_mj.campaign import spec as specs
+from twsbr_mj.campaign import dataset, replay
 from twsbr_mj.campaign.factors import CampaignError
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = """
-name = "lock_test"
-samples = 3
-seed = 5
-batch = 2
-[[scenario]]
-name = "tilt3"
-duration = 0.2
-initial = {psi = 0.05}
-[[controller]]
-key = "lqr"
-kind = "lqr"
-[[controller]]
-key = "lqr2"
-kind = "lqr"
-[factors]
-"robot.M" = {dist = "relative", spread = 0.2}
-"""
 HOLDER = """
 import sys, time
 from twsbr_mj.campaign.dataset import FolderLock
@@ -67,15 +48,6 @@ def _twsbr(*args, timeout=120):
     timeout=timeout,
     env=_env(),
   )
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-  """(spec file, spec, its rows run serially here)."""
-  path = tmp_path_factory.mktemp("spec") / "lock_test.toml"
-  path.write_text(SPEC)
-  spec = specs.load(path)
-  return path, spec, episode.run_batch(spec.identity(), spec.digest(), range(spec.n_episodes))
 
 
 def _again(rows, **changes):

@@ -57,7 +57,6 @@ __all__ = [
   "make_plant",
   "compute_n_steps",
   "DEFAULT_PSI_LIMIT",
-  "run_settings",
 ]
 
 
@@ -125,35 +124,6 @@ def _controller_record(controller) -> dict:
     "class": f"{type(controller).__module__}.{type(controller).__qualname__}",
     "settings": dict(settings),
   }
-
-
-def run_settings(
-  robot: RobotModel,
-  controller,
-  scenario: Scenario,
-  *,
-  plant,
-  psi_limit: float = DEFAULT_PSI_LIMIT,
-  metrics: MetricOptions | None = None,
-  sensing=None,
-  estimator=None,
-  delay: float = 0.0,
-  seed: int | None = None,
-) -> RunSettings:
-  """The :class:`RunSettings` a run will have (see :func:`plan`, which also
-  checks its size and keeps its sensing loop)."""
-  return _settings_and_loop(
-    robot,
-    controller,
-    scenario,
-    plant=plant,
-    psi_limit=psi_limit,
-    metrics=metrics,
-    sensing=sensing,
-    estimator=estimator,
-    delay=delay,
-    seed=seed,
-  )[0]
 
 
 def _settings_and_loop(
@@ -354,7 +324,8 @@ def run(
     observers: objects told about every control period (logging).
     stop: optional callable returning True to end the run early
       (status INTERRUPTED), checked once per period.
-    metrics: the record's metric options (default: see :func:`run_settings`).
+    metrics: the record's metric options (default: the controller's own u_limit
+      and a lead of preview * Ts).
     max_memory: [bytes] a run whose record would need more is refused
       before any work (:class:`RunSizeError`).
     sensing: a :class:`~twsbr_mj.sensing.profile.SensingProfile` (default
