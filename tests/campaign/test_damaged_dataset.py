@@ -101,6 +101,53 @@ def test_a_truncated_part_is_set_aside_on_resume(tiny, tmp_path):
   assert dataset.done_mask(out, spec.n_episodes).tolist() == [True, True, False, False, False, False]
 
 
+def _bad_utf8(part: Path) -> None:
+  """Rewrite ``part`` plain (no compression, no dictionary), then put a byte
+  that is no UTF-8 into one controller key: a string page damaged under an
+  intact footer (found by fuzz_dataset: pyarrow reads it, to_pylist fails)."""
+  import pyarrow.parquet as pq
+
+  table = pq.read_table(part)
+  pq.write_table(table, part, compression="none", use_dictionary=False, write_statistics=False)
+  data = bytearray(part.read_bytes())
+  at = data.index(b"lqr2")
+  data[at + 1] = 0xC8
+  part.write_bytes(bytes(data))
+
+
+def test_a_part_with_a_string_that_is_no_utf8_is_damaged_and_set_aside(tiny, tmp_path):
+  path, spec, rows = tiny
+  out = tmp_path / "c"
+  _folder(out, spec, rows[:4], flush_rows=2)
+  damaged = dataset.part_files(out)[1]  # episodes 2, 3
+  _bad_utf8(damaged)
+  with pytest.raises(CampaignError, match="damaged") as e:
+    dataset.read_rows(out)
+  assert str(damaged) in str(e.value) and "\n" not in str(e.value)
+  with dataset.FolderLock(out):
+    notes = dataset.repair(out, spec)
+  assert len(notes) == 1 and str(damaged) in notes[0], notes
+  assert dataset.done_mask(out, spec.n_episodes).tolist() == [True, True, False, False, False, False]
+
+
+def test_a_duplicate_part_with_a_string_that_is_no_utf8_is_set_aside_not_a_crash(tiny, tmp_path):
+  """The fuzz case exactly: the damaged part repeats the intact part's episodes."""
+  path, spec, rows = tiny
+  out = tmp_path / "c"
+  _folder(out, spec, rows[:2])
+  (first,) = dataset.part_files(out)
+  w = dataset.RowWriter(out, spec)
+  w.add(rows[:2])
+  w.flush()
+  (second,) = set(dataset.part_files(out)) - {first}
+  _bad_utf8(second)
+  with dataset.FolderLock(out):
+    notes = dataset.repair(out, spec)
+  assert len(notes) == 1 and str(second) in notes[0], notes
+  assert dataset.part_files(out) == [first]
+  assert dataset.read_rows(out).num_rows == 2
+
+
 @pytest.mark.cluster
 @pytest.mark.slow
 def test_resume_over_a_truncated_part_runs_its_episodes_again(tiny, tmp_path):

@@ -64,6 +64,23 @@ def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
   assert not failures, failures
 
 
+def _before_any_line_of_ours(proc, err: bytes) -> bool:
+  """The SIGINT landed before any line of the package ran: killed before
+  CPython's handler existed, or CPython's own KeyboardInterrupt traceback
+  whose frames are all the interpreter's and the standard library's
+  (``<frozen runpy>``, ``collections/__init__.py``), none in the package."""
+  text = err.decode(errors="replace")
+  if proc.returncode == -signal.SIGINT and not text.strip():
+    return True  # before CPython installed its handler: the default action, no output
+  frames = [line for line in text.splitlines() if line.lstrip().startswith("File ")]
+  return (
+    proc.returncode in (1, -signal.SIGINT)
+    and text.rstrip().endswith("KeyboardInterrupt")
+    and bool(frames)
+    and not any(str(ROOT / "twsbr_mj") in f for f in frames)
+  )
+
+
 @pytest.mark.slow
 def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
   """As reported: `python -m twsbr_mj.cli run --scenario balance`, SIGINT
@@ -71,7 +88,10 @@ def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
   so the signal lands in main(), not in an import before it)."""
   # A SIGINT while the interpreter itself starts (site, encodings, runpy) is
   # CPython's own traceback, before any line of the package runs: the delays
-  # start after that start-up, measured here (on a loaded machine it exceeds 0.05 s)
+  # start after that start-up, measured here. On a loaded machine the child
+  # can still be that early (CI: 26 ms, a traceback of <frozen runpy> frames
+  # only): such a try is told apart by its traceback and made again 20 ms
+  # later; one with a frame of ours, or any other failure, fails the test
   (tmp_path / "noop.py").write_text("")
   starts = []
   for _ in range(3):  # `python -m` of an empty module: the interpreter's and runpy's part
@@ -80,19 +100,25 @@ def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
     starts.append(time.perf_counter() - t0)
   start = max(starts)
   failures: list = []
+  early = 0
   for delay in [start + d for d in (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)]:
-    proc = subprocess.Popen(
-      [sys.executable, "-m", "twsbr_mj.cli", *ARGV],
-      stdout=subprocess.PIPE,
-      stderr=subprocess.PIPE,
-      cwd=tmp_path,
-      env=_env(),
-    )
-    time.sleep(delay)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
+    for retry in range(6):
+      proc = subprocess.Popen(
+        [sys.executable, "-m", "twsbr_mj.cli", *ARGV],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+        env=_env(),
+      )
+      time.sleep(delay + 0.02 * retry)
+      proc.send_signal(signal.SIGINT)
+      out, err = proc.communicate(timeout=30)
+      if not _before_any_line_of_ours(proc, err):
+        break
+      early += 1
     _check(delay, proc, out, err, failures)
   assert not failures, failures
+  assert early <= 6, f"{early} tries landed before the package's first line"
 
 
 @pytest.mark.parametrize(

@@ -348,6 +348,7 @@ def read_file(
           why = f"column {f.name!r} is {have.field(i).type}, not {f.type}: not a part of this campaign"
           raise DamagedFile(path, why, remedy)
       table = pf.read(columns=names)
+    table.validate(full=True)  # bytes under an intact footer: a string that is no UTF-8, offsets out of range
     if table.num_columns != len(names) or table.column_names != names:
       raise DamagedFile(path, "its columns do not match its schema", remedy)
     for f in target:
@@ -453,7 +454,6 @@ def repair(out: Path, spec: CampaignSpec) -> list[str]:
   Streamed: one part in memory at a time, plus the episode column of each.
   """
   import numpy as np
-  import pyarrow.parquet as pq
 
   out = Path(out)
   schema = schema_for(spec)
@@ -481,7 +481,7 @@ def repair(out: Path, spec: CampaignSpec) -> list[str]:
     idx = np.flatnonzero(np.isin(ep, twice))
     if not idx.size:
       continue
-    rows = pq.read_table(f, columns=compared).take(idx).to_pylist()
+    rows = read_file(f, schema, compared).take(idx).to_pylist()
     for i, row in zip(idx.tolist(), rows):
       k = int(row["episode"])
       if k not in first:
