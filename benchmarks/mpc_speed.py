@@ -32,6 +32,7 @@ from twsbr_mj.controllers.base import ControlStatus
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.qp import DEFAULT_BACKEND, DEFAULT_DAQP_SETTINGS, DEFAULT_OSQP_SETTINGS
+from twsbr_mj.controllers.tube import TubeController
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.paper import study as bench
 from twsbr_mj.robot.mjmodel import RobotModel
@@ -43,6 +44,7 @@ TARGET_P99_US = 200.0
 BOUNDS = {"u_limit": bench.U_LIMIT, "psi_limit": bench.PSI_BOUND}
 PRESTAB30 = {"formulation": "prestabilised", "p": 30, "m": 30, "psi_backoff": 0.05, **BOUNDS}
 TARGET_CONFIG = "prestabilised N=30 |u| |psi| (daqp)"
+TUBE_CONFIG = "tube MPC N=30 (robust gain, daqp)"
 
 CONFIGS = [
   # label, MPCController kwargs (None: LQR), case
@@ -55,11 +57,22 @@ CONFIGS = [
   (TARGET_CONFIG, {**PRESTAB30, "solver": "daqp"}, "case2"),
   ("prestabilised N=30 |u| |psi| (osqp)", {**PRESTAB30, "solver": "osqp"}, "case2"),
   ("prestabilised N=60 |u| |psi| (daqp)", {**PRESTAB30, "p": 60, "m": 60, "solver": "daqp"}, "case2"),
+  # the tube MPC with its defaults (twsbr_mj.controllers.tube): kind "tube", not MPCController kwargs
+  (TUBE_CONFIG, "tube", "case2"),
 ]
-SMOKE_CONFIGS = ("LQR (floor)", "paper MPC |u| |psi| (daqp)", "paper MPC |u| |psi| (osqp)", TARGET_CONFIG)
+SMOKE_CONFIGS = (
+  "LQR (floor)",
+  "paper MPC |u| |psi| (daqp)",
+  "paper MPC |u| |psi| (osqp)",
+  TARGET_CONFIG,
+  TUBE_CONFIG,
+)
+TUBE_TARGET_LQR_CALLS = 12.0  # issue 20: a tube call costs at most 12 LQR calls
 
 
 def _make(params, kw):
+  if kw == "tube":
+    return TubeController(params)
   return LQRController(params) if kw is None else MPCController(params, **kw)
 
 
@@ -146,6 +159,9 @@ def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
       by[f"paper MPC |u| |psi| ({DEFAULT_BACKEND})"]["replay_median_us"]
       / by["paper MPC |u| |psi| (osqp)"]["replay_median_us"]
     ),
+    # a tube call in LQR calls (paired replay medians); target TUBE_TARGET_LQR_CALLS
+    "tube_over_lqr": by[TUBE_CONFIG]["replay_median_us"] / by["LQR (floor)"]["replay_median_us"],
+    "tube_target_lqr_calls": TUBE_TARGET_LQR_CALLS,
   }
   return rows, episodes, summary
 
@@ -241,7 +257,7 @@ def part2(robot, episodes) -> tuple[list[dict], str]:
   how = _reference_solver()
   rows = []
   for label, (kw, case, ep, refs) in episodes.items():
-    if kw is None or not kw:
+    if kw is None or not kw or isinstance(kw, str):  # LQR, closed form, the tube: no QP to check
       continue
     rows.append({"config": label, "case": case, **_accuracy(robot, kw, ep, refs, how)})
   return rows, how
@@ -279,7 +295,8 @@ def run(*, smoke: bool) -> dict:
     + f"\n{TARGET_CONFIG}: median {summary['median_us']:.1f} us, p99 "
     f"{summary['p99_us']:.1f} us (targets {TARGET_MEDIAN_US:g} / {TARGET_P99_US:g}); "
     f"paper preset {DEFAULT_BACKEND}/osqp "
-    f"{summary['paper_preset_default_over_osqp']:.2f}x"
+    f"{summary['paper_preset_default_over_osqp']:.2f}x; a tube call = "
+    f"{summary['tube_over_lqr']:.1f} LQR calls (target <= {TUBE_TARGET_LQR_CALLS:g})"
   )
   out = {
     "target_median_us": TARGET_MEDIAN_US,

@@ -21,12 +21,13 @@ FLOORS = {
   "estimators": 3,
   "sim": 4,
   "log": 5,
-  "fidelity": 6,
+  "fidelity": 5,
   "paper": 6,
   "campaign": 6,
-  "cli": 7,
+  "rl": 7,
+  "cli": 8,
 }
-TOP = 8  # twsbr_mj/__init__.py, twsbr_mj/__main__.py
+TOP = 9  # twsbr_mj/__init__.py, twsbr_mj/__main__.py
 
 
 def _place(dotted: str) -> tuple[str, int]:

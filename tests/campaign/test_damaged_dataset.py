@@ -207,3 +207,21 @@ def test_a_bad_scheduler_is_refused_before_anything_is_written(tiny, tmp_path):
   assert r.returncode == 2, r.stderr
   _one_line(r, "--scheduler")
   assert sorted((p.relative_to(old), p.stat().st_mtime_ns) for p in old.rglob("*")) == before
+
+
+def test_a_folder_of_another_schema_version_is_refused_before_anything_is_written(tiny, tmp_path):
+  """A folder written by a version whose rows have other columns: resuming
+  would set every part aside as damaged; it is one line naming the version."""
+  import json
+
+  path, spec, rows = tiny
+  out = tmp_path / "c"
+  _folder(out, spec, rows[:2])
+  record = json.loads((out / "campaign.json").read_text())
+  record["schema_version"] = 1
+  (out / "campaign.json").write_text(json.dumps(record))
+  before = sorted(p.name for p in (out / "parts").iterdir())
+  with pytest.raises(CampaignError, match="schema version 1") as e:
+    dataset.check_folder(out, spec)
+  assert "\n" not in str(e.value)
+  assert sorted(p.name for p in (out / "parts").iterdir()) == before

@@ -118,7 +118,7 @@ def test_help_lists_the_choices(capsys, cli_run):
   code, out, _ = cli_run(["run", "--help"])
   assert code == 0
   for choices in (
-    "{lqr,mpc,lqt}",
+    "{lqr,mpc,lqt,policy,tube,robust}",
     "{dlqr,continuous}",
     "{paper,bryson}",
     "{mujoco,analytic}",
@@ -145,7 +145,7 @@ def test_names_are_case_insensitive():
   [
     (
       ["run", "--controller", "pid"],
-      "twsbr run: error: --controller must be one of lqr, mpc, lqt; got 'pid'",
+      "twsbr run: error: --controller must be one of lqr, mpc, lqt, policy, tube, robust; got 'pid'",
     ),
     (["run", "--plant", "toy"], "twsbr run: error: --plant must be one of mujoco, analytic; got 'toy'"),
     (

@@ -19,7 +19,8 @@ def test_every_plant_controller_and_solver_is_accepted():
   for plant in choices.PLANTS:
     runner.make_plant(robot, plant)
   for name in choices.CONTROLLERS:
-    c = make_controller(name, robot.params, Ts=choices.DEFAULT_TS, u_limit=None)
+    extra = {"policy": lambda obs: (0.0, 0.0)} if name == "policy" else {}  # policy needs --policy
+    c = make_controller(name, robot.params, Ts=choices.DEFAULT_TS, u_limit=None, **extra)
     assert c is not None, name
   assert SOLVERS == choices.MPC_SOLVERS
   for solver in choices.MPC_SOLVERS:

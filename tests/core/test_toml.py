@@ -232,7 +232,11 @@ def test_an_unknown_name_in_each_loader_lists_its_builtins():
   cases = [
     (scenarios.load, ScenarioError, "unknown scenario 'nope'; built-in: tilt, balance, "),
     (profiles.load, SensingError, "unknown sensing profile 'nope'; built-in: ideal, nxt; or give a path"),
-    (campaigns.load, CampaignError, "unknown campaign 'nope'; built-in: robustness, push, pulse; or give"),
+    (
+      campaigns.load,
+      CampaignError,
+      "unknown campaign 'nope'; built-in: robustness, push, pulse, delay; or give",
+    ),
   ]
   for load, error, start in cases:
     with pytest.raises(error) as e:

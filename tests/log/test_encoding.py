@@ -316,8 +316,8 @@ def test_layout_plots_only_fields_the_log_has():
       paths.append(s["value"])
   for needed in (
     "/state.psi",
-    "/state.theta",
-    "/state.theta_ref",
+    "/state.position",
+    "/state.position_ref",
     "/state.phi",
     "/state.phi_ref",
     "/state.v_l",

@@ -25,7 +25,6 @@ import path from "node:path";
 import { McapIndexedReader } from "@mcap/core";
 import { chromium } from "playwright-core";
 import { startServer } from "./serve.mjs";
-import { startRelay } from "./subprotocol.mjs";
 
 /** What a strict reader sees in an MCAP file (@mcap/core, JSON.parse): metadata
  * values and JSON attachments that are not standard JSON, channels without units. */
@@ -132,7 +131,6 @@ const browser = await chromium.launch({
          "--disable-sync", "--no-first-run"],
 });
 let page;
-const relays = [];
 const procs = new Map();   // case report -> its live run (a child process)
 const result = { app: "@foxglove/studio-base 1.48.0", chromium: browser.version(), cases: [], errors: [] };
 try {
@@ -224,18 +222,18 @@ try {
         c.ws = /live: (ws:\S+)/.exec(r.child.stderr)[1];
         log(c.name, "live run serving", c.ws);
       }
-      const relay = await startRelay(c.ws);   // see subprotocol.mjs
-      relays.push(relay);
-      r.relay = `ws://127.0.0.1:${relay.address().port}`;
+      // straight to `twsbr run --live` (Studio 1.48 offers only the subprotocol
+      // foxglove.websocket.v1, which the run's relay answers)
+      r.url = c.ws;
       await page.getByText("Open connection").first().click();
       await page.getByText("Foxglove WebSocket", { exact: true }).first().click();
       const url = page.getByLabel("WebSocket URL");
-      await url.fill(r.relay);
+      await url.fill(r.url);
       await page.getByRole("button", { name: "Open", exact: true }).click();
     }
     // loaded: the data source sidebar names the new source and lists its topics
     await sidebar("connection");
-    await page.waitForFunction((name) => document.body.textContent.includes(name), c.file ?? r.relay, { timeout: 60000 })
+    await page.waitForFunction((name) => document.body.textContent.includes(name), c.file ?? r.url, { timeout: 60000 })
       .catch(async (e) => { log("body:", (await page.evaluate(() => document.body.innerText)).slice(0, 600).replace(/\n/g, " | ")); throw e; });
     log(c.name, "opened");
     const layoutName = c.layout ?? cfg.layout;
@@ -386,7 +384,6 @@ try {
 } finally {
   await browser.close();
   server.close();
-  for (const relay of relays) relay.close();
   for (const child of procs.values()) child.kill("SIGINT");
 }
 result.seconds = (Date.now() - T0) / 1000;

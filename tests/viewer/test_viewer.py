@@ -12,7 +12,11 @@ pixels, by the chassis colour from the compiled MJCF, at two times with
 different poses). A `twsbr run --sensing nxt --log` log is opened with the
 sensing layout (true vs estimated states): the same checks, without a 3D
 panel. A live run (`twsbr run --live`) is watched through the app's Foxglove
-WebSocket data source: read while it serves, then ended with Ctrl-C (SIGINT). The logs of the previous format
+WebSocket data source, connected straight to the run (Studio 1.48 offers only
+the subprotocol foxglove.websocket.v1): read while it serves, then ended with
+Ctrl-C (SIGINT); its plots must be on sim time (the CSV's x values are the
+/state stamps of the log the run wrote, one point per message, the x axis
+sim time from the app's start time). The logs of the previous format
 (tests/data, with the three defects the app refused) must make the same checks
 fail. Screenshots and CSVs: out/viewer/ (or $TWSBR_VIEWER_OUT).
 
@@ -50,7 +54,11 @@ APP = VIEWER / "node_modules" / "@foxglove" / "studio-base" / "assets" / "index.
 MPC_TIMES = (0.5, 11.0)  # [s] yaw 0 and 0.5 rad on 'pulse' (the 3D poses differ)
 PAPER_LOG = "case2_mpc_u_psi_mujoco.mcap"  # the MPC with input and pitch limits
 PAPER_TIMES = (0.5, 3.8)  # [s] on case 2 the yaw has turned by ~0.5 rad at 3.8 s
-LAYOUTS = {"main": "foxglove_layout.json", "sensing": "foxglove_layout_sensing.json"}
+LAYOUTS = {
+  "main": "foxglove_layout.json",
+  "limits": "foxglove_layout_limits.json",  # the main one with the controller's bounds
+  "sensing": "foxglove_layout_sensing.json",
+}
 # the topics the main layout's panels show (the app subscribes to those only;
 # /control and /metrics are listed, with no count)
 LIVE_TOPICS = ["/state", "/tf", "/scene", "/limits"]
@@ -118,7 +126,7 @@ def viewer():
   expect = {
     "mpc": ("mpc.mcap", "main"),
     "sensing": ("sensing.mcap", "sensing"),
-    "paper": ("paper.mcap", "main"),
+    "paper": ("paper.mcap", "limits"),
   }
 
   def finish_jobs():
@@ -137,7 +145,13 @@ def viewer():
     {"name": "v1", "file": "log_v1_tilt.mcap", "times": [], "plots": False},
     {"name": "v1json", "file": "log_v1_tilt_json.mcap", "times": []},
     {"name": "mpc", "file": "mpc.mcap", "expect": "mpc.expect.json", "times": list(MPC_TIMES)},
-    {"name": "paper", "file": "paper.mcap", "expect": "paper.expect.json", "times": list(PAPER_TIMES)},
+    {
+      "name": "paper",
+      "file": "paper.mcap",
+      "expect": "paper.expect.json",
+      "times": list(PAPER_TIMES),
+      "layout": "layout_limits.json",
+    },
     # paced to a tenth of real time (160 s: the driver needs 20-75 s, on a
     # busy machine): it reads the run while it serves, then ends it with Ctrl-C
     {
@@ -314,7 +328,7 @@ def _chassis_mask(png) -> np.ndarray:
   return (dh < 0.05) & (sat > 0.5) & (mx > 0.3)
 
 
-def _check_file_case(case, path, *, nan_series=(), layout="main"):
+def _check_file_case(case, path, *, layout="main"):
   assert case["problems"] == [], case["problems"]
   strict = case["strict"]
   assert strict["badJson"] == [] and strict["noUnits"] == [], strict
@@ -348,9 +362,6 @@ def _check_file_case(case, path, *, nan_series=(), layout="main"):
       continue
     for series in cfg["paths"]:
       values = plotted[pid].get(series["label"], [])
-      if series["label"] in nan_series:  # the run has no such limit: NaN, no point drawn
-        assert all(math.isnan(v) for v in values), series["label"]
-        continue
       assert values, f"{pid}: {series['label']} ({series['value']}) has no data point"
       assert all(math.isfinite(v) for v in values), series["label"]
   if "3D!robot" not in layout["configById"]:
@@ -365,16 +376,15 @@ def _check_file_case(case, path, *, nan_series=(), layout="main"):
 
 
 def test_mpc_run_log_in_the_app(viewer):
+  """The MPC without bounds in the main layout: every series has finite
+  points (the layout has no series of a bound the controller lacks, which
+  the app would show as an empty legend entry)."""
   cases, files = viewer
   from twsbr_mj.log.reader import read_record
 
   s = read_record(files / "mpc.mcap").settings
-  no_limit = set()
-  if s.u_limit is None:
-    no_limit |= {"+u_limit", "-u_limit"}
-  if (s.controller.get("settings") or {}).get("psi_limit") is None:
-    no_limit |= {"+psi_limit", "-psi_limit"}
-  _check_file_case(cases["mpc"], files / "mpc.mcap", nan_series=no_limit)
+  assert s.u_limit is None and (s.controller.get("settings") or {}).get("psi_limit") is None
+  _check_file_case(cases["mpc"], files / "mpc.mcap")
 
 
 def test_bench_paper_log_in_the_app(viewer):
@@ -384,7 +394,10 @@ def test_bench_paper_log_in_the_app(viewer):
   rec = read_record(files / "paper.mcap")  # the two times show two different yaws
   phi = np.interp(PAPER_TIMES, rec.t, rec.x[:, 4])
   assert abs(phi[1] - phi[0]) > 0.2, phi
-  _check_file_case(cases["paper"], files / "paper.mcap")  # input and pitch limits: all finite
+  # input and pitch limits, in the layout with the controller's bounds: all finite
+  _check_file_case(cases["paper"], files / "paper.mcap", layout="limits")
+  labels = {p["label"] for cfg in _layout("limits")["configById"].values() for p in cfg.get("paths", [])}
+  assert {"+u_limit", "-u_limit", "+psi_limit", "-psi_limit"} <= labels
 
 
 def test_voltage_plot_shows_the_supply_inside_its_range(viewer):
@@ -440,7 +453,7 @@ def test_live_run_through_the_websocket_source(viewer):
     assert int(live["topics"][topic].replace(",", "")) > 0, live["topics"]
   assert "/control" in live["topics"], live["topics"]
   plotted = _plotted(live)
-  for pid in ("Plot!psi", "Plot!theta", "Plot!phi", "Plot!voltage"):
+  for pid in ("Plot!psi", "Plot!position", "Plot!phi", "Plot!voltage"):
     first = _layout()["configById"][pid]["paths"][0]["label"]
     assert len(plotted[pid].get(first, [])) > 10, (pid, first)
   masks = [_chassis_mask(s["panel"]) for s in live["shots"]]
@@ -449,3 +462,39 @@ def test_live_run_through_the_websocket_source(viewer):
 
   rec = read_record(files / "live.mcap")  # --live --log also wrote the log
   assert rec.status.value == "interrupted" and rec.end_time > 1.0
+  # sim time: the app stamps each message with the server's latest Time, so
+  # a plot's x values are the messages' own stamps: those of the log's /state
+  # (read with mcap's reader) at the stream's 50 Hz, one point per message (no
+  # staircase of batches, no wall-clock date), up to where the run was stopped
+  from mcap.reader import make_reader
+
+  with open(files / "live.mcap", "rb") as f:
+    stamps = {m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/state"])}
+  for pid in ("Plot!psi", "Plot!position", "Plot!phi", "Plot!voltage"):
+    first = _layout()["configById"][pid]["paths"][0]["label"]
+    ns, elapsed = _csv_receive_ns(live["plots"][pid], first)
+    assert len(ns) > 10, (pid, first)
+    # the x axis (elapsed time) is the sim time from the app's start time: one
+    # start for every point, a sim time no later than the first point (0, or
+    # the instant the app joined the run: it takes its start from its first
+    # update with topics, which may come after the first messages)
+    starts = [t / 1e9 - e for e, t in zip(elapsed, ns)]
+    assert max(starts) - min(starts) < 1e-3 and -1e-3 < starts[0] <= ns[0] / 1e9 + 1e-3, (pid, starts[:3])
+    assert set(ns) <= stamps, (pid, sorted(set(ns) - stamps)[:5])
+    assert all(t % 20_000_000 == 0 for t in ns), (pid, [t for t in ns if t % 20_000_000][:5])
+    assert all(b > a for a, b in zip(ns, ns[1:])), (pid, "x values not increasing: a staircase")
+    assert ns[-1] <= round(rec.end_time * 1e9), (pid, ns[-1], rec.end_time)
+
+
+def _csv_receive_ns(path, label: str) -> tuple[list[int], list[float]]:
+  """The "receive time" of each data point of series `label` in the app's CSV
+  export, exactly [ns] (the app writes SEC.NSEC), and its "elapsed time" [s]
+  (the plot's x value)."""
+  out, elapsed = [], []
+  with open(path, newline="") as f:
+    for row in csv.DictReader(f):
+      if row["topic"] == label and row["elapsed time"] not in ("NaN", ""):
+        sec, _, nsec = row["receive time"].partition(".")
+        out.append(int(sec) * 1_000_000_000 + int(nsec.ljust(9, "0")))
+        elapsed.append(float(row["elapsed time"]))
+  return out, elapsed

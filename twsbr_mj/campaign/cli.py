@@ -2,7 +2,7 @@
 
 ::
 
-  twsbr campaign [run] SPEC.toml|robustness|push|pulse [--out DIR] [--smoke]
+  twsbr campaign [run] SPEC.toml|robustness|push|pulse|delay [--out DIR] [--smoke]
                  [--workers N | --scheduler tcp://HOST:PORT] [--batch N] [--quiet]
   twsbr campaign report DIR [--no-figures]
   twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]
@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
-from twsbr_mj.cli.options import Checked
+from twsbr_mj.cli.options import Checked, add_cluster_arguments, check_cluster
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.outputs import folder_option
@@ -46,7 +46,7 @@ def _episode(name: str, value) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
   p.usage = (
-    "twsbr campaign [run] SPEC.toml|robustness|push|pulse [--out DIR] [--smoke] "
+    "twsbr campaign [run] SPEC.toml|robustness|push|pulse|delay [--out DIR] [--smoke] "
     "[--workers N | --scheduler ADDRESS] [--batch N] [--quiet] [--no-report]\n"
     "       twsbr campaign report DIR [--no-figures]\n"
     "       twsbr campaign replay DIR --episode K [--log FILE.mcap] [--force]"
@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument(
     "what",
     metavar="run|report|replay|SPEC",
-    help="run SPEC (a campaign file or built-in name: robustness, push, pulse; 'run' may be "
+    help="run SPEC (a campaign file or built-in name: robustness, push, pulse, delay; 'run' may be "
     "left out), or report / replay followed by the campaign's folder",
   )
   p.add_argument(
@@ -68,20 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     help=f"output folder (default {DEFAULT_OUT}/NAME, NAME_smoke with --smoke)",
   )
   p.add_argument("--smoke", action="store_true", help="the spec's [smoke] size (CI)")
-  p.add_argument(
-    "--workers",
-    type=int,
-    default=None,
-    action=Checked,
-    check=_positive_int,
-    help="size of the local Dask cluster (default: the machine's cores)",
-  )
-  p.add_argument(
-    "--scheduler",
-    default=None,
-    metavar="ADDRESS",
-    help="run on an existing Dask cluster (tcp://HOST:PORT) instead of a local one",
-  )
+  add_cluster_arguments(p)
   p.add_argument(
     "--batch",
     type=int,
@@ -166,10 +153,7 @@ def run(args) -> int:
   _refuse(args, replay_only, "run")
   if args.folder is not None:
     raise UsageError(f"unexpected argument {args.folder!r}: give the output folder with --out")
-  if args.workers is not None and args.scheduler is not None:
-    raise UsageError(
-      "--workers sizes the local cluster; with --scheduler the cluster's workers are used: give one of them"
-    )
+  check_cluster(args)
   return _run_spec(args)
 
 

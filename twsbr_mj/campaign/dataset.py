@@ -109,6 +109,11 @@ def check_folder(out: Path, spec: CampaignSpec, *, held: bool = True) -> dict[st
       raise CampaignError(
         f"--out {str(out)!r}: {SPEC_FILE} is unreadable ({e}); remove the folder or choose another"
       ) from None
+    if old.get("schema_version") != SCHEMA_VERSION:
+      raise CampaignError(
+        f"--out {str(out)!r} holds rows of schema version {old.get('schema_version')!r}, this version "
+        f"writes {SCHEMA_VERSION} (other columns: docs/campaigns.md); choose another --out, or move it away"
+      )
     if old.get("digest") != record["digest"]:
       diff = difference(old.get("identity", {}), record["identity"]) or "the spec differs"
       raise CampaignError(

@@ -30,6 +30,10 @@ from twsbr_mj.core.errors import InputError
 from twsbr_mj.robot.params import RobotParams
 
 BOUND_TOL = 1e-6  # relative tolerance of the violation flags
+# a failed solve at |psi| beyond this [rad] is "at an unrecoverable state": DAQP reports the
+# always-feasible soft QP infeasible only once the prediction grows as 2.1^N, after |psi| ~ 0.15
+# (../shared/docs/ROBUST_NOTES.md); below it a failure is the solver's own
+UNRECOVERABLE_PSI = 0.1
 _DEFAULTS = {"int64": 0, "float64": math.nan, "string": "", "bool": False}
 
 
@@ -93,6 +97,36 @@ def _bounds(row: dict, controller) -> None:
   if psi_bound is not None:
     row["violates_psi_ctrl"] = bool(row["max_abs_psi_ctrl"] > psi_bound * (1 + BOUND_TOL))
     row["violates_psi"] = bool(row["max_abs_psi"] > psi_bound * (1 + BOUND_TOL))
+
+
+def _fidelity(row: dict, robot, plant: str) -> None:
+  """The sampled robot's fidelity verdict (:mod:`twsbr_mj.fidelity.verdict`),
+  once per robot in this worker; on the analytic plant the plant is the model."""
+  if plant != "mujoco":
+    row.update(fidelity_eig_rel=math.nan, fidelity_psi_rad=math.nan, fidelity_ok=True)
+    return
+  from twsbr_mj.fidelity.verdict import cached_verdict
+
+  v = cached_verdict(robot.params, robot.options)
+  row.update(fidelity_eig_rel=v.eig_rel, fidelity_psi_rad=v.psi_rad, fidelity_ok=v.ok)
+
+
+def _explain(row: dict, rec, controller, params, delay: float) -> None:
+  """The columns that explain a fall: the law's spectral radius on the sampled
+  robot, and the solver failures split at :data:`UNRECOVERABLE_PSI`."""
+  import numpy as np
+
+  from twsbr_mj.controllers import linear_law
+  from twsbr_mj.controllers.base import ControlStatus
+
+  try:
+    row["spectral_radius"] = linear_law.spectral_radius(controller, params, delay=delay)
+  except (TypeError, ValueError, np.linalg.LinAlgError):  # no linear law known (a learned policy)
+    row["spectral_radius"] = math.nan
+  failed = np.asarray(rec.ctrl_status) == int(ControlStatus.FAILED)
+  lost = np.abs(np.asarray(rec.xc)[:, 1]) >= UNRECOVERABLE_PSI
+  row["solver_failures_unrecoverable"] = int(np.sum(failed & lost))
+  row["solver_failures_real"] = int(np.sum(failed & ~lost))
 
 
 def run_episode(
@@ -162,6 +196,8 @@ def run_episode(
     row.update(status=rec.status.value, message=rec.message, end_time=float(rec.end_time))
     _fill_metrics(row, m)
     _bounds(row, controller)
+    _explain(row, rec, controller, params, se.delay)
+    _fidelity(row, robot, spec.plant)
   except InputError as e:  # e.g. a sampled robot the controller cannot be run on
     row.update(status="invalid", message=" ".join(str(e).splitlines()))
   except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash

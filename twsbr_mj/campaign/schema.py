@@ -17,7 +17,7 @@ import dataclasses
 
 from twsbr_mj.core.metrics import METRICS
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: spectral_radius, solver_failures_*, fidelity_* (CHANGELOG)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +60,46 @@ _BOUNDS = (
   Field("violates_psi_ctrl", "bool", "|psi| beyond psi_bound at a control instant"),
   Field("violates_psi", "bool", "|psi| beyond psi_bound at a physics step"),
 )
+# what explains a fall (twsbr_mj.controllers.linear_law; episode.UNRECOVERABLE_PSI)
+_EXPLAIN = (
+  Field(
+    "spectral_radius",
+    "float64",
+    "spectral radius of the controller's unconstrained law (no bound active) closed around the "
+    "sampled robot's ZOH model, with the cell's delay and ideal sensing; > 1: linearly unstable "
+    "(NaN: no linear law known)",
+  ),
+  Field(
+    "solver_failures_unrecoverable",
+    "int64",
+    "failed solves at a control instant with the pitch at or beyond +-0.1 rad: the always-feasible soft QP "
+    "reported infeasible once the robot is past saving (a symptom of the fall)",
+  ),
+  Field(
+    "solver_failures_real", "int64", "failed solves with the pitch within +-0.1 rad: real solver failures"
+  ),
+  # the sampled robot's plant against the model (twsbr_mj.fidelity.verdict): a fall on a
+  # robot whose plant fails these is not only the controller's
+  Field(
+    "fidelity_eig_rel",
+    "float64",
+    "largest relative difference of the sampled robot's eigenvalues at upright, MuJoCo vs the analytic "
+    "model (twsbr validate 3a, 3b; NaN on the analytic plant)",
+  ),
+  Field(
+    "fidelity_psi_rad",
+    "float64",
+    "max |dpsi| of the first second of the tilt recovery with LQR, MuJoCo vs the analytic model "
+    "(twsbr validate 4a; NaN on the analytic plant)",
+    "rad",
+  ),
+  Field(
+    "fidelity_ok",
+    "bool",
+    "both within twsbr validate's tolerances (1 %, 5e-4 rad): the plant matches the model the "
+    "controllers are designed on (true on the analytic plant)",
+  ),
+)
 # the run record's metrics (twsbr_mj.sim.metrics.record_metrics), NaN where undefined;
 # declared in twsbr_mj.core.metrics (status, message and end_time are identity
 # columns above; fell_at is end_time of a fall, preview_s the controller's,
@@ -89,7 +129,7 @@ _MEASURED = (
   Field("wall_s", "float64", "wall time of the episode (build + run)", "s", deterministic=False),
   Field("worker", "string", "host:pid of the worker that ran it", deterministic=False),
 )
-FIELDS: tuple[Field, ...] = _ID + _BOUNDS + _METRICS + _MEASURED
+FIELDS: tuple[Field, ...] = _ID + _BOUNDS + _EXPLAIN + _METRICS + _MEASURED
 FIELD = {f.name: f for f in FIELDS}
 METRIC_NAMES = tuple(f.name for f in _METRICS)
 DETERMINISTIC = tuple(f.name for f in FIELDS if f.deterministic)

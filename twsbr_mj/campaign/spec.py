@@ -15,9 +15,10 @@ Schema (every key but ``controller`` optional)::
 
   [[controller]]                         # one per controller; key unique
   key = "mpc_u_psi"
-  kind = "mpc"                           # lqr | lqt | mpc (twsbr_mj.controllers.catalog)
+  kind = "mpc"                           # lqr | lqt | mpc | tube | robust | ... (controllers.catalog.KINDS)
   label = "MPC |u|<=5V |psi|<=0.01"      # default: the key
   u_limit = 5.0                          # any other key: a constructor option
+  compensate_delay = false               # any kind: the delay predictor (controllers.delay)
   psi_limit = 0.01
 
   [factors]                              # sampled (twsbr_mj.campaign.factors)
@@ -85,7 +86,7 @@ CONTROLLER_FIELDS = ("key", "kind", "label")
 SENSING_FIELDS = ("profile", "estimator", "delay")
 PLANTS = choices.PLANTS
 BUILTIN_DIR = Path(__file__).resolve().parent / "builtin"
-BUILTIN = ("robustness", "push", "pulse")
+BUILTIN = ("robustness", "push", "pulse", "delay")
 MAX_EPISODES = 10_000_000
 
 

@@ -77,6 +77,11 @@ COMMANDS: dict[str, tuple[Callable | str, Callable | str, str]] = {
     "twsbr_mj.log.cli:run_recover",
     "turn the .part left by a killed run into a valid MCAP with every complete chunk",
   ),
+  "train": (
+    "twsbr_mj.rl.cli:add_arguments",
+    "twsbr_mj.rl.cli:run",
+    "train a learned controller: ars, a linear policy by augmented random search on Dask",
+  ),
 }
 
 

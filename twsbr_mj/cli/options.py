@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 from twsbr_mj.cli.exits import EXIT_USAGE
 from twsbr_mj.core import validators
 from twsbr_mj.core.choices import (
+  CONTACT_CONES,
   CONTROLLERS,
   DEFAULT_LIVE_PORT,
   DEFAULT_TS,
@@ -141,6 +142,13 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
   )
   add_choice(p, "--integrator", INTEGRATORS, default=None, help="MuJoCo integrator (default implicitfast)")
   add_choice(p, "--motor", MOTORS, default=None, help="motor backend (default affine)")
+  add_choice(
+    p,
+    "--contact-cone",
+    CONTACT_CONES,
+    default=None,
+    help="friction cone of the wheel-floor contact (default pyramidal; elliptic: no tangential slip)",
+  )
 
 
 def add_control_arguments(p: argparse.ArgumentParser) -> None:
@@ -185,6 +193,12 @@ def add_control_arguments(p: argparse.ArgumentParser) -> None:
     help="controller's input limit [V] (default: none)",
   )
   add_choice(p, "--plant", PLANTS, default="mujoco", help="what the controller drives")
+  p.add_argument(
+    "--policy",
+    default=None,
+    metavar="FILE",
+    help="--controller policy: a linear policy .npz (twsbr train ars) or a Stable-Baselines3 .zip",
+  )
   add_mpc_arguments(p)
 
 
@@ -201,6 +215,42 @@ MPC_OPTIONS = {
 
 def _positive_int(name: str, value) -> int:
   return validators.positive_int(name, value, error=UsageError)
+
+
+def _workers_or_none(name: str, value) -> int:
+  return validators.positive_int(name, value, minimum=0, error=UsageError)
+
+
+def add_cluster_arguments(
+  p: argparse.ArgumentParser | argparse._ArgumentGroup, *, what: str = "run", in_process: bool = False
+) -> None:
+  """``--workers N | --scheduler ADDRESS``: where a command's Dask tasks run
+  (``twsbr campaign``, ``twsbr validate --range``, ``twsbr train ars``);
+  ``in_process``: ``--workers 0`` runs them in this process, without Dask.
+  :func:`check_cluster` refuses both options at once."""
+  p.add_argument(
+    "--workers",
+    type=int,
+    default=None,
+    action=Checked,
+    check=_workers_or_none if in_process else _positive_int,
+    help="size of the local Dask cluster (default: the machine's cores"
+    + ("; 0: in this process, no Dask)" if in_process else ")"),
+  )
+  p.add_argument(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help=f"{what} on an existing Dask cluster (tcp://HOST:PORT) instead of a local one",
+  )
+
+
+def check_cluster(args) -> None:
+  """UsageError if both ``--workers`` and ``--scheduler`` are given."""
+  if args.workers is not None and args.scheduler is not None:
+    raise UsageError(
+      "--workers sizes the local cluster; with --scheduler the cluster's workers are used: give one of them"
+    )
 
 
 def _pitch_bound(name: str, value: float) -> float:
@@ -325,6 +375,8 @@ def robot_from_args(args) -> RobotModel:
     opts["integrator"] = args.integrator
   if args.motor is not None:
     opts["motor_backend"] = args.motor
+  if args.contact_cone is not None:
+    opts["contact_cone"] = args.contact_cone
   return RobotModel(params, SimOptions(**opts))
 
 
@@ -337,6 +389,7 @@ def make_controller(
   lqr_design: str | None = None,
   lqr_weights: str | None = None,
   mpc: dict | None = None,
+  policy=None,
 ):
   """A controller by CLI name (any case). ``lqr_design`` ("dlqr"/"continuous",
   lqr only) and ``lqr_weights`` ("paper"/"bryson", lqr and lqt): None for the
@@ -355,6 +408,12 @@ def make_controller(
     given = ", ".join(field_to_option[k] for k in mpc if k in field_to_option)
     verb = "applies" if len(mpc) == 1 else "apply"
     raise UsageError(f"{given} {verb} to --controller mpc only, not {name}")
+  if (policy is not None) != (name == "policy"):  # --policy FILE goes with --controller policy
+    raise UsageError(
+      "--controller policy needs --policy FILE"
+      if policy is None
+      else f"--policy applies to --controller policy only, not {name}"
+    )
   from twsbr_mj.controllers import catalog
 
   options: dict[str, Any] = {"Ts": Ts, "u_limit": u_limit}
@@ -362,6 +421,8 @@ def make_controller(
     options.update(continuous=lqr_design == "continuous", weights=lqr_weights or "paper")
   elif name == "lqt":
     options.update(weights=lqr_weights or "paper")
+  elif name == "policy":
+    options.update(policy=policy)
   else:
     options.update(mpc or {})
   return catalog.build(name, params, options)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import time
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -87,6 +88,25 @@ def reference_state(ref_y: np.ndarray) -> np.ndarray:
   x_r = np.zeros(6)
   x_r[0], x_r[1], x_r[4] = ref_y[0], ref_y[1], ref_y[2]
   return x_r
+
+
+class StateFeedback:
+  """The call of a static gain: u = -K (x - x_ref), clipped at ``u_limit``
+  (LQR, the robust gain). A subclass sets ``K`` (2, 6) [V per state unit]
+  and ``u_limit`` [V] (None: no clip) in its constructor."""
+
+  preview = 0
+  K: np.ndarray
+  u_limit: float | None
+
+  def reset(self) -> None:
+    pass  # stateless
+
+  def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
+    t0 = time.perf_counter()
+    u = -self.K @ (x - reference_state(ref[0]))
+    u, sat = clip_input(u, self.u_limit)
+    return u, ControlInfo(solve_time=time.perf_counter() - t0, saturated=sat)
 
 
 def check_positive(name: str, value, *, allow_none: bool = False):

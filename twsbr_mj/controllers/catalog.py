@@ -18,9 +18,14 @@ from twsbr_mj.core import validators
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.core.toml import check_keys
 
-KINDS = ("lqr", "mpc", "lqt")  # lqt: the LQ preview tracker
+# lqt: the LQ preview tracker; policy: controllers.policy; tube: controllers.tube;
+# robust: controllers.robust_gain
+KINDS = ("lqr", "mpc", "lqt", "policy", "tube", "robust")
 # the prestabilised MPC's default horizon: it sees the braking distance (README "MPC")
 PRESTABILISED_DEFAULT_N = 30
+# every kind's option: wrap the controller in the delay predictor (controllers.delay),
+# which compensates the run's delay (bound by the runner)
+COMPENSATE_DELAY = "compensate_delay"
 
 
 def _constructor(kind: str):
@@ -32,6 +37,18 @@ def _constructor(kind: str):
     from twsbr_mj.controllers.lq_tracker import LQTracker
 
     return LQTracker
+  if kind == "policy":
+    from twsbr_mj.controllers.policy import PolicyController
+
+    return PolicyController
+  if kind == "tube":
+    from twsbr_mj.controllers.tube import TubeController
+
+    return TubeController
+  if kind == "robust":
+    from twsbr_mj.controllers.robust_gain import RobustFeedback
+
+    return RobustFeedback
   from twsbr_mj.controllers.mpc import MPCController
 
   return MPCController
@@ -45,9 +62,16 @@ def option_names(kind: str) -> tuple[str, ...]:
 
     from twsbr_mj.controllers.mpc_settings import MPCSettings
 
-    return tuple(f.name for f in dataclasses.fields(MPCSettings))
+    return (*(f.name for f in dataclasses.fields(MPCSettings)), COMPENSATE_DELAY)
+  if kind == "tube":
+    import dataclasses
+
+    from twsbr_mj.controllers.tube import TubeSettings
+
+    return (*(f.name for f in dataclasses.fields(TubeSettings)), COMPENSATE_DELAY)
   sig = inspect.signature(_constructor(kind).__init__)
-  return tuple(n for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY)
+  names = tuple(n for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY)
+  return (*names, COMPENSATE_DELAY)
 
 
 def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where: str | None = None):
@@ -64,8 +88,18 @@ def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where:
   if kind == "mpc" and options.get("formulation") == "prestabilised":
     options.setdefault("p", PRESTABILISED_DEFAULT_N)
     options.setdefault("m", options["p"])
+  compensate = options.pop(COMPENSATE_DELAY, False)
+  if not isinstance(compensate, bool):
+    raise InputError(f"{prefix}{COMPENSATE_DELAY} must be true or false, got {compensate!r}")
+  if kind == "tube" and options.get("u_limit", 0.0) is None:
+    del options["u_limit"]  # the command line's "no --u-limit": the tube keeps its 5 V clip
   try:
-    return _constructor(kind)(params, **options)
+    ctrl = _constructor(kind)(params, **options)
+    if compensate:
+      from twsbr_mj.controllers.delay import DelayCompensated
+
+      ctrl = DelayCompensated(ctrl, params)
+    return ctrl
   except InputError as e:
     raise type(e)(f"{prefix}{e}") from None
   except (TypeError, ValueError) as e:  # a value of the wrong type deep in a constructor

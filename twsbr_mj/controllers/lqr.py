@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 import warnings
 
 import control
@@ -26,11 +25,9 @@ import numpy as np
 
 from twsbr_mj.controllers.base import (
   DEFAULT_TS,
-  ControlInfo,
   DesignError,
+  StateFeedback,
   check_weight,
-  clip_input,
-  reference_state,
 )
 from twsbr_mj.core import validators
 from twsbr_mj.core.choices import LQR_DESIGNS, LQR_WEIGHTS
@@ -182,7 +179,7 @@ def _flag(name: str, value) -> bool:
   raise DesignError(f"{name} must be True or False, got {validators.show(value)}")
 
 
-class LQRController:
+class LQRController(StateFeedback):
   """State-feedback LQR, called once per control period.
 
   Args:
@@ -192,8 +189,6 @@ class LQRController:
     u_limit: clip |u| to this many volts (None: no clipping by the controller;
       the motor driver still saturates at the supply voltage).
   """
-
-  preview = 0
 
   def __init__(
     self,
@@ -229,12 +224,3 @@ class LQRController:
       "design": self.design.label,
       "u_limit": self.u_limit,
     }
-
-  def reset(self) -> None:
-    pass  # stateless
-
-  def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
-    t0 = time.perf_counter()
-    u = -self.K @ (x - reference_state(ref[0]))
-    u, sat = clip_input(u, self.u_limit)
-    return u, ControlInfo(solve_time=time.perf_counter() - t0, saturated=sat)

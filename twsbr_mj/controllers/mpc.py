@@ -111,7 +111,8 @@ class MPCState(NamedTuple):
   Attributes:
     x_prev: (6,) the state at the previous call, or None before the first
       call (then x(k-1) = x(k): dx_m = 0).
-    u_prev: (2,) the input applied at the previous call [V] (0 before it).
+    u_prev: (2,) the input the motors got at the previous call [V]: the controller's
+      output within the driver's supply clip +-v_supply (0 before the first call).
     plan: (m, 2) the last accepted decision variables v: the moves dU [V per
       period] of the velocity form, the perturbations c of the prestabilised
       one; or None if no solve has been accepted yet.
@@ -230,6 +231,7 @@ class MPCController:
     # the applied move is the first decision (velocity form) or the feedback plus it
     self._feedback = self.qp.formulation == "prestabilised"
     self._ref_shape = (cfg.p + 1, analytic.NY)
+    self._v_supply = float(self.params.v_supply)  # [V] the driver's clip: u(k-1) is within it
     self.reset()
 
   def _make_solver(self, *, precondition: bool, extension: bool):
@@ -392,8 +394,11 @@ class MPCController:
     info = ControlInfo(
       status=res.status, solve_time=res.solve_time, iterations=res.iterations, saturated=saturated
     )
-    # copies: the caller may reuse its x buffer and change the u it was given
-    nxt = MPCState(np.array(x, dtype=float), u.copy(), plan, next_move)
+    # copies: the caller may reuse its x buffer and change the u it was given. u(k-1) is
+    # what the motors got: the command within the driver's supply clip (runner), not beyond
+    vs = self._v_supply
+    held = u.copy() if (abs(u[0]) <= vs and abs(u[1]) <= vs) else np.clip(u, -vs, vs)
+    nxt = MPCState(np.array(x, dtype=float), held, plan, next_move)
     return MPCStep(u, info, plan, z, res.stage, nxt)
 
   # --- what the memory holds -----------------------------------------------------------

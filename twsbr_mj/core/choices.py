@@ -11,7 +11,10 @@ tests/core/test_choices.py holds them to each other.
 
 from pathlib import Path
 
-CONTROLLERS = ("lqr", "mpc", "lqt")  # lqt: the LQ preview tracker
+# lqt: the LQ preview tracker; policy: a learned policy; tube: the tube MPC, robust: the
+# robust-gain state feedback (twsbr_mj.controllers.tube, .robust_gain)
+CONTROLLERS = ("lqr", "mpc", "lqt", "policy", "tube", "robust")
+TUBE_GAINS = ("robust", "dlqr")  # the tube MPC's correction gain
 LQR_DESIGNS = ("dlqr", "continuous")  # the names for continuous=False / True
 LQR_WEIGHTS = ("paper", "bryson")
 MPC_FORMULATIONS = ("velocity", "prestabilised")
@@ -20,6 +23,9 @@ MPC_SOLVERS = ("auto", *QP_BACKENDS)  # auto: DAQP where it applies, else OSQP
 PLANTS = ("mujoco", "analytic")
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
 MOTORS = ("affine", "callback", "dcmotor")
+# the wheel-floor friction cone: pyramidal (MuJoCo's default, today's model) or
+# elliptic with impratio 100 (no tangential compliance: docs/fidelity.md, "Across the box")
+CONTACT_CONES = ("pyramidal", "elliptic")
 ESTIMATORS = ("kf", "complementary", "none")
 DEFAULT_TS = 0.1  # [s] the control period (the paper's)
 DEFAULT_LIVE_PORT = 8765  # the Foxglove WebSocket default

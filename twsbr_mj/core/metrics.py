@@ -62,6 +62,11 @@ _BASE = (
     for m in (
       Metric(f"overshoot_pos_edge{i}_pct", f"position overshoot after change {i}", "%", fmt=".0f"),
       Metric(f"settling2_pos_edge{i}_s", f"2 % settling after change {i}", "s", fmt=".2f"),
+      # the common window (twsbr_mj.sim.metrics.band_entries): every controller measured alike
+      Metric(f"entry2_edge{i}_s", f"first entry into the 2 % band after change {i}", "s", fmt=".2f"),
+      Metric(
+        f"left_band_edge{i}", f"left the 2 % band again before the next change ({i})", fmt="", dtype="bool"
+      ),
     )
   ),
   Metric("settling2_pos_s", "worst 2 % settling over the changes", "s", fmt=".2f"),

@@ -41,3 +41,10 @@ RUN_COLUMNS = columns(
   "solver_failures",
   "compute_median_us",
 )
+
+
+def left_column(rows: list[dict], key: str, head: str) -> tuple[str, str, str]:
+  """A :func:`format_table` column of text cells, left-aligned (the table
+  right-aligns by default, which suits numbers, not words)."""
+  width = max([len(head)] + [len(str(r.get(key, ""))) for r in rows])
+  return (key, head, f"<{width}s")

@@ -171,6 +171,7 @@ class Context:
       "integrator": o.integrator,
       "timestep": o.timestep,
       "contact_timeconst": o.contact_timeconst,
+      "contact_cone": o.contact_cone,
       "motor_backend": o.motor_backend,
       "control_period": CONTROL_PERIOD,
       "mujoco_params": self.mp.as_dict(),
@@ -351,9 +352,10 @@ def twin_maps(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
 # --- line 3: linearisation of the contact model ------------------------------
 
 
-def linearization(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
-  """Eigenvalues and the map over one control period at upright rest."""
-  robot, ap, Ts = ctx.robot, ctx.ap, CONTROL_PERIOD
+def eigenvalue_errors(robot: RobotModel, ap: RobotParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """The analytic model's continuous-time eigenvalues at upright (6,: the four
+  sagittal, then the two yaw ones), the contact model's matched to them, and
+  their relative errors (:func:`match_eigenvalues`): lines 3a, 3b."""
   A_an, _, _ = analytic.linearize(ap)
   sag, yaw = [0, 1, 2, 3], [4, 5]
   ev_sag = np.linalg.eigvals(A_an[np.ix_(sag, sag)])
@@ -362,6 +364,14 @@ def linearization(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
   floor = float(np.min(np.abs(ev_all[np.abs(ev_all) > 1e-9])))
   ev_mj = np.linalg.eigvals(probes.contact_jacobian(robot))
   matched, errs = match_eigenvalues(ev_all, ev_mj, floor)
+  return ev_all, matched, errs
+
+
+def linearization(ctx: Context, tol: Mapping[str, float]) -> list[Check]:
+  """Eigenvalues and the map over one control period at upright rest."""
+  robot, ap, Ts = ctx.robot, ctx.ap, CONTROL_PERIOD
+  sag, yaw = [0, 1, 2, 3], [4, 5]
+  ev_all, matched, errs = eigenvalue_errors(robot, ap)
   out = []
   for k, (name, idx) in enumerate((("sagittal", slice(0, 4)), ("yaw", slice(4, 6)))):
     i = int(np.argmax(errs[idx]))

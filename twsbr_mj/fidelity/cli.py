@@ -11,11 +11,15 @@ import dataclasses
 
 from twsbr_mj.cli.options import (
   Checked,
+  add_cluster_arguments,
   add_comma_list,
   add_robot_arguments,
+  check_cluster,
   parse_assignments,
   robot_from_args,
 )
+from twsbr_mj.core import validators
+from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.outputs import folder_option
 from twsbr_mj.fidelity.validate import DEFAULT_OUT
@@ -23,6 +27,11 @@ from twsbr_mj.fidelity.validate import DEFAULT_OUT
 # handler -> the modules the command line imports before it runs, in a window where a
 # Ctrl-C is kept rather than raised inside an extension's initialisation (twsbr_mj.cli.main)
 PRELOAD = {"run": ("twsbr_mj.fidelity.checks",)}
+RANGE_OUT = "out/validate/range"  # + "-NAME"
+
+
+def _samples(name: str, value) -> int:
+  return validators.positive_int(name, value, minimum=0, error=UsageError)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     metavar="DIR",
     action=Checked,
     check=folder_option,
-    help=f"folder for the overlay plots (default {DEFAULT_OUT})",
+    help=f"folder for the overlay plots (default {DEFAULT_OUT}); with --range: for the rows and the "
+    f"report (default {RANGE_OUT}-NAME)",
   )
   add_comma_list(
     p,
@@ -51,6 +61,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument(
     "--contact-timeconst", type=float, metavar="S", help="solref time constant of the wheel-floor contact [s]"
   )
+  box = p.add_argument_group("across a campaign's robots (--range)")
+  box.add_argument(
+    "--range",
+    metavar="SPEC|NAME",
+    default=None,
+    help="check every corner of this campaign's robot-factor box and its first --samples robots, "
+    "on Dask (e.g. --range robustness)",
+  )
+  box.add_argument(
+    "--samples",
+    type=int,
+    default=None,
+    action=Checked,
+    check=_samples,
+    help="with --range: how many of the campaign's sampled robots to check besides the corners "
+    "(default: the campaign's samples)",
+  )
+  add_cluster_arguments(box, what="check")
 
 
 def run(args) -> int:
@@ -63,6 +91,15 @@ def run(args) -> int:
   lines = args.lines
   if lines is not None:
     select(lines, name="--lines")
+  if args.range is not None:
+    return _run_range(args, lines)
+  for option, given in (
+    ("--samples", args.samples is not None),
+    ("--workers", args.workers is not None),
+    ("--scheduler", args.scheduler is not None),
+  ):
+    if given:
+      raise UsageError(f"{option} applies to --range only")
   overrides = parse_assignments(args.analytic_set, "--analytic-set")
   robot = robot_from_args(args)
   if args.contact_timeconst is not None:
@@ -77,4 +114,56 @@ def run(args) -> int:
     print(dumps(report.as_dict()))
   else:
     print(format_report(report))
+  return report.exit_code
+
+
+def _run_range(args, lines) -> int:
+  """``twsbr validate --range``: the checks across a campaign's box
+  (:mod:`twsbr_mj.campaign.fidelity_box`)."""
+  import sys
+
+  from twsbr_mj.campaign import fidelity_box
+  from twsbr_mj.campaign import spec as specs
+  from twsbr_mj.campaign.fidelity_table import format_box, write_rows
+  from twsbr_mj.core import outputs
+  from twsbr_mj.core.jsonio import write_json
+
+  check_cluster(args)
+  for option, given in (
+    ("--analytic-set", bool(args.analytic_set)),
+    ("--params", args.params is not None),
+    ("--set", bool(args.set)),
+  ):
+    if given:
+      raise UsageError(f"{option} does not apply with --range: the campaign's factors set the robots")
+  spec = specs.load(args.range)
+  samples = spec.samples if args.samples is None else args.samples
+  out = outputs.output_dir("--out", args.out if args.out != DEFAULT_OUT else f"{RANGE_OUT}-{spec.name}")
+  robot = robot_from_args(args)  # the simulation settings (--timestep, --integrator, --motor)
+  options = dataclasses.asdict(robot.options)
+  if args.contact_timeconst is not None:
+    options["contact_timeconst"] = args.contact_timeconst
+  quiet = args.json or not sys.stderr.isatty()
+
+  def progress(done: int, total: int) -> None:
+    if not quiet:
+      print(f"\rtwsbr validate --range: {done}/{total} tasks", end="", file=sys.stderr, flush=True)
+
+  report = fidelity_box.run(
+    spec,
+    samples=samples,
+    lines=lines,
+    options=options,
+    workers=args.workers,
+    scheduler=args.scheduler,
+    on_progress=progress,
+  )
+  if not quiet:
+    print(file=sys.stderr)
+  write_rows(out / "rows.parquet", report.rows)
+  write_json(out / "report.json", report.as_dict())
+  if args.json:
+    print(dumps(report.as_dict()))
+  else:
+    print(format_box(report, out))
   return report.exit_code

@@ -125,7 +125,7 @@ def validate(
 
 def format_report(report: Report, *, details: bool = True) -> str:
   """The table, one row per check, and a verdict line naming the failures."""
-  from twsbr_mj.core.tables import format_table
+  from twsbr_mj.core.tables import format_table, left_column
   from twsbr_mj.fidelity.checks import entry
 
   rows = []
@@ -144,9 +144,7 @@ def format_report(report: Report, *, details: bool = True) -> str:
     )
 
   def left(key: str, head: str) -> tuple[str, str, str]:
-    # format_table right-aligns cells; text reads better left-aligned
-    width = max([len(head)] + [len(r[key]) for r in rows])
-    return (key, head, f"<{width}s")
+    return left_column(rows, key, head)
 
   columns = [
     left("id", "line"),
@@ -161,7 +159,8 @@ def format_report(report: Report, *, details: bool = True) -> str:
   s = report.settings
   lines = [
     f"twsbr validate: MuJoCo ({s['integrator']}, dt {s['timestep']:g} s, contact timeconst "
-    f"{s['contact_timeconst']:g} s, motor {s['motor_backend']}) vs the analytic model"
+    f"{s['contact_timeconst']:g} s, {s['contact_cone']} cone, motor {s['motor_backend']}) "
+    "vs the analytic model"
   ]
   lines += [line.rstrip() for line in format_table(rows, columns).splitlines()]
   if report.passed:

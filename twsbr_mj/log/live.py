@@ -12,6 +12,18 @@ without a file the logger feeds only the server. ::
 
 In Foxglove: *Open connection* -> *Foxglove WebSocket* -> ``ws://HOST:PORT``.
 
+Who answers on PORT (:mod:`twsbr_mj.log.relay`): the SDK's server listens
+on a free loopback port of its own, behind a relay on PORT that answers both
+names of the protocol (``foxglove.websocket.v1``: Foxglove Studio 1.x,
+Lichtblick before 1.22.1; ``foxglove.sdk.v1``: the SDK's own, which
+foxglove-sdk 0.30 accepts alone) and refuses, in one line, a client that
+offers neither. The stream is on sim time: the server advertises the
+protocol's ``time`` capability and the relay precedes each message with a
+*Time* message of its stamp (the SDK's ``broadcast_time`` overtakes the
+messages logged before it), so a client's plots have the run's simulated
+seconds on their x axis. :meth:`LiveServer.stop` ends the SDK's server, the
+relay's connections, its port and its thread.
+
 What streaming costs: nothing of the file's cadence changes (blocks,
 ``/scene`` and ``/limits`` every ``flush_every`` simulated seconds, as for a
 file alone). With no client subscribed the server's sink is idle and the run
@@ -38,21 +50,25 @@ fast as it can (messages a slow client cannot take are dropped by the server,
 
 from __future__ import annotations
 
+import errno
+import socket
 import threading
 import time
 from collections.abc import Mapping
 from types import MappingProxyType
 
 import foxglove
-from foxglove.websocket import ServerListener
+from foxglove.websocket import Capability, ServerListener
 
 from twsbr_mj.core import validators
 from twsbr_mj.core.choices import DEFAULT_LIVE_PORT
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.log.relay import SUBPROTOCOLS, Relay
 from twsbr_mj.log.writer import STREAM_KEY, TOPICS, check_stream_rates
 
 DEFAULT_PORT = DEFAULT_LIVE_PORT
 DEFAULT_HOST = "127.0.0.1"
+UPSTREAM_HOST = "127.0.0.1"  # the SDK's own server: a free loopback port, behind the relay
 DEFAULT_BACKLOG = 1 << 16  # messages per client (the SDK's default, 1024, is 2 s of /state)
 # [s] at most, for the subscribed clients to subscribe to a late channel (/metrics)
 # before its one message goes out: its advertisement reaches a client behind
@@ -69,7 +85,15 @@ LIVE_STREAM_EVERY = 0.25
 # [Hz] the stream's /state and /tf (the log keeps its own rates: 500 and 100 Hz)
 LIVE_RATES = MappingProxyType({"state": 50.0, "tf": 50.0})
 
-__all__ = ["LiveServer", "Pacer", "PortInUse", "DEFAULT_PORT", "LIVE_STREAM_EVERY", "LIVE_RATES"]
+__all__ = [
+  "LiveServer",
+  "Pacer",
+  "PortInUse",
+  "DEFAULT_PORT",
+  "LIVE_STREAM_EVERY",
+  "LIVE_RATES",
+  "SUBPROTOCOLS",
+]
 
 
 class PortInUse(InputError):
@@ -104,11 +128,13 @@ class _Subscriptions(ServerListener):
 
 
 class LiveServer:
-  """A Foxglove WebSocket server on ``logger``'s channels.
+  """A Foxglove WebSocket server on ``logger``'s channels (the SDK's, behind
+  the relay: :attr:`server`, :attr:`relay`).
 
   Args:
-    port: TCP port (0: any free one, see :attr:`port`); a taken port raises
-      :class:`PortInUse` (an InputError: one line, exit code 2 from the CLI).
+    port: TCP port of the relay, the one clients connect to (0: any free one,
+      see :attr:`port`); a taken port raises :class:`PortInUse` (an
+      InputError: one line, exit code 2 from the CLI).
     host: interface to listen on (default 127.0.0.1, this machine only).
     backlog: messages kept per client before the oldest are dropped.
     new_channel_wait: [s] at most, for the clients to subscribe to a channel
@@ -130,25 +156,39 @@ class LiveServer:
     self.new_channel_wait = validators.seconds("new_channel_wait", new_channel_wait)
     self.context = foxglove.Context()  # the run's channels: give it to the McapLogger
     self._streamed_topics: set[str] = set()
-    try:
-      self.server = foxglove.start_server(
-        name="twsbr",
-        host=host,
-        port=port,
-        context=self.context,
-        server_listener=self._subs,
-        message_backlog_size=int(backlog),
-        channel_filter=self._serves,
-      )
-    except RuntimeError as e:
-      if "in use" in str(e).lower():
+    self._stopped = False
+    try:  # the user's port first: a taken one is refused before anything starts
+      sock = socket.create_server((host, port), family=socket.AF_INET6 if ":" in host else socket.AF_INET)
+    except OSError as e:
+      if e.errno == errno.EADDRINUSE:
         raise PortInUse(
           f"port = {port}: already in use (another twsbr --live or server? choose another with --port)"
         ) from None
-      raise InputError(f"cannot serve on {host}:{port}: {e}") from None
+      raise InputError(f"cannot serve on {host}:{port}: {e.strerror or e}") from None
+    try:
+      self.server = foxglove.start_server(
+        name="twsbr",
+        host=UPSTREAM_HOST,
+        port=0,
+        context=self.context,
+        server_listener=self._subs,
+        capabilities=[Capability.Time],
+        message_backlog_size=int(backlog),
+        channel_filter=self._serves,
+      )
+    except BaseException as e:
+      sock.close()
+      if isinstance(e, RuntimeError):
+        raise InputError(f"cannot start the Foxglove server on {UPSTREAM_HOST}: {e}") from None
+      raise
+    try:
+      self.relay = Relay(sock, upstream_port=int(self.server.port))
+    except BaseException:
+      sock.close()
+      self.server.stop()
+      raise
     self.host = host
-    self.port = int(self.server.port)
-    self._stopped = False
+    self.port = self.relay.port  # the relay's: the one clients connect to
 
   def _serves(self, channel) -> bool:
     """The server's channel filter (per client, when it connects or a channel
@@ -191,9 +231,15 @@ class LiveServer:
     self._subs.wait(lambda by: all(cid in chans for chans in by.values() if chans), self.new_channel_wait)
 
   def stop(self) -> None:
+    """Stop the SDK's server (it closes its connections: each client gets a
+    close frame through the relay), then the relay (its port, its thread).
+    Idempotent."""
     if not self._stopped:
       self._stopped = True
-      self.server.stop()
+      try:
+        self.server.stop()
+      finally:
+        self.relay.stop()
 
   def __enter__(self) -> LiveServer:
     return self

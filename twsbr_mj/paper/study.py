@@ -52,6 +52,7 @@ from twsbr_mj.controllers.lq_tracker import LQTracker
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.controllers.mpc import MPCController
 from twsbr_mj.controllers.mpc_settings import DEFAULT_P
+from twsbr_mj.controllers.tube import TubeController
 from twsbr_mj.core import outputs
 from twsbr_mj.core.choices import PAPER_OUT as DEFAULT_OUT
 from twsbr_mj.core.choices import PLANTS
@@ -75,6 +76,9 @@ PSI_BACKOFF = 0.02  # relative margin of the backed-off variant (chosen by measu
 PRESTAB_N = 30
 PRESTAB_BACKOFF = 0.05
 SWEEP_PRESTAB_N = (10, 20, 30, 45, 60)
+# the tube MPC with its defaults (controllers.tube: N = 30 planner on the nominal state,
+# R_du = 1000, 40 % pitch back-off, 4.5 V plan, robust correction gain, 5 V clip)
+TUBE_LABEL = "tube MPC N=30 |u|<=5V |psi|<=0.01 (robust gain)"
 
 
 def prestabilised_mpc(
@@ -111,6 +115,7 @@ def case_controllers(case: str) -> list[ControllerSpec]:
   (p periods, :class:`~twsbr_mj.controllers.lq_tracker.LQTracker`).
   """
   lqr = ControllerSpec("lqr", "LQR (dlqr)", lambda p: LQRController(p))
+  tube = ControllerSpec("tube", TUBE_LABEL, lambda p: TubeController(p))
   mpc = ControllerSpec("mpc", "MPC", lambda p: MPCController(p))
   if case == "case1":
     return [
@@ -122,6 +127,7 @@ def case_controllers(case: str) -> list[ControllerSpec]:
       ControllerSpec(
         "lqt", f"LQ tracker (dlqr, preview {DEFAULT_P})", lambda p: LQTracker(p, preview=DEFAULT_P)
       ),
+      tube,
     ]
   if case == "case2":
     return [
@@ -147,6 +153,7 @@ def case_controllers(case: str) -> list[ControllerSpec]:
         f"MPC pre-stabilised N={PRESTAB_N} |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF:.0%} back-off)",
         lambda p: prestabilised_mpc(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND),
       ),
+      tube,
       ControllerSpec("lqr_u", "LQR (dlqr) clipped 5V", lambda p: LQRController(p, u_limit=U_LIMIT)),
       lqr,
     ]
@@ -268,6 +275,7 @@ TABLE_COLUMNS = columns(
   "settling_theta_s",
   ("os_pos_edges", "os_pos[%] per edge", "s"),
   ("ts2_pos_edges", "ts2%_pos[s] per edge", "s"),
+  ("entry2_edges", "entry2%_pos[s] per edge, common window", "s"),
   "final_pos_error_m",
   "rms_phi",
   "overshoot_phi_pct",
@@ -285,6 +293,22 @@ def _per_edge(m: dict, key: str, fmt: str) -> str | None:
   return "/".join(format(m[key.format(i=i)], fmt) for i in range(1, n + 1)) if n else None
 
 
+def _entries(m: dict) -> str | None:
+  """The common window's figures per edge (:func:`twsbr_mj.sim.metrics.band_entries`):
+  the first entry into the 2 % band [s], "!" where the position leaves the band again
+  before the next edge; "/" between edges."""
+  n = m.get("pos_edges") or 0
+  cells = []
+  for i in range(1, n + 1):
+    e = m.get(f"entry2_edge{i}_s")
+    if e is None:
+      return None
+    cells.append(
+      ("never" if e == float("inf") else f"{e:.2f}") + ("!" if m.get(f"left_band_edge{i}") else "")
+    )
+  return "/".join(cells) if cells else None
+
+
 def format_case_table(rows: list[dict]) -> str:
   """The table of one case (rows from :func:`run_case`); per-edge position
   figures (overshoot, 2 % settling) show as "edge 1/edge 2"."""
@@ -296,6 +320,7 @@ def format_case_table(rows: list[dict]) -> str:
     v["frac_at_limit_pct"] = None if frac is None else 100.0 * frac
     v["os_pos_edges"] = _per_edge(m, "overshoot_pos_edge{i}_pct", ".0f")
     v["ts2_pos_edges"] = _per_edge(m, "settling2_pos_edge{i}_s", ".2f")
+    v["entry2_edges"] = _entries(m)
     if m["status"] != "completed":
       # a fallen run's tracking and settling figures describe the fall, not tracking
       for k in (
@@ -307,6 +332,7 @@ def format_case_table(rows: list[dict]) -> str:
         "settling_phi_s",
         "os_pos_edges",
         "ts2_pos_edges",
+        "entry2_edges",
         "final_pos_error_m",
       ):
         v[k] = None
@@ -388,6 +414,11 @@ def run_paper(
     sc = CASES[case]
     echo(f"\n== {case}: {sc.description} ==")
     echo(format_case_table(res["rows"]))
+    echo(
+      "ts2%_pos: 2 % settling, each window ending the controller's preview before the next edge; "
+      "entry2%_pos: first entry into the 2 % band on the window common to every controller "
+      "(edge to next edge), '!' where it leaves the band again before the next edge"
+    )
     if loop and loop.get("estimator") is not None:
       from twsbr_mj.sensing.quality import format_estimation_table
 

@@ -30,12 +30,18 @@ import numpy as np
 from scipy import optimize
 
 from twsbr_mj.core import validators
+from twsbr_mj.core.choices import CONTACT_CONES
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.robot.motor import DCMotor, MotorBackend
 from twsbr_mj.robot.params import ParameterError, RobotParams, describe_changes, name_fields
 
 WHEEL_JOINTS = ("wheel_l", "wheel_r")
 MOTORS = ("motor_l", "motor_r")
+
+
+# the elliptic cone's frictional-to-normal impedance ratio: 100 makes the tangential
+# constraint nearly hard (sagittal eigenvalues to 5e-5 on the robustness box's corners)
+ELLIPTIC_IMPRATIO = 100.0
 
 
 class ModelFileError(RuntimeError):
@@ -73,18 +79,27 @@ class SimOptions:
     contact_timeconst: solref time constant of the wheel-floor contact [s];
       about 2 * timestep keeps the contact apart from the motor's fast mode.
     motor_backend: one of :class:`twsbr_mj.robot.motor.MotorBackend`.
+    contact_cone: the friction cone of the wheel-floor contact, one of
+      :data:`~twsbr_mj.core.choices.CONTACT_CONES`: "pyramidal" (MuJoCo's
+      default), or "elliptic" with impratio :data:`ELLIPTIC_IMPRATIO`, which
+      removes the contact's tangential compliance (the wheel's slip under the
+      motor torque, which slows the fast motor mode by up to 1.5 % on small,
+      light wheels; docs/fidelity.md).
   """
 
   timestep: float = 0.0005
   integrator: str = Integrator.IMPLICITFAST.value
   contact_timeconst: float = 0.001
   motor_backend: str = MotorBackend.AFFINE.value
+  contact_cone: str = CONTACT_CONES[0]
 
   def __post_init__(self):
     for name in ("timestep", "contact_timeconst"):
       object.__setattr__(self, name, validators.seconds(f"SimOptions.{name}", getattr(self, name)))
     object.__setattr__(self, "integrator", Integrator.parse(self.integrator, "SimOptions.integrator").value)
     object.__setattr__(self, "motor_backend", MotorBackend.parse(self.motor_backend).value)
+    cone = validators.choice("SimOptions.contact_cone", self.contact_cone, CONTACT_CONES)
+    object.__setattr__(self, "contact_cone", cone)
 
   def changes(self) -> dict[str, str]:
     """The settings that differ from the defaults, as ``{name: "value unit"}`` for messages."""
@@ -211,6 +226,9 @@ def apply_params(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions) -> No
   spec.option.timestep = options.timestep
   spec.option.integrator = Integrator(options.integrator).mj
   spec.option.gravity = [0.0, 0.0, -p.g]
+  if options.contact_cone == "elliptic":
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = ELLIPTIC_IMPRATIO
 
   chassis = spec.body("chassis")
   chassis.pos = [0.0, 0.0, p.R]

@@ -42,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument("--force", action="store_true", help="let --log replace an existing file")
   add_live_arguments(p)
   add_sensing_arguments(p)
+  p.add_argument(
+    "--compensate-delay",
+    action="store_true",
+    help="predict the state over --delay with the nominal model and the held input, and "
+    "control that (twsbr_mj.controllers.delay)",
+  )
   add_robot_arguments(p)
 
 
@@ -67,9 +73,14 @@ def _plan(args) -> dict[str, Any]:
     lqr_design=args.lqr_design,
     lqr_weights=args.lqr_weights,
     mpc=mpc_options(args),
+    policy=args.policy,
   )
   plant = runner.make_plant(robot, args.plant)
   loop = loop_from_args(args, robot.params)
+  if getattr(args, "compensate_delay", False):
+    from twsbr_mj.controllers.delay import DelayCompensated
+
+    controller = DelayCompensated(controller, robot.params, delay=loop.delay)
   if loop.sensing.measurements:
     plant.use_sensors(loop.sensing.measurements)  # refuses what this plant cannot measure
   run = runner.plan(robot, controller, scenario, plant=plant, **loop.kwargs())  # checked once, here

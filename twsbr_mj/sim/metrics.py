@@ -88,6 +88,33 @@ def edge_responses(
   return out
 
 
+def band_entries(
+  t: np.ndarray, y: np.ndarray, r: np.ndarray, *, band: float = EDGE_SETTLING_BAND
+) -> list[dict]:
+  """Every controller on one common window per change of r: from the change to the next
+  change (or the end of the data), whatever the controller's preview.
+
+  Per change, in time order: {"t": instant [s], "entry_s": time from the change until
+  |y - r| first comes within ``band`` * |step| [s] (inf if never), "leaves": True if it is
+  outside the band again at some row after that entry and before the next change}.
+  Empty if r never changes. Unlike :func:`edge_responses` (whose windows end a preview
+  lead early, so controllers of different previews get different windows) the windows
+  are the same for every controller.
+  """
+  out = []
+  for a, b in _windows(t, r, 0.0):
+    step = r[a] - r[a - 1]
+    inside = np.abs(y[a:b] - r[a]) <= band * abs(step)
+    first = int(np.argmax(inside)) if inside.any() else -1
+    if first < 0:
+      out.append({"t": float(t[a]), "entry_s": float("inf"), "leaves": False})
+      continue
+    out.append(
+      {"t": float(t[a]), "entry_s": float(t[a + first] - t[a]), "leaves": bool(not inside[first:].all())}
+    )
+  return out
+
+
 def episode_metrics(
   *,
   status: str,
@@ -117,7 +144,10 @@ def episode_metrics(
   reference (i = 1, 2, ...; ``pos_edges`` of them, :func:`edge_responses`)
   ``overshoot_pos_edge{i}_pct`` and ``settling2_pos_edge{i}_s`` (2 % band),
   with the worst settling over the changes as ``settling2_pos_s`` (nan if
-  the reference never changes).
+  the reference never changes); and on the window common to every controller
+  (:func:`band_entries`, from each change to the next) ``entry2_edge{i}_s``, the
+  first entry into the 2 % band [s], and ``left_band_edge{i}``, whether it leaves
+  the band again before the next change.
   """
   out: dict = {"status": status, "end_time": float(end_time)}
   out["max_abs_psi"] = float(np.max(np.abs(x[:, 1]))) if x.size else float("nan")
@@ -161,6 +191,10 @@ def position_figures(
     out[f"overshoot_pos_edge{i}_pct"] = e["overshoot_pct"]
     out[f"settling2_pos_edge{i}_s"] = e["settling_s"]
   out["settling2_pos_s"] = max((e["settling_s"] for e in edges), default=float("nan"))
+  # the common window (band_entries): first entry into the 2 % band, and whether it leaves it
+  for i, e in enumerate(band_entries(t, theta, theta_r) if theta.size else [], start=1):
+    out[f"entry2_edge{i}_s"] = e["entry_s"]
+    out[f"left_band_edge{i}"] = e["leaves"]
   return out
 
 

@@ -267,9 +267,11 @@ class Derived:
   doc: str
 
 
-# position_ref = R * theta_ref, so a plot can overlay the reference on x
+# position_ref = R * theta_ref, so a plot can overlay the reference on x;
+# position = R * theta, the forward travel the reference is for, in metres
 DERIVED: tuple[Derived, ...] = (
   Derived("position_ref", PHYSICS, "m", "forward-travel reference R*theta_ref"),
+  Derived("position", PHYSICS, "m", "forward travel R*theta (wheel radius times the mean wheel angle)"),
 )
 
 
@@ -277,6 +279,8 @@ def derived_values(name: str, rec: RunRecord, rows: slice) -> np.ndarray:
   """The values of the derived field ``name`` over physics ``rows``."""
   if name == "position_ref":
     return rec.buffers["r"][rows, 0] * rec.settings.wheel_radius
+  if name == "position":
+    return rec.buffers["x"][rows, 0] * rec.settings.wheel_radius
   raise KeyError(name)
 
 

@@ -279,6 +279,11 @@ def plan(
   return its :class:`RunPlan`; an :class:`InputError` names what is wrong
   (the run size: :class:`RunSizeError`)."""
   plant = plant if plant is not None else MuJoCoPlant(robot)
+  # a delay predictor (twsbr_mj.controllers.delay) compensates the run's delay: it
+  # learns it here, before its preview is read (one it was built with must match)
+  bind = getattr(controller, "bind_delay", None)
+  if callable(bind):
+    bind(delay)
   settings, loop = _settings_and_loop(
     robot,
     controller,

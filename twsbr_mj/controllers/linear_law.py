@@ -1,0 +1,135 @@
+"""A controller's unconstrained law as a linear system, and its closed loop on a robot.
+
+Each controller, with no bound active and a zero reference, is a linear
+system from the state it is given to the input it returns:
+
+    xi(k+1) = Ac xi(k) + Bc x(k),   u(k) = Cc xi(k) + Dc x(k)
+
+(:func:`realisation`): a static gain has no xi; the MPC's xi = [x(k-1),
+u(k-1)] (its unconstrained minimiser is linear in them); the tube's xi =
+[z, planner's xi]; the delay predictor adds the held input. Closing it
+around a robot's ZOH model at Ts, with a delay d (the held input enters
+over d), gives the closed loop whose spectral radius
+(:func:`spectral_radius`) tells whether the law is linearly stable on that
+robot: > 1 is a fall or a limit cycle, whatever the bounds do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twsbr_mj.controllers.delay import zoh
+from twsbr_mj.robot import analytic
+from twsbr_mj.robot.params import RobotParams
+
+NX, NU = analytic.NX, analytic.NU
+
+
+def _static(K: np.ndarray):
+  return np.zeros((0, 0)), np.zeros((0, NX)), np.zeros((NU, 0)), -np.asarray(K, dtype=float)
+
+
+def _mpc(ctrl):
+  """The MPC's unconstrained law: du = Gx x + Gxp x_prev + Gu u_prev, u = u_prev + du."""
+  qp = ctrl.hard_qp if ctrl.hard_qp is not None else ctrl.qp
+  nv = qp.nv
+  G = -np.linalg.solve(qp.P[:nv, :nv], qp.Gq[:nv])  # v* = G w, bounds inactive
+  if qp.formulation == "prestabilised":
+    L = qp.M0 + qp.Mv @ G  # the first move
+  else:
+    L = G[:NU]
+  lay = qp.layout
+  Gx, Gxp, Gu = L[:, lay.x], L[:, lay.x_prev], L[:, lay.u_prev]
+  # xi = [x_prev (6), u_prev (2)]
+  Ac = np.zeros((NX + NU, NX + NU))
+  Ac[NX:, :NX] = Gxp
+  Ac[NX:, NX:] = np.eye(NU) + Gu
+  Bc = np.vstack([np.eye(NX), Gx])
+  Cc = np.hstack([Gxp, np.eye(NU) + Gu])
+  return Ac, Bc, Cc, Gx
+
+
+def _tube(ctrl):
+  """xi = [z, planner xi]: v = Cp xp + Dp z, z+ = A0 z + B0 v, u = v - K (x - z)."""
+  Ap, Bp, Cp, Dp = realisation(ctrl.planner)
+  A0, B0, K = ctrl.Ad, ctrl.Bd, ctrl.K
+  npl = Ap.shape[0]
+  n = NX + npl
+  Ac = np.zeros((n, n))
+  Ac[:NX, :NX] = A0 + B0 @ Dp
+  Ac[:NX, NX:] = B0 @ Cp
+  Ac[NX:, :NX] = Bp
+  Ac[NX:, NX:] = Ap
+  Bc = np.zeros((n, NX))
+  Cc = np.hstack([Dp + K, Cp])
+  return Ac, Bc, Cc, -K
+
+
+def _compensated(ctrl):
+  """xi = [inner xi, u_held]: x_hat = Phi x + Gamma u_held, the inner law on x_hat."""
+  Ai, Bi, Ci, Di = realisation(ctrl.inner)
+  Phi, Gam = ctrl.Phi, ctrl.Gamma
+  ni = Ai.shape[0]
+  n = ni + NU
+  Ac = np.zeros((n, n))
+  Ac[:ni, :ni] = Ai
+  Ac[:ni, ni:] = Bi @ Gam
+  Ac[ni:, :ni] = Ci
+  Ac[ni:, ni:] = Di @ Gam
+  Bc = np.vstack([Bi @ Phi, Di @ Phi])
+  Cc = np.hstack([Ci, Di @ Gam])
+  return Ac, Bc, Cc, Di @ Phi
+
+
+def realisation(ctrl):
+  """(Ac, Bc, Cc, Dc) of ``ctrl``'s unconstrained law (module docstring).
+
+  Known: the tube (``planner``), the delay predictor (``inner``), the MPC
+  (``qp``), a static gain (``K``); a controller's own ``linear_law()``
+  comes first. Anything else: a TypeError naming its class.
+  """
+  own = getattr(ctrl, "linear_law", None)
+  if callable(own):
+    return own()
+  if hasattr(ctrl, "inner") and hasattr(ctrl, "Phi"):
+    return _compensated(ctrl)
+  if hasattr(ctrl, "planner"):
+    return _tube(ctrl)
+  if hasattr(ctrl, "qp") and hasattr(ctrl.qp, "Gq"):
+    return _mpc(ctrl)
+  if hasattr(ctrl, "K"):
+    return _static(ctrl.K)
+  raise TypeError(f"no linear law known for a {type(ctrl).__name__}")
+
+
+def closed_loop(ctrl, params: RobotParams, *, delay: float = 0.0) -> np.ndarray:
+  """The closed-loop matrix of ``ctrl``'s law on robot ``params`` (its ZOH model
+  at the controller's Ts), the input reaching the motors ``delay`` [s] late.
+
+  State [x (6), u_last (2), xi]; with no delay u_last is a dead state (poles at 0).
+  """
+  Ts = float(ctrl.Ts)
+  A, B, _ = analytic.linearize(params)
+  d = float(delay)
+  Ad, Bnew = zoh(A, B, Ts - d)  # the new input over the rest of the period
+  Phi_d, Bold_d = zoh(A, B, d)  # the held input over the first d
+  Ad = Ad @ Phi_d
+  Bold = zoh(A, B, Ts - d)[0] @ Bold_d
+  Ac, Bc, Cc, Dc = realisation(ctrl)
+  nc = Ac.shape[0]
+  n = NX + NU + nc
+  M = np.zeros((n, n))
+  # u = Cc xi + Dc x
+  M[:NX, :NX] = Ad + Bnew @ Dc
+  M[:NX, NX : NX + NU] = Bold
+  M[:NX, NX + NU :] = Bnew @ Cc
+  M[NX : NX + NU, :NX] = Dc
+  M[NX : NX + NU, NX + NU :] = Cc
+  M[NX + NU :, :NX] = Bc
+  M[NX + NU :, NX + NU :] = Ac
+  return M
+
+
+def spectral_radius(ctrl, params: RobotParams, *, delay: float = 0.0) -> float:
+  """max |eig| of :func:`closed_loop` (< 1: the unconstrained law is stable on ``params``)."""
+  return float(np.abs(np.linalg.eigvals(closed_loop(ctrl, params, delay=delay))).max())
