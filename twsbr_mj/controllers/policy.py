@@ -85,8 +85,10 @@ class LinearPolicy:
 
   def save(self, path: str | Path, **extra: Any) -> Path:
     """Write the policy to ``path`` (.npz; ``extra``: more arrays to keep)."""
+    from twsbr_mj.core import outputs
+
     path = Path(path)
-    with path.open("wb") as f:
+    with outputs.writing("--out", path, force=True, mode="wb") as f:  # atomic, regular files only
       np.savez(f, M=self.M, mean=self.mean, std=self.std, preview=self.preview, Ts=self.Ts, **extra)
     return path
 

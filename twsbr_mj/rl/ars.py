@@ -217,8 +217,9 @@ class Checkpoint:
   settings: dict
 
   def save(self, path: Path) -> None:
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("wb") as f:
+    from twsbr_mj.core import outputs
+
+    with outputs.writing("--out", path, force=True, mode="wb") as f:  # atomic, regular files only
       np.savez(
         f,
         M=self.M,
@@ -229,7 +230,6 @@ class Checkpoint:
         curve=json.dumps(self.curve),
         settings=json.dumps(self.settings, sort_keys=True, default=str),
       )
-    tmp.replace(path)
 
   @classmethod
   def load(cls, path: Path) -> Checkpoint:
@@ -419,7 +419,9 @@ def train(
     out = Path(out)
     files["policy"] = str(policy.save(out / POLICY_FILE))
     doc = {"settings": s.as_dict(), "algorithm": "ARS V2-t (Mania, Guy, Recht 2018)", "curve": curve}
-    (out / CURVE_FILE).write_text(json.dumps(doc, indent=1, default=str) + "\n")
+    from twsbr_mj.core.jsonio import write_json
+
+    write_json(out / CURVE_FILE, doc)  # atomic, non-finite returns as null
     files["curve"] = str(out / CURVE_FILE)
     png = plot_curve(curve, out / CURVE_PNG)
     if png is not None:
@@ -448,8 +450,12 @@ def plot_curve(curve: Sequence[dict], path: Path) -> Path | None:
   ax.grid(True, alpha=0.3)
   ax.legend()
   fig.tight_layout()
-  fig.savefig(path, dpi=100)
-  plt.close(fig)
+  from twsbr_mj.sim.plots import save_figure
+
+  try:
+    save_figure(fig, path)  # atomic; a full disk is one line naming --out
+  finally:
+    plt.close(fig)
   return path
 
 
