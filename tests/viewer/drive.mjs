@@ -184,6 +184,25 @@ try {
     fs.writeFileSync(file, last);
   };
 
+  // import a layout through the app's own dialog; the app keeps it for the next sources
+  const importLayout = async (layoutName) => {
+    const layout = layoutOf(layoutName);
+    await pick(layoutName);
+    await sidebar("layouts");
+    await page.locator('[title="Import layout"]').click();
+    // imported = shown: every panel title of that layout is on the page
+    for (const p of Object.values(layout.configById)) {
+      if (p.foxglovePanelTitle) await page.getByText(p.foxglovePanelTitle, { exact: true }).first().waitFor({ timeout: 30000 });
+    }
+    await sidebar("connection");
+    // the 3D panel's first-use hint covers part of the view
+    if (layout.configById["3D!robot"]) {
+      await page.getByText("Open settings to configure topics and layers.").locator("..").locator("button").click({ timeout: 5000 }).catch(() => {});
+    }
+    currentLayout = layoutName;
+    log("layout imported", layoutName);
+  };
+
   for (const c of cfg.cases) {
     const r = { name: c.name, problems: null, topics: {}, plots: {}, shots: [] };
     result.cases.push(r);
@@ -197,6 +216,14 @@ try {
       }
       log(c.name, "file ready");
       r.strict = await strictCheck(path.join(cfg.files, c.file));
+    }
+    // a file's layout before its data: a layout imported while a file loads changes the
+    // subscriptions mid-stream, and the app's backfill of the new topics then reports
+    // "Data went back in time" (MessageOrderTracker: no seek in between). A live
+    // source keeps the order a user has: connect, then the layout (the app takes
+    // its start time from its first update with topics, test_live_run_...)
+    if (c.file && currentLayout !== null && currentLayout !== (c.layout ?? cfg.layout)) {
+      await importLayout(c.layout ?? cfg.layout);
     }
     // --- open the data source through the app's own dialogs
     if (!(await page.getByText("Open local file").first().isVisible())) {
@@ -238,24 +265,11 @@ try {
     log(c.name, "opened");
     const layoutName = c.layout ?? cfg.layout;
     const layout = layoutOf(layoutName);
-    if (currentLayout !== layoutName) {   // the app keeps the layout for the next sources
-      await pick(layoutName);
-      await sidebar("layouts");
-      await page.locator('[title="Import layout"]').click();
-      // imported = shown: every panel title of that layout is on the page
-      for (const p of Object.values(layout.configById)) {
-        if (p.foxglovePanelTitle) await page.getByText(p.foxglovePanelTitle, { exact: true }).first().waitFor({ timeout: 30000 });
-      }
-      await sidebar("connection");
-      // the 3D panel's first-use hint covers part of the view
-      if (layout.configById["3D!robot"]) {
-        await page.getByText("Open settings to configure topics and layers.").locator("..").locator("button").click({ timeout: 5000 }).catch(() => {});
-      }
-      currentLayout = layoutName;
-      log("layout imported", layoutName);
-    }
+    if (currentLayout !== layoutName) await importLayout(layoutName);   // the first source: no layout yet
     // loaded: a file once indexed shows its topic counts; a live source, counts
-    // of the messages received so far on every topic asked for
+    // of the messages received so far on every topic asked for (in the Topics
+    // tab: the app may have shown its Problems tab for the previous source)
+    await page.getByRole("tab", { name: "Topics" }).click({ timeout: 5000 }).catch(() => {});
     const want = c.ws ? (c.topics ?? []) : null;
     await page.waitForFunction((want) => {
       const counts = Object.fromEntries([...document.querySelectorAll('[data-topic-stat="count"]')]
