@@ -30,8 +30,9 @@ import os
 import sys
 from collections.abc import Callable
 
-from twsbr_mj.cli.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_PIPE, EXIT_USAGE
-from twsbr_mj.core.errors import InputError
+# the exit codes (twsbr_mj.cli.exits) and InputError are imported inside main(), and
+# cli.EXIT_* on first use (__getattr__): a Ctrl-C while this module imports is
+# CPython's traceback, so its body imports nothing of the package (#13)
 
 __all__ = ["COMMANDS", "EXIT_FAIL", "EXIT_OK", "EXIT_PIPE", "EXIT_USAGE", "build_parser", "main"]
 
@@ -103,6 +104,8 @@ def build_parser():
 
 def _stdout_gone() -> int:
   """The reader of stdout closed it: stop quietly (see the module's docstring)."""
+  from twsbr_mj.cli.exits import EXIT_PIPE
+
   # Python flushes stdout again at exit; point it at devnull so that this
   # flush cannot fail and print "Exception ignored ... BrokenPipeError"
   try:
@@ -135,6 +138,8 @@ def _on_interrupt(command: str | None) -> int:
   # set, and the interpreter then kills itself with SIGINT at exit instead of
   # exiting 130; evaluating any string clears that flag.
   exec("pass")
+  from twsbr_mj.cli.exits import EXIT_INTERRUPTED
+
   try:
     print(f"twsbr{' ' + command if command else ''}: interrupted", file=sys.stderr)
   except (OSError, ValueError):  # stderr gone too
@@ -145,6 +150,8 @@ def _on_interrupt(command: str | None) -> int:
 def main(argv: list[str] | None = None) -> int:
   command = None
   try:
+    from twsbr_mj.cli.exits import EXIT_USAGE
+    from twsbr_mj.core.errors import InputError
     from twsbr_mj.sim.interrupt import DeferCtrlC, RememberCtrlC, pending
 
     with RememberCtrlC():
@@ -182,3 +189,12 @@ def main(argv: list[str] | None = None) -> int:
     if _interrupted(e):  # the Ctrl-C came during an import: not a bug
       return _on_interrupt(command)
     raise
+
+
+def __getattr__(name: str):
+  # cli.EXIT_OK and the other exit codes, looked up on first use (see the imports above)
+  if name.startswith("EXIT_"):
+    from twsbr_mj.cli import exits
+
+    return getattr(exits, name)
+  raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
