@@ -65,19 +65,25 @@ def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
 
 
 def _before_any_line_of_ours(proc, err: bytes) -> bool:
-  """The SIGINT landed before any line of the package ran: killed before
-  CPython's handler existed, or CPython's own KeyboardInterrupt traceback
-  whose frames are all the interpreter's and the standard library's
-  (``<frozen runpy>``, ``collections/__init__.py``), none in the package."""
+  """The SIGINT landed before main() ran: killed before CPython's handler
+  existed, or CPython's own KeyboardInterrupt traceback whose frames are the
+  interpreter's and the standard library's (``<frozen runpy>``,
+  ``collections/__init__.py``) and, of the package, only module-level lines
+  that runpy's import runs before it calls main() (twsbr_mj/__init__.py and
+  twsbr_mj/cli/__init__.py import nothing of the package at module level,
+  so that window is their few definitions)."""
   text = err.decode(errors="replace")
   if proc.returncode == -signal.SIGINT and not text.strip():
     return True  # before CPython installed its handler: the default action, no output
   frames = [line for line in text.splitlines() if line.lstrip().startswith("File ")]
+  ours = [f for f in frames if str(ROOT / "twsbr_mj") in f]
   return (
     proc.returncode in (1, -signal.SIGINT)
     and text.rstrip().endswith("KeyboardInterrupt")
     and bool(frames)
-    and not any(str(ROOT / "twsbr_mj") in f for f in frames)
+    # the package's own lines only at module level, while runpy imports it: no
+    # function of ours (main()) had started
+    and all(f.rstrip().endswith("in <module>") for f in ours)
   )
 
 

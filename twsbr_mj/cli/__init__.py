@@ -20,8 +20,6 @@ even if C code swallowed it (it is remembered: a run that starts after it
 stops at once).
 """
 
-from __future__ import annotations
-
 # Only what Python has loaded before any line of ours runs, and two small
 # modules of the package: argparse and the rest are imported inside main(),
 # where a Ctrl-C is one line and exit 130, not a traceback from an import
