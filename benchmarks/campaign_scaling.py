@@ -28,6 +28,16 @@ received to the last (the steady state, start-up and shutdown left out).
   time): below 1 when other jobs took the cores. The stream speedup
   multiplied by CPU/worker(1) / CPU/worker(2) is what 2 free cores would give.
 
+Against the physics limit: the serial bare-physics time of the campaign's
+episodes is measured in this process for a sample of them (each episode
+run once with its sampled robot, its trajectory's physics then replayed
+with bare ``mj_step``: ``benchmarks.closed_loop.bare_replay``, median of 3;
+the campaign's figure is the sample's mean x its episodes). Reported:
+episodes per second per core (call and stream) beside the limit (1 /
+mean bare time), and the call time over the serial bare-physics time
+(issue 24's target: <= 0.65 on 2 workers, start-up included; the limit is
+1 / workers).
+
 A separate cluster of each size measures the fixed costs: cluster start
 (LocalCluster + Client), the import of the episode code still left for a
 worker's first task (``client.run``), shutdown, the round trip of a no-op
@@ -58,6 +68,7 @@ from twsbr_mj.core.tables import format_table
 NAME = "campaign_scaling"
 TARGET_SPEEDUP = 1.8
 TARGET_OVERHEAD = 0.05
+TARGET_OVER_BARE = 0.65  # 2 workers: call time / serial bare-physics time (issue 24)
 FACTORS = ("M", "H", "R_m", "K_t", "R", "m")
 
 
@@ -160,6 +171,44 @@ def _descendants_cpu(proc) -> float:
   return total
 
 
+# --- the physics limit --------------------------------------------------------------
+
+BARE_SAMPLE = 12  # episodes whose bare physics is timed (full mode; 3 in smoke mode)
+
+
+def bare_physics(spec, episodes) -> dict:
+  """Bare-physics wall time [s] of ``episodes`` of ``spec``: each run once in this
+  process with its sampled robot and the spec's controller, then its trajectory's
+  physics replayed with bare mj_step (median of 3 replays)."""
+  from benchmarks.closed_loop import _RecordingPlant, bare_replay
+  from twsbr_mj.campaign import episode as ep
+  from twsbr_mj.campaign import factors as fx
+  from twsbr_mj.controllers import catalog
+  from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.robot.params import RobotParams
+  from twsbr_mj.sim import runner as sim
+
+  bare, closed = [], []
+  for k in episodes:
+    sample, cell, entry = spec.locate(k)
+    params, scenario = fx.apply(ep.sample_values(spec, sample, cell), RobotParams(), cell.scenario)
+    robot = RobotModel(params)
+    controller = catalog.build(entry.kind, RobotParams(), entry.options, cache=True)
+    plant = _RecordingPlant(robot)
+    t0 = time.perf_counter()
+    sim.run(robot, controller, scenario, plant=plant)
+    closed.append(time.perf_counter() - t0)
+    replay = bare_replay(robot, plant.periods)
+    bare.append(float(np.median([replay()[0] for _ in range(3)])))
+  return {
+    "episodes": [int(k) for k in episodes],
+    "bare_s": bare,
+    "bare_mean_s": float(np.mean(bare)),
+    "in_process_mean_s": float(np.mean(closed)),
+    "in_process_over_bare": float(np.mean(closed) / np.mean(bare)),
+  }
+
+
 # --- fixed costs of a cluster ---------------------------------------------------
 
 
@@ -217,6 +266,15 @@ def run(*, smoke: bool) -> dict:
     fixed_costs(n, imports=not smoke, noop_tasks=20 if smoke else 200) for n in ((2,) if smoke else (1, 2))
   ]
   runs = _harness.interleaved({1: lambda: one_run(spec, 1), 2: lambda: one_run(spec, 2)}, rounds)
+  n_bare = 3 if smoke else BARE_SAMPLE
+  limit = bare_physics(spec, np.linspace(0, spec.n_episodes - 1, n_bare).round().astype(int))
+  serial_bare_s = limit["bare_mean_s"] * spec.n_episodes
+  for n, rs in runs.items():
+    for r in rs:
+      r["call_over_serial_bare"] = r["call_s"] / serial_bare_s
+      r["call_eps_per_s_per_core"] = r["call_eps_per_s"] / n
+      sps = r["stream_eps_per_s"]
+      r["stream_eps_per_s_per_core"] = sps / n if sps is not None else None
   med = {
     n: {
       k: _median(rs, k)
@@ -232,6 +290,9 @@ def run(*, smoke: bool) -> dict:
         "episode_mean_ms",
         "worker_cpu_share",
         "machine_idle",
+        "call_over_serial_bare",
+        "call_eps_per_s_per_core",
+        "stream_eps_per_s_per_core",
       )
     }
     for n, rs in runs.items()
@@ -260,6 +321,12 @@ def run(*, smoke: bool) -> dict:
     "runs": {str(n): rs for n, rs in runs.items()},
     "medians": {str(n): m for n, m in med.items()},
     "fixed_costs": costs,
+    "physics_limit": {
+      **limit,
+      "serial_bare_s": serial_bare_s,
+      "limit_eps_per_s_per_core": 1.0 / limit["bare_mean_s"],
+      "target_call_over_serial_bare_2_workers": TARGET_OVER_BARE,
+    },
     "speedup_call": speedup_call,
     "speedup_stream": speedup_stream,
     "speedup_stream_cpu_normalised": speedup_cpu,
@@ -361,7 +428,44 @@ def _table(res: dict, runs: dict, med: dict, costs: list[dict]) -> str:
       ("blas", "BLAS 1 thread", "s"),
     ],
   )
-  return t + "\n\nfixed costs (a separate cluster of each size)\n" + t2 + f"\nload {_harness.loadavg()}"
+  lim = res["physics_limit"]
+  t3 = format_table(
+    [
+      {
+        "w": n,
+        "call": m["call_eps_per_s_per_core"],
+        "stream": m["stream_eps_per_s_per_core"],
+        "limit": lim["limit_eps_per_s_per_core"],
+        "frac": m["call_eps_per_s_per_core"] / lim["limit_eps_per_s_per_core"],
+        "over": m["call_over_serial_bare"],
+        "floor": 1.0 / n,
+      }
+      for n, m in med.items()
+    ],
+    [
+      ("w", "workers", "d"),
+      ("call", "eps/s/core call", ".2f"),
+      ("stream", "eps/s/core stream", ".2f"),
+      ("limit", "bare-physics limit", ".2f"),
+      ("frac", "call / limit", ".2f"),
+      ("over", "call / serial bare", ".2f"),
+      ("floor", "its floor", ".2f"),
+    ],
+  )
+  t3 += (
+    f"\nbare physics of {len(lim['episodes'])} of the episodes (bare mj_step over each one's trajectory): "
+    f"mean {1e3 * lim['bare_mean_s']:.0f} ms, serial {lim['serial_bare_s']:.1f} s for the campaign; "
+    f"in process an episode takes {lim['in_process_over_bare']:.2f}x its bare physics; "
+    f"target call / serial bare <= {TARGET_OVER_BARE} on 2 workers"
+  )
+  return (
+    t
+    + "\n\nagainst the physics limit\n"
+    + t3
+    + "\n\nfixed costs (a separate cluster of each size)\n"
+    + t2
+    + f"\nload {_harness.loadavg()}"
+  )
 
 
 if __name__ == "__main__":

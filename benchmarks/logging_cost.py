@@ -1,7 +1,7 @@
 """What MCAP logging costs: the same episode logged and unlogged, side by side.
 
 Episode: LQR at Ts = 0.1 s (the ``twsbr run`` default) on the "pulse"
-scenario (16 s; 32 000 physics steps at the default 0.5 ms) on the MuJoCo
+scenario (16 s of physics steps at the default timestep: 32 000 at 0.5 ms) on the MuJoCo
 plant. Cases, run
 interleaved (A, B, C, D, then D, C, B, A, ...) so that a busy machine slows
 all of them alike:
@@ -31,10 +31,15 @@ A logged case's time is the whole cost a user pays: creating the
 :class:`~twsbr_mj.log.writer.McapLogger` (file, lock), the run (metadata,
 attachments, blocks, messages), and ``close()`` (last chunk, summary,
 rename). Figures are medians; ratio = logged / unlogged. Target:
-ratio <= 1.25 at the physics rate. Each logged file is read back whole
-(``read_log``) and its time reported beside.
+ratio <= 1.25 at the physics rate. "in logger" is the time the run's thread
+spends in the logger (its construction, every observer call, ``close()``),
+also per physics step ("in logger/step [us]"): the budget on a machine of
+any speed (issue 26: <= 1.4 us at the default rates). Each logged file is
+read back whole (``read_log``) and its time reported beside.
 
-``python -m benchmarks.logging_cost [--smoke]``
+``python -m benchmarks.logging_cost [--smoke] [--timestep S --integrator NAME
+--contact-timeconst S]`` (issue 26's physics: ``--timestep 0.0005
+--integrator implicitfast --contact-timeconst 0.001``)
 """
 
 from __future__ import annotations
@@ -53,12 +58,15 @@ from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
-from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.robot.mjmodel import RobotModel, SimOptions
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim import scenarios
 
 NAME = "logging_cost"
 TARGET_RATIO = 1.25
+# [us] the logger's own time per physics step at the default rates (issue 26,
+# set at 0.5 ms physics steps of 5.7-6.5 us: the ratio target's share of them)
+TARGET_LOGGER_US = 1.4
 TS = DEFAULT_TS
 
 CASES = {  # name -> McapLogger options (None: not logged); the first logged one is the default
@@ -149,8 +157,10 @@ def _row(rows: list[dict], case_ends: str) -> dict:
   return next(r for r in rows if r["case"].endswith(case_ends))
 
 
-def run(*, smoke: bool) -> dict:
-  robot = RobotModel()
+def run(*, smoke: bool, physics: dict | None = None) -> dict:
+  """``physics``: SimOptions fields other than the defaults (timestep,
+  integrator, contact_timeconst), e.g. issue 26's 0.5 ms implicitfast steps."""
+  robot = RobotModel(options=SimOptions(**(physics or {})))
   ctrl = LQRController(robot.params, Ts=TS)
   duration = 2.0 if smoke else scenarios.BUILTIN["pulse"].duration
   repeats = 2 if smoke else 13
@@ -240,6 +250,9 @@ def run(*, smoke: bool) -> dict:
       # the unlogged run plus the time the run's thread spent in the logger
       "logger_ms": 1e3 * inside_s,
       "ratio_in_logger": 1.0 + inside_s / base_w,
+      # the same time per physics step: the budget on a machine of any speed
+      # (ratio_in_logger - 1 = logger_us_per_step / the unlogged run's us per step)
+      "logger_us_per_step": 1e6 * inside_s / n_steps,
       "us_per_step": 1e6 * float(np.median(w)) / n_steps,
       "samples_wall_s": w.tolist(),
       "samples_cpu_s": c.tolist(),
@@ -270,6 +283,7 @@ def run(*, smoke: bool) -> dict:
       ("ratio_paired", "ratio (paired)", ".2f"),
       ("logger_ms", "in logger [ms]", ".1f"),
       ("ratio_in_logger", "ratio (in logger)", ".3f"),
+      ("logger_us_per_step", "in logger/step [us]", ".2f"),
       ("overhead_us_per_step", "logging/step [us]", ".2f"),
       ("messages", "messages", "d"),
       ("streamed", "streamed", "d"),
@@ -278,8 +292,10 @@ def run(*, smoke: bool) -> dict:
     ],
   )
   load = getattr(_harness, "loadavg", lambda: None)()
+  unlogged_us = 1e6 * base_w / n_steps
   table += (
-    f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps; "
+    f"\nLQR Ts = {TS} s, scenario pulse, {duration:g} s = {n_steps} physics steps of "
+    f"{robot.timestep * 1e3:g} ms ({robot.options.integrator}), {unlogged_us:.2f} us each unlogged; "
     f"medians of {repeats} interleaved repeats; ratio = logged / unlogged "
     f"(wall; CPU = this thread's time; min = fastest repeat of each); "
     f"target <= {TARGET_RATIO} (the default: every physics step in the record): "
@@ -290,8 +306,10 @@ def run(*, smoke: bool) -> dict:
     f"{_row(rows, 'live server (no client)')['ratio']:.2f}; the unlogged run plus the "
     f"time in the logger: {main_row['ratio_in_logger']:.3f} logging, "
     f"{_row(rows, 'live server (no client)')['ratio_in_logger']:.3f} live with no client, "
-    f"{_row(rows, 'live server, 1 client')['ratio_in_logger']:.3f} with 1 client"
-    + (f"; load {load}" if load else "")
+    f"{_row(rows, 'live server, 1 client')['ratio_in_logger']:.3f} with 1 client; in the "
+    f"logger per physics step: {main_row['logger_us_per_step']:.2f} us logging (target <= "
+    f"{TARGET_LOGGER_US} us), {_row(rows, 'live server, 1 client')['logger_us_per_step']:.2f} us "
+    f"with 1 client" + (f"; load {load}" if load else "")
   )
   return {
     "duration_s": duration,
@@ -312,6 +330,11 @@ def run(*, smoke: bool) -> dict:
     "ratio_cpu_live_client": _row(rows, "live server, 1 client")["ratio_cpu"],
     "ratio_cpu_previous_rates_live_client": _row(rows, "100 Hz), 1 client")["ratio_cpu"],
     "ratio_in_logger": main_row["ratio_in_logger"],
+    "logger_us_per_step": main_row["logger_us_per_step"],
+    "logger_us_per_step_live_client": _row(rows, "live server, 1 client")["logger_us_per_step"],
+    "unlogged_us_per_step": unlogged_us,
+    "timestep_s": robot.timestep,
+    "physics": {"timestep": robot.timestep, "integrator": robot.options.integrator, **(physics or {})},
     "ratio_in_logger_live": _row(rows, "live server (no client)")["ratio_in_logger"],
     "ratio_in_logger_live_client": _row(rows, "live server, 1 client")["ratio_in_logger"],
     "live_meets_target": bool(_row(rows, "live server, 1 client")["ratio"] <= TARGET_RATIO),
@@ -320,5 +343,26 @@ def run(*, smoke: bool) -> dict:
   }
 
 
+def main(argv=None) -> int:
+  p = _harness.parser(NAME)
+  p.add_argument("--timestep", type=float, help="physics step [s] (default: SimOptions')")
+  p.add_argument("--integrator", help="MuJoCo integrator (default: SimOptions')")
+  p.add_argument("--contact-timeconst", type=float, help="wheel-floor contact time constant [s]")
+  args = p.parse_args(argv)
+  physics = {
+    k: v
+    for k, v in (
+      ("timestep", args.timestep),
+      ("integrator", args.integrator),
+      ("contact_timeconst", args.contact_timeconst),
+    )
+    if v is not None
+  }
+  _harness.execute(
+    NAME, lambda smoke: run(smoke=smoke, physics=physics), smoke=args.smoke, out=Path(args.out)
+  )
+  return 0
+
+
 if __name__ == "__main__":
-  sys.exit(_harness.main(NAME, run))
+  sys.exit(main())

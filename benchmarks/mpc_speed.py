@@ -10,7 +10,9 @@ interleaved round by round (so machine load hits them alike), timed per call.
 LQR beside as the floor of glue. Medians and p99 over the episode; targets:
 the prestabilised N = 30 controller with both bounds median <= 50 us and
 p99 <= 200 us; the paper preset no slower with the default backend than
-with OSQP (the backend of the previous version).
+with OSQP (the backend of the previous version). The run's median over the
+replay's is the cost of calling inside the episode, where 200 physics steps
+between calls leave the caches cold (issue 24's target <= 2 for N = 30).
 
 Part 2, accuracy (skipped with --smoke): the same replay, every applied
 input compared with the exact minimiser of the same QP at that state
@@ -68,6 +70,7 @@ SMOKE_CONFIGS = (
   TUBE_CONFIG,
 )
 TUBE_TARGET_LQR_CALLS = 12.0  # issue 20: a tube call costs at most 12 LQR calls
+TARGET_EPISODE_OVER_REPLAY = 2.0  # issue 24: the N = 30 call in the episode over its replay
 
 
 def _make(params, kw):
@@ -162,6 +165,11 @@ def part1(robot, *, smoke: bool) -> tuple[list[dict], dict]:
     # a tube call in LQR calls (paired replay medians); target TUBE_TARGET_LQR_CALLS
     "tube_over_lqr": by[TUBE_CONFIG]["replay_median_us"] / by["LQR (floor)"]["replay_median_us"],
     "tube_target_lqr_calls": TUBE_TARGET_LQR_CALLS,
+    # the call inside the episode (caches cold after 200 physics steps) over its replay
+    # (back to back), same run; issue 24's target TARGET_EPISODE_OVER_REPLAY
+    "episode_over_replay": t["episode_median_us"] / t["replay_median_us"],
+    "lqr_episode_over_replay": by["LQR (floor)"]["episode_median_us"] / by["LQR (floor)"]["replay_median_us"],
+    "target_episode_over_replay": TARGET_EPISODE_OVER_REPLAY,
   }
   return rows, episodes, summary
 
@@ -297,6 +305,9 @@ def run(*, smoke: bool) -> dict:
     f"paper preset {DEFAULT_BACKEND}/osqp "
     f"{summary['paper_preset_default_over_osqp']:.2f}x; a tube call = "
     f"{summary['tube_over_lqr']:.1f} LQR calls (target <= {TUBE_TARGET_LQR_CALLS:g})"
+    f"\nin the episode / replay (medians): {TARGET_CONFIG} {summary['episode_over_replay']:.2f}x "
+    f"(target <= {TARGET_EPISODE_OVER_REPLAY:g}), LQR {summary['lqr_episode_over_replay']:.2f}x; "
+    f"load {_harness.loadavg()}"
   )
   out = {
     "target_median_us": TARGET_MEDIAN_US,

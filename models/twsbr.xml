@@ -16,9 +16,11 @@
 <mujoco model="twsbr">
   <compiler angle="radian" autolimits="true" inertiafromgeom="false"/>
 
-  <!-- implicitfast, 0.5 ms step, contact solref 0.001 = 2*dt: the cheapest setting that
-       meets the fidelity target with margin (README "Fidelity", benchmarks/fidelity.py). -->
-  <option timestep="0.0005" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <!-- RK4 at a 2 ms step, contact solref 0.004 = 2*dt, elliptic friction cone with
+       impratio 100 (no tangential slip of the wheel): every fidelity check passes on all
+       64 corners of the robustness box at implicitfast-at-0.5-ms's cost per simulated
+       second (docs/fidelity.md "Across a campaign's box", benchmarks/fidelity_box.py). -->
+  <option timestep="0.002" integrator="RK4" cone="elliptic" impratio="100" gravity="0 0 -9.81"/>
 
   <default>
     <default class="twsbr">
@@ -33,7 +35,7 @@
         <!-- one contact point under the axle: a cylinder would touch the floor
              at two rim points and scrub when turning -->
         <geom type="sphere" size="0.04" contype="1" conaffinity="1" condim="3"
-              solref="0.001 1" friction="1 0 0" group="3"/>
+              solref="0.004 1" friction="1 0 0" group="3"/>
       </default>
       <default class="wheel_visual">
         <geom type="cylinder" size="0.04 0.01" zaxis="0 1 0" rgba="0.15 0.15 0.15 1"/>
@@ -45,7 +47,7 @@
     <!-- the scene: a floor and a light -->
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" rgba="0.8 0.85 0.9 1"
-          contype="1" conaffinity="1" condim="3" solref="0.001 1" friction="1 0 0"/>
+          contype="1" conaffinity="1" condim="3" solref="0.004 1" friction="1 0 0"/>
 
     <!-- the robot -->
     <body name="chassis" pos="0 0 0.04" childclass="twsbr">

@@ -66,6 +66,12 @@ def spec_with(**changes):
     ({"sensing": ["nope"]}, "sensing[0]"),
     ({"scenarios": ["nope"]}, "scenarios[0]"),
     ({"factors": {"initial.psi": {"dist": "uniform", "low": -1.5, "high": 0.1}}}, "initial.psi"),
+    ({"physics": {"integrater": "rk4"}}, "physics: unknown field 'integrater'"),
+    ({"physics": {"integrator": "leapfrog"}}, "physics: SimOptions.integrator"),
+    ({"physics": {"timestep": -0.001}}, "physics: SimOptions.timestep"),
+    ({"physics": {"contact_cone": "round"}}, "physics: SimOptions.contact_cone"),
+    ({"physics": {"timestep": 0.003}}, "physics.timestep with controller 'lqr'"),
+    ({"physics": "rk4"}, "physics must be a table"),
   ],
 )
 def test_bad_specs_are_refused_naming_the_field(changes, expected):
@@ -105,6 +111,52 @@ def test_changed_spec_under_an_existing_folder_is_refused(tmp_path):
   dataset.open_folder(out, spec_with())  # the same spec: fine (resume)
   with pytest.raises(CampaignError, match=r"holds another campaign: seed: was 7, now 8"):
     dataset.open_folder(out, spec_with(seed=8))
+  # the physics are part of what the rows depend on, defaults included
+  with pytest.raises(CampaignError, match=r"holds another campaign: physics.integrator: was 'rk4', now"):
+    dataset.open_folder(out, spec_with(physics={"integrator": "implicitfast", "timestep": 0.0005}))
+
+
+def test_the_physics_table_sets_the_plant_and_is_recorded():
+  from twsbr_mj.robot.mjmodel import SimOptions
+
+  assert spec_with().physics == dataclasses.asdict(SimOptions())  # absent: the defaults, recorded
+  old = {
+    "integrator": "implicitfast",
+    "timestep": 0.0005,
+    "contact_timeconst": 0.001,
+    "contact_cone": "pyramidal",
+  }
+  s = spec_with(physics=old)
+  assert s.sim_options == SimOptions(**old)
+  again = specs.from_identity(json.loads(json.dumps(s.identity())))
+  assert again.sim_options == s.sim_options and again.digest() == s.digest()
+  # an episode runs on those settings: its row is a direct run's on that plant
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.sim import runner as sim
+
+  row = episode.run_episode(s, 0)
+  values = episode.sample_values(s, 0, s.cells[0])
+  robot = RobotModel(RobotParams(M=values["robot.M"]), SimOptions(**old))
+  sc = s.scenarios[0].with_changes(initial=(0.0, values["initial.psi"], 0, 0, 0, 0))
+  rec = sim.run(robot, LQRController(RobotParams()), sc)
+  m = rec.metrics()
+  assert (row["max_abs_psi"], row["rms_theta"], row["max_abs_u"]) == (
+    m["max_abs_psi"],
+    m["rms_theta"],
+    m["max_abs_u"],
+  )
+  default = episode.run_episode(spec_with(), 0)
+  assert default["rms_theta"] != row["rms_theta"]  # the settings matter
+
+
+def test_an_identity_of_another_spec_version_is_refused_in_one_line():
+  identity = spec_with().identity()
+  identity["version"] = 1
+  del identity["physics"]
+  with pytest.raises(CampaignError, match=r"spec version 1; this version reads 2") as e:
+    specs.from_identity(identity)
+  assert "\n" not in str(e.value)
 
 
 # --- factor draws ---------------------------------------------------------------
@@ -321,3 +373,24 @@ def test_docs_print_the_schema_as_declared():
 
   docs = (Path(__file__).resolve().parents[2] / "docs" / "campaigns.md").read_text()
   assert describe() in docs
+
+
+def test_the_policy_example_draws_the_robustness_robots(tmp_path, monkeypatch):
+  """examples/robustness_policy.toml pairs a policy with the model-based
+  controllers on the robots of `twsbr campaign robustness`: the same draws."""
+  from pathlib import Path
+
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.controllers.policy import LinearPolicy
+
+  example = Path(__file__).resolve().parents[2] / "examples" / "robustness_policy.toml"
+  monkeypatch.chdir(tmp_path)  # the spec's policy path is the working directory's
+  (tmp_path / "out" / "ars").mkdir(parents=True)
+  LinearPolicy.from_gain(LQRController(RobotParams()).K, v_supply=RobotParams().v_supply).save(
+    tmp_path / "out" / "ars" / "policy.npz"
+  )
+  spec, rob = specs.load(example), specs.load("robustness")
+  assert [c.key for c in spec.controllers] == ["lqr", "mpc_u_psi", "tube", "policy"]
+  assert spec.factors == rob.factors and spec.seed == rob.seed and spec.samples == rob.samples
+  for k in (0, 7, 199):
+    assert episode.sample_values(spec, k, spec.cells[1]) == episode.sample_values(rob, k, rob.cells[1])

@@ -123,10 +123,12 @@ def test_table_output_names_every_line(tmp_path, capsys):
   body = out.splitlines()
   assert body[1].split() == ["line", "check", "measured", "tolerance", "unit", "result", "detail"]
   rows = {line.split()[0]: line for line in body[3:-1]}
-  assert list(rows) == ["1a", "1b", "1c", "2a", "2b"]
+  # at the default RK4, line 2 adds the twin's RK4 step (2b) to its implicitfast one (2a)
+  assert list(rows) == ["1a", "1b", "1c", "2a", "2b", "2c"]
   # each row is prefixed by its registry entry's title
-  assert "mass properties: bodies" in rows["1a"] and "contact-free twin: twin mass" in rows["2b"]
-  assert body[-1].startswith("PASS: all 5 checks")
+  assert "mass properties: bodies" in rows["1a"] and "contact-free twin: twin mass" in rows["2c"]
+  assert "(rk4, dt 0.002 s)" in rows["2b"]
+  assert body[-1].startswith("PASS: all 6 checks")
 
 
 # --- one model perturbed: exit 1, the failing lines named --------------------------
@@ -405,10 +407,13 @@ def test_state_maps_invert_each_other():
 
 
 def test_period_map_equals_centered_differences_of_n_steps():
-  robot = RobotModel()
+  # implicitfast, where the period map is MuJoCo's one-step derivative to the
+  # n-th power; at RK4 (the default) it is the centered differences themselves
+  robot = RobotModel(options=SimOptions(timestep=0.0005, integrator="implicitfast", contact_timeconst=0.001))
   AN, BN, how = probes.period_map(robot, 20)
   A_fd, B_fd = probes.n_step_fd(robot, 20)
   assert "mjd_transitionFD" in how
+  assert "centered differences" in probes.period_map(RobotModel(), 2)[2]
   assert np.max(np.abs(AN - A_fd)) <= 1e-6 * np.max(np.abs(AN))
   assert np.max(np.abs(BN - B_fd)) <= 1e-6 * np.max(np.abs(BN))
   # and the reduced one-period map is what line 3 passes on

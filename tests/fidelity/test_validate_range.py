@@ -88,11 +88,16 @@ def test_the_elliptic_cone_removes_the_fast_mode_difference_at_a_strong_motor_co
   """The mechanism of the corner failures of 3a/3b (issue 22): with MuJoCo's
   pyramidal cone the soft tangential contact slows the fast motor mode of a
   robot with small wheels and a strong motor by more than the 1 % tolerance;
-  the elliptic cone (impratio 100) brings it within 1e-4."""
+  the elliptic cone (impratio 100) brings it within 1e-4. Measured at
+  implicitfast 0.5 ms, whose integration error in the fast mode is small (at
+  RK4 2 ms, the default, that error is 8e-3 there: docs/fidelity.md)."""
   p = RobotParams().replace(R=0.032, K_t=0.3804, R_m=5.352, m=0.024, M=0.48, H=0.1728)
   worst = {}
   for cone in ("pyramidal", "elliptic"):
-    report = validate(params=p, options=SimOptions(contact_cone=cone), out=None, lines=["3"])
+    options = SimOptions(
+      timestep=0.0005, integrator="implicitfast", contact_timeconst=0.001, contact_cone=cone
+    )
+    report = validate(params=p, options=options, out=None, lines=["3"])
     worst[cone] = {c.id: c.value for c in report.checks}
   assert worst["pyramidal"]["3a"] > 0.01 and worst["pyramidal"]["3b"] > 0.01
   assert worst["elliptic"]["3a"] < 1e-4 and worst["elliptic"]["3b"] < 1e-4
@@ -160,3 +165,34 @@ def test_bad_range_input_is_one_line_and_exit_2(cli_run, argv, named, tmp_path, 
   lines = err.strip().splitlines()
   assert code == 2 and "Traceback" not in err, err
   assert named in lines[-1], lines
+
+
+def test_the_range_checks_the_campaigns_own_physics_with_the_options_given_over_it():
+  import argparse
+
+  from twsbr_mj.fidelity.cli import range_physics
+
+  old = {
+    "integrator": "implicitfast",
+    "timestep": 0.0005,
+    "contact_timeconst": 0.001,
+    "contact_cone": "pyramidal",
+  }
+  physics = specs.from_dict(
+    {
+      "controller": [{"kind": "lqr"}],
+      "factors": {"robot.M": {"dist": "relative", "spread": 0.1}},
+      "physics": old,
+    }
+  ).physics
+  none = argparse.Namespace(
+    timestep=None, integrator=None, motor=None, contact_cone=None, contact_timeconst=None
+  )
+  assert range_physics(physics, none) == physics and physics["integrator"] == "implicitfast"
+  given = argparse.Namespace(**{**vars(none), "contact_cone": "elliptic"})
+  assert range_physics(physics, given) == {**physics, "contact_cone": "elliptic"}
+  # and the rows are those physics': one robot checked by the task function and by hand
+  robot = fidelity_box.BoxRobot(0, "corner", "corner +", {"M": 0.66})
+  (row,) = [r for r in fidelity_box.check_robots([robot], ["3"], physics) if r["check"] == "3a"]
+  here = validate(params=RobotParams(M=0.66), options=SimOptions(**physics), out=None, lines=["3"])
+  assert row["value"] == next(c.value for c in here.checks if c.id == "3a")

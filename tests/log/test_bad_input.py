@@ -172,8 +172,9 @@ def test_a_lost_record_block_is_a_gap_with_the_time_lost(log, tmp_path, capsys):
   the reader: NaN rows, `gaps`, the status message) instead of a silent
   'completed'."""
   path, rec = log
+  s = round(1.0 / rec.dt)  # physics rows per second: the second block holds t = 1-2 s
   p = _copy(path, tmp_path / "bad.mcap")
-  att = next(a for a in _summary(p).attachment_indexes if a.name == "record/physics/000000002000")
+  att = next(a for a in _summary(p).attachment_indexes if a.name == f"record/physics/{s:012d}")
   data = bytearray(p.read_bytes())
   mid = att.offset + att.length // 2
   data[mid : mid + 16] = bytes(b ^ 0x77 for b in data[mid : mid + 16])
@@ -181,9 +182,9 @@ def test_a_lost_record_block_is_a_gap_with_the_time_lost(log, tmp_path, capsys):
   back = read_log(p)
   assert back.gaps == [(1.0, 2.0)] and not back.complete
   assert "log damaged: rows at t = 1.000-2.000 s lost (1.000 s" in back.record.message
-  assert np.isnan(back.record.x[2000:4000]).all()
-  np.testing.assert_array_equal(back.record.x[:2000], rec.x[:2000])
-  np.testing.assert_array_equal(back.record.x[4000:], rec.x[4000:])
+  assert np.isnan(back.record.x[s : 2 * s]).all()
+  np.testing.assert_array_equal(back.record.x[:s], rec.x[:s])
+  np.testing.assert_array_equal(back.record.x[2 * s :], rec.x[2 * s :])
   assert main(["recover", str(p), "-o", str(tmp_path / "fixed.mcap")]) == 1
   out = capsys.readouterr().out
   assert "the run record lost rows at t = 1.000-2.000 s (1.000 s of the run)" in out

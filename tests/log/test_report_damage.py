@@ -15,6 +15,7 @@ from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.log.lifecycle import is_locked, part_path
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
+from twsbr_mj.robot.mjmodel import SimOptions
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim import scenarios
 
@@ -161,7 +162,8 @@ def test_recover_of_a_file_cut_between_records_says_what_is_missing(log, tmp_pat
   short: 0 trailing bytes dropped'. Say what was wrong: no end of data,
   summary or footer; never '0 bytes'."""
   src = log.read_bytes()
-  end = _record_end(log, "record/physics/000000002000")
+  second = round(1.0 / SimOptions().timestep)  # the physics block of t = 1-2 s
+  end = _record_end(log, f"record/physics/{second:012d}")
   p = _write(tmp_path, "cut.mcap.part", src[:end])
   assert main(["recover", str(p), "-o", str(tmp_path / "fixed.mcap")]) == 0
   out = capsys.readouterr().out

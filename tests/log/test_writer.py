@@ -16,6 +16,7 @@ from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.log import layout
 from twsbr_mj.log.reader import LogError, read_log
 from twsbr_mj.log.writer import LogWriteError, McapLogger, part_path
+from twsbr_mj.robot.mjmodel import SimOptions
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim import scenarios
 
@@ -160,7 +161,8 @@ def test_counts_are_duration_times_rate_and_stamps_are_sim_time(logged, robot):
   msgs, _, _, _ = _messages(path)
   dt = robot.timestep
   n = round(DURATION / dt)
-  for topic, every in (("/state", 4), ("/tf", 20)):  # viewer 500 Hz; 3D view 100 Hz
+  for topic, hz in (("/state", 500), ("/tf", 100)):  # viewer 500 Hz; 3D view 100 Hz
+    every = round(1 / (hz * dt))
     times = np.array([t for t, _, _ in msgs[topic]])  # in file order
     assert times.size == n // every + 1, topic
     np.testing.assert_array_equal(times, np.rint(np.arange(0, n + 1, every) * dt * 1e9))
@@ -182,8 +184,9 @@ def test_tf_follows_qpos_and_scene_holds_the_robot(logged):
     r = make_reader(f, decoder_factories=[DecoderFactory()])
     tfs = [(m.log_time, d) for _, _, m, d in r.iter_decoded_messages(topics=["/tf"])]
     scene = next(d for _, _, _, d in r.iter_decoded_messages(topics=["/scene"]))
-  i = 1240
-  t, tf = tfs[i // 20]
+  every = round(0.01 / ep.dt)  # /tf at 100 Hz
+  i = 31 * every  # t = 0.31 s
+  t, tf = tfs[i // every]
   assert t == round(ep.t[i] * 1e9)
   world = tf.transforms[0]
   assert (world.parent_frame_id, world.child_frame_id) == ("world", "chassis")
@@ -229,16 +232,17 @@ def test_log_describes_itself(logged, robot, u_limit):
   import pyarrow as pa
 
   names = sorted(n for n in att if n.startswith("record/"))
+  s = round(1.0 / ep.dt)  # physics rows per second
   assert names == [
     "record/control/000000000000",
     "record/control/000000000010",
     "record/physics/000000000000",
-    "record/physics/000000002000",
-    "record/physics/000000004000",
+    f"record/physics/{s:012d}",
+    f"record/physics/{2 * s:012d}",
   ]
-  table = pa.ipc.open_stream(att["record/physics/000000002000"][1]).read_all()
-  assert table.num_rows == 2000 and table.column_names == [c.name for c, _ in ep.columns("physics")]
-  np.testing.assert_array_equal(np.stack(table.column("x").to_numpy(zero_copy_only=False)), ep.x[2000:4000])
+  table = pa.ipc.open_stream(att[f"record/physics/{s:012d}"][1]).read_all()
+  assert table.num_rows == s and table.column_names == [c.name for c, _ in ep.columns("physics")]
+  np.testing.assert_array_equal(np.stack(table.column("x").to_numpy(zero_copy_only=False)), ep.x[s : 2 * s])
   assert table.schema.field("u").metadata[b"unit"] == b"V, V"
 
 
@@ -252,7 +256,7 @@ def test_round_trip_gives_the_runs_record_and_metrics(logged, u_limit):
   assert data.record.metrics() == m_run or _nan_equal(data.record.metrics(), m_run)
   assert _nan_equal(data.stored_metrics, m_run) and _nan_equal(logger.metrics, m_run)
   assert data.complete and data.gaps == []
-  assert data.channels["/state"].messages == (ep.n_phys - 1) // 4 + 1  # 500 Hz
+  assert data.channels["/state"].messages == (ep.n_phys - 1) // round(0.002 / ep.dt) + 1  # 500 Hz
   assert data.channels["/tf"].messages == round(DURATION * 100) + 1  # 100 Hz
 
 
@@ -314,7 +318,14 @@ class _Raises(_Zero):
 
 
 @pytest.mark.parametrize(
-  "rate, per_s", [("control", 1 / TS), (50.0, 50.0), (1000.0, 1000.0), ("physics", 2000.0), ("viewer", 500.0)]
+  "rate, per_s",
+  [
+    ("control", 1 / TS),
+    (50.0, 50.0),
+    (250.0, 250.0),
+    ("physics", 1 / SimOptions().timestep),
+    ("viewer", 500.0),
+  ],
 )
 def test_logging_rate(robot, tmp_path, rate, per_s):
   ep, _ = _run(robot, tmp_path / "r.mcap", rate=rate, scenario=_scenario("tilt", 1.0))
@@ -435,7 +446,7 @@ def test_two_runs_in_one_process_never_mix(robot, tmp_path):
     b.close()
   for name, sc in (("a", a_sc), ("b", b_sc)):
     msgs, _, meta, _ = _messages(tmp_path / f"{name}.mcap")
-    assert len(msgs["/state"]) == round(sc.duration / robot.timestep) // 4 + 1
+    assert len(msgs["/state"]) == round(sc.duration / robot.timestep) // round(0.002 / robot.timestep) + 1
     assert json.loads(meta["settings"]["scenario"])["name"] == sc.name
 
 

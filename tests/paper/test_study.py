@@ -214,3 +214,29 @@ def test_record_metrics_report_control_instant_pitch(robot):
   assert m["max_abs_psi_ctrl"] == pytest.approx(np.abs(ep.xc[:, 1]).max())
   assert m["max_abs_psi_ctrl"] <= m["max_abs_psi"]
   assert m["max_abs_u_cmd"] == pytest.approx(np.abs(ep.u_cmd).max())
+
+
+def test_a_policy_row_equals_the_controller_it_encodes(robot, tmp_path):
+  """`bench paper --policy FILE` adds a row per case; a linear policy that
+  encodes the dlqr gain gives the LQR's row (case 1: no input reaches the
+  supply, so the policy's [-1, 1] clip never acts)."""
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.controllers.policy import LinearPolicy
+
+  lqr = LQRController(robot.params)
+  path = LinearPolicy.from_gain(lqr.K, v_supply=robot.params.v_supply).save(tmp_path / "lqr.npz")
+  specs = [s for s in bench.case_controllers("case1") if s.key == "lqr"] + [bench.policy_spec(path)]
+  res = bench.run_case("case1", robot=robot, plants=("mujoco",), specs=specs)
+  a, b = _row(res, "lqr"), _row(res, "policy")
+  assert b["label"] == "policy (lqr.npz)" and b["status"] == "completed"
+  for k in ("max_abs_psi", "max_abs_u_cmd", "rms_theta", "rms_phi", "final_pos_error_m"):
+    assert b[k] == pytest.approx(a[k], rel=1e-9, abs=1e-12), k
+
+
+def test_bench_paper_refuses_a_bad_policy_file_in_one_line(tmp_path, cli_run):
+  bad = tmp_path / "nope.npz"
+  bad.write_bytes(b"not a policy")
+  code, out, err = cli_run(["bench", "paper", "--policy", str(bad), "--out", str(tmp_path / "o")])
+  assert code == 2 and "--policy" in err and str(bad) in err and "Traceback" not in err
+  assert len(err.strip().splitlines()) == 1
+  assert not (tmp_path / "o" / "paper.json").exists()

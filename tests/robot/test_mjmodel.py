@@ -99,6 +99,15 @@ def test_file_numbers_are_the_defaults(robot, source):
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=0, err_msg=name)
   assert raw.opt.timestep == built.opt.timestep == SimOptions().timestep
   assert raw.opt.integrator == built.opt.integrator == mjmodel.Integrator(SimOptions().integrator).mj
+  assert raw.opt.cone == built.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+  assert SimOptions().contact_cone == "elliptic"
+  assert raw.opt.impratio == built.opt.impratio == mjmodel.ELLIPTIC_IMPRATIO
+  for g in range(raw.ngeom):  # the solref of every geom that can touch another
+    if raw.geom_contype[g] or raw.geom_conaffinity[g]:
+      np.testing.assert_array_equal(raw.geom_solref[g], built.geom_solref[g])
+  np.testing.assert_array_equal(
+    built.geom_solref[built.geom("floor").id], [SimOptions().contact_timeconst, 1.0]
+  )
   np.testing.assert_array_equal(raw.opt.gravity, built.opt.gravity)
   np.testing.assert_array_equal(raw.opt.gravity, [0.0, 0.0, -RobotParams().g])
 
@@ -236,6 +245,11 @@ def test_sim_options_applied():
   assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
   for g in ("floor", "wheel_l_collision", "wheel_r_collision"):
     np.testing.assert_array_equal(m.geom_solref[_geom(m, g)], [0.004, 1.0])
+  # the file's elliptic cone gives way to a pyramidal choice, and back
+  pyramidal = RobotModel(options=SimOptions(contact_cone="pyramidal")).model
+  assert (pyramidal.opt.cone, pyramidal.opt.impratio) == (mujoco.mjtCone.mjCONE_PYRAMIDAL, 1.0)
+  elliptic = RobotModel(options=SimOptions(contact_cone="elliptic")).model
+  assert (elliptic.opt.cone, elliptic.opt.impratio) == (mujoco.mjtCone.mjCONE_ELLIPTIC, 100.0)
 
 
 @pytest.mark.parametrize(

@@ -297,7 +297,32 @@ def test_cli_run_json_reports_sensing(cli_run):
   m = json.loads(out)
   assert code == 0 and m["status"] == "completed"
   assert (m["sensing"], m["estimator"], m["seed"]) == ("nxt", "kf", 3)
-  assert 0 < m["psi_est_rms"] < 2e-3 and m["psi_est_max"] < 1e-2
+  # the figures are this seed's run's: the same run made in Python gives them
+  from twsbr_mj import estimators
+  from twsbr_mj.controllers.lqr import LQRController
+  from twsbr_mj.robot.mjmodel import RobotModel
+  from twsbr_mj.sensing import quality
+  from twsbr_mj.sim import runner, scenarios
+
+  robot = RobotModel()
+  profile = sensing.load("nxt")
+  plant = runner.make_plant(robot, "mujoco")
+  plant.use_sensors(profile.measurements)
+  rec = runner.run(
+    robot,
+    LQRController(robot.params),
+    scenarios.load("tilt"),
+    plant=plant,
+    sensing=profile,
+    estimator=estimators.make("kf", robot.params, profile),
+    seed=3,
+  )
+  e = quality.estimation_error(rec)
+  assert (m["psi_est_rms"], m["psi_est_max"]) == (e["psi_est_rms"], e["psi_est_max"])
+  # plausible: the after-1-s error is a few mrad (the 2e-3 rad RMS target of
+  # validate's line 8a is for its pulse run at seed 0; on tilt seeds 0-5 give
+  # 1.1e-3 to 2.4e-3 under both physics settings)
+  assert 0 < m["psi_est_rms"] < 3e-3 and m["psi_est_max"] < 1e-2
 
 
 def test_accelerometer_at_rest_reads_gravity(robot):

@@ -8,6 +8,7 @@ import pytest
 from twsbr_mj import estimators, sensing
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.core.errors import InputError
+from twsbr_mj.robot.mjmodel import SimOptions
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim.scenarios import Scenario
 
@@ -29,7 +30,7 @@ def _sensed(robot, *, seed=0, scenario=SHORT, delay=0.0, estimator="kf", plant="
   )
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.0005, 0.03, 0.1])
+@pytest.mark.parametrize("delay", [0.0, SimOptions().timestep, 0.03, 0.1])  # 0, one physics step, ...
 def test_delay_shifts_the_applied_input_exactly(robot, delay):
   """Physics row i of period k holds u_cmd[k] from delay/dt steps into the period
   on, u_cmd[k - 1] before (0 V before the first command)."""

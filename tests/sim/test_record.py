@@ -18,7 +18,7 @@ from twsbr_mj.sim import runner as sim
 
 def test_every_declared_column_is_a_record_attribute_with_its_shape(robot):
   rec = sim.run(robot, LQRController(robot.params), scenarios.load("tilt").with_changes(duration=0.5))
-  rows = {record.PHYSICS: 1001, record.CONTROL: 5}
+  rows = {record.PHYSICS: round(0.5 / robot.timestep) + 1, record.CONTROL: 5}
   for c in record.COLUMNS:
     a = getattr(rec, c.name)
     if c.width_setting and not getattr(rec.settings, c.width_setting):

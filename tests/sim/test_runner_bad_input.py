@@ -6,10 +6,12 @@ import pytest
 from twsbr_mj.controllers.base import ControlInfo
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.core.errors import InputError
-from twsbr_mj.robot.mjmodel import RobotModel
+from twsbr_mj.robot.mjmodel import RobotModel, SimOptions
 from twsbr_mj.sim import runner as sim
 from twsbr_mj.sim.record import EpisodeStatus
 from twsbr_mj.sim.scenarios import Scenario
+
+DT = SimOptions().timestep  # [s] the default physics step
 
 
 class _Returns:
@@ -50,9 +52,9 @@ def test_a_misbehaving_controller_ends_with_controller_error(robot, value, why):
 @pytest.mark.parametrize(
   "duration, Ts, t_end, periods",
   [
-    (5.05, 0.1, 5.05, 51),  # the last period cut to 50 physics steps
+    (5.05, 0.1, 5.05, 51),  # the last period cut to half its physics steps
     (5.0, 0.3, 5.0, 17),  # Ts = 0.3 on tilt: 16 whole periods and a third of one
-    (0.0007, 0.1, 0.0005, 1),  # one physics step: the run ends at the last whole step
+    (1.4 * DT, 0.1, DT, 1),  # one physics step: the run ends at the last whole step
   ],
 )
 def test_the_run_stops_at_the_scenario_duration(robot, duration, Ts, t_end, periods):
@@ -115,3 +117,21 @@ def test_the_memory_estimate_is_the_record_size(robot):
   held = sum(a.nbytes for a in rec.buffers.values())
   need = sim.check_size(rec.settings)
   assert held < need < held + rec.n_phys * 8 * 10
+
+
+def test_a_stiff_robot_diverges_under_rk4_with_the_remedy_and_completes_under_implicitfast():
+  """The default RK4 at 2 ms is explicit: a motor mode three times the nominal
+  one (R_m = 2 ohm: -753 1/s) leaves its stability region on `turn` (measured:
+  diverges at 1.0 s, also at 1 ms with J_m = 1e-6), where implicitfast at
+  0.5 ms integrates the back-EMF and the contact implicitly and completes.
+  The diverged run says so, with the remedy."""
+  from twsbr_mj.robot.params import RobotParams
+  from twsbr_mj.sim import scenarios
+
+  p = RobotParams(R_m=2.0)
+  rec = sim.run(RobotModel(p), LQRController(p), scenarios.load("turn"))
+  assert rec.status is EpisodeStatus.DIVERGED
+  assert "RK4 is explicit" in rec.message and "--integrator implicitfast" in rec.message
+  stiff = SimOptions(integrator="implicitfast", timestep=0.0005, contact_timeconst=0.001)
+  rec = sim.run(RobotModel(p, stiff), LQRController(p), scenarios.load("turn"))
+  assert rec.status is EpisodeStatus.COMPLETED

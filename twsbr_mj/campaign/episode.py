@@ -157,7 +157,7 @@ def run_episode(
       params, scenario = fx.apply(values, RobotParams(), cell.scenario)
       robot = robot_cache.get(params) if robot_cache is not None else None
       if robot is None:
-        robot = RobotModel(params)
+        robot = RobotModel(params, spec.sim_options)
         if robot_cache is not None:
           if len(robot_cache) > 8:  # episodes are sample-major: few robots per task
             robot_cache.clear()
@@ -166,7 +166,8 @@ def run_episode(
       row.update(status="invalid", message=" ".join(str(e).splitlines()))
       return row
     nominal = RobotParams()
-    controller = catalog.build(entry.kind, nominal, entry.options)
+    # designed once per worker (the spec's check designed it already): reset by the run
+    controller = catalog.build(entry.kind, nominal, entry.options, cache=True)
     se = cell.sensing
     loop: dict[str, Any] = {}
     if not se.profile.ideal or se.delay:

@@ -176,6 +176,7 @@ class BoxReport:
     rows: one per robot and check (:func:`check_robots`).
     left_out: the spec's factors that set no robot parameter.
     wall_s: wall time [s]; workers: the cluster's workers.
+    physics: the SimOptions fields every robot was simulated with.
   """
 
   spec: str
@@ -186,6 +187,7 @@ class BoxReport:
   left_out: list[str]
   wall_s: float = 0.0
   workers: int = 0
+  physics: dict[str, Any] = dataclasses.field(default_factory=dict)
 
   @property
   def errors(self) -> list[dict[str, Any]]:
@@ -240,6 +242,7 @@ class BoxReport:
       "samples": sum(r.kind == "sample" for r in self.robots),
       "wall_s": self.wall_s,
       "workers": self.workers,
+      "physics": self.physics,
       "checks": self.checks(),
       "errors": [{"label": r["label"], "detail": r["detail"]} for r in self.errors],
     }
@@ -262,7 +265,7 @@ def run(
   from twsbr_mj.campaign import engine
 
   names, ends, robots = box_robots(spec, samples=samples)
-  _, left_out = robot_factors(spec)
+  left_out = [n for n in spec.factors if n not in names]  # what leaves the plant as it is
   t0 = time.perf_counter()
   if scheduler:
     client, cluster = engine.connect(scheduler), None
@@ -285,4 +288,6 @@ def run(
     if cluster is not None:
       cluster.close()
   rows.sort(key=lambda r: r["robot"])
-  return BoxReport(spec.name, names, ends, robots, rows, left_out, time.perf_counter() - t0, n_workers)
+  physics = dict(spec.physics, **(options or {}))
+  wall = time.perf_counter() - t0
+  return BoxReport(spec.name, names, ends, robots, rows, left_out, wall, n_workers, physics)

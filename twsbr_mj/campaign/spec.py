@@ -13,6 +13,12 @@ Schema (every key but ``controller`` optional)::
   # [[sensing]] profile = "nxt", estimator = "kf", delay = 0.0
   batch = 8                              # episodes per Dask task (not part of the results)
 
+  [physics]                              # the plant's simulation settings (robot.mjmodel.SimOptions);
+  integrator = "rk4"                     # default: SimOptions' own, recorded in the identity, so a
+  timestep = 0.002                       # folder written under other settings is never resumed
+  contact_timeconst = 0.004              # with these
+  contact_cone = "elliptic"
+
   [[controller]]                         # one per controller; key unique
   key = "mpc_u_psi"
   kind = "mpc"                           # lqr | lqt | mpc | tube | robust | ... (controllers.catalog.KINDS)
@@ -65,7 +71,7 @@ from twsbr_mj.core.errors import InputError
 from twsbr_mj.core.toml import check_keys, read_toml, resolve
 from twsbr_mj.robot.params import RobotParams
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2  # 2: the identity records the physics settings ([physics])
 TOP_FIELDS = (
   "name",
   "description",
@@ -80,6 +86,7 @@ TOP_FIELDS = (
   "factors",
   "sweep",
   "smoke",
+  "physics",
 )
 SMOKE_FIELDS = ("samples", "sweep")
 CONTROLLER_FIELDS = ("key", "kind", "label")
@@ -152,6 +159,15 @@ class CampaignSpec:
   sweep: Mapping[str, tuple[float, ...]]
   batch: int | None = None
   smoke: bool = False
+  # every SimOptions field, resolved (the [physics] table over the defaults)
+  physics: Mapping[str, Any] = dataclasses.field(default_factory=lambda: _physics({}))
+
+  @property
+  def sim_options(self):
+    """The plant's :class:`twsbr_mj.robot.mjmodel.SimOptions`."""
+    from twsbr_mj.robot.mjmodel import SimOptions
+
+    return SimOptions(**self.physics)
 
   # --- the episode grid -----------------------------------------------------
   @functools.cached_property
@@ -195,6 +211,7 @@ class CampaignSpec:
       "factors": {k: d.as_dict() for k, d in self.factors.items()},
       "sweep": {k: list(v) for k, v in self.sweep.items()},
       "smoke": self.smoke,
+      "physics": dict(self.physics),
     }
 
   def digest(self) -> str:
@@ -329,8 +346,9 @@ def _controllers(data: Mapping[str, Any]) -> tuple[ControllerEntry, ...]:
     if not isinstance(label, str):
       raise CampaignError(f"{where}.label must be a string, got {validators.show(label)}")
     options = {k: v for k, v in e.items() if k not in CONTROLLER_FIELDS}
-    try:  # built once on the nominal robot: a bad option is refused now
-      catalog.build(kind, RobotParams(), options, where=f"{where} ({key})")
+    try:  # built once on the nominal robot: a bad option is refused now, and the
+      # design is kept for the episodes of this process (catalog.build's cache)
+      catalog.build(kind, RobotParams(), options, where=f"{where} ({key})", cache=True)
     except InputError as err:
       raise CampaignError(str(err)) from None
     out.append(ControllerEntry(key, kind, label, options))
@@ -339,6 +357,32 @@ def _controllers(data: Mapping[str, Any]) -> tuple[ControllerEntry, ...]:
   if dup:
     raise CampaignError(f"controller: key {dup!r} appears twice")
   return tuple(out)
+
+
+def _physics(table: Mapping[str, Any]) -> dict[str, Any]:
+  """Every SimOptions field: ``table``'s (the ``[physics]`` keys) over the defaults, checked."""
+  from twsbr_mj.robot.mjmodel import SimOptions
+
+  fields = [f.name for f in dataclasses.fields(SimOptions)]
+  table = check_keys("physics", table, fields, CampaignError)
+  try:
+    options = SimOptions(**table)
+  except InputError as err:
+    raise CampaignError(f"physics: {err}") from None
+  return dataclasses.asdict(options)
+
+
+def _check_timing(physics: Mapping[str, Any], controllers: Sequence[ControllerEntry]) -> None:
+  """Each controller's period a whole number of physics steps (before any episode runs)."""
+  from twsbr_mj.controllers import catalog
+  from twsbr_mj.sim.runner import compute_n_steps
+
+  for c in controllers:
+    Ts = catalog.build(c.kind, RobotParams(), c.options, cache=True).Ts
+    try:
+      compute_n_steps(Ts, physics["timestep"])
+    except InputError as err:
+      raise CampaignError(f"physics.timestep with controller {c.key!r}: {err}") from None
 
 
 def _table(where: str, value: Any) -> Mapping[str, Any]:
@@ -443,6 +487,9 @@ def from_dict(
       sweep.update(changed)
   scen = _scenarios(data, base)
   _check_factor_ranges(factors, sweep, scen)
+  physics = _physics(_table("physics", data.get("physics", {})))
+  controllers = _controllers(data)
+  _check_timing(physics, controllers)
   spec = CampaignSpec(
     name=name,
     description=desc,
@@ -451,11 +498,12 @@ def from_dict(
     plant=plant,
     scenarios=scen,
     sensing=_sensing(data, base),
-    controllers=_controllers(data),
+    controllers=controllers,
     factors=factors,
     sweep=sweep,
     batch=batch,
     smoke=smoke,
+    physics=physics,
   )
   if spec.n_episodes > MAX_EPISODES:
     raise CampaignError(
@@ -484,7 +532,14 @@ def load(name_or_path: str | Path, *, smoke: bool = False) -> CampaignSpec:
 
 def from_identity(identity: Mapping[str, Any]) -> CampaignSpec:
   """The spec an output folder's ``campaign.json`` identity describes
-  (replay, resume): scenarios, profiles and controllers as recorded."""
+  (replay, resume): scenarios, profiles and controllers as recorded. An
+  identity of another spec version is refused (CampaignError)."""
+  if identity.get("version") != SPEC_VERSION:
+    raise CampaignError(
+      f"the campaign was written at spec version {identity.get('version')!r}; this version reads "
+      f"{SPEC_VERSION} (version 2 records the physics settings: CHANGELOG.md), so its episodes "
+      f"cannot be rebuilt; rerun the spec into another --out"
+    )
   data: dict[str, Any] = {
     "name": identity["name"],
     "description": identity["description"],
@@ -498,6 +553,7 @@ def from_identity(identity: Mapping[str, Any]) -> CampaignSpec:
     ],
     "factors": identity["factors"],
     "sweep": identity["sweep"],
+    "physics": identity["physics"],
   }
   spec = from_dict(data, default_name=identity["name"])
   from twsbr_mj.sensing import profile as profiles

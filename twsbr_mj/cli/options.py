@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from twsbr_mj.cli.exits import EXIT_USAGE
-from twsbr_mj.core import validators
+from twsbr_mj.core import choices, validators
 from twsbr_mj.core.choices import (
   CONTACT_CONES,
   CONTROLLERS,
@@ -138,16 +138,27 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
   """Options every simulating command shares: parameters and physics."""
   add_param_arguments(p)
   p.add_argument(
-    "--timestep", type=float, action=Checked, check=_seconds, help="physics step [s] (default 0.0005)"
+    "--timestep",
+    type=float,
+    action=Checked,
+    check=_seconds,
+    help=f"physics step [s] (default {choices.DEFAULT_TIMESTEP:g})",
   )
-  add_choice(p, "--integrator", INTEGRATORS, default=None, help="MuJoCo integrator (default implicitfast)")
-  add_choice(p, "--motor", MOTORS, default=None, help="motor backend (default affine)")
+  add_choice(
+    p,
+    "--integrator",
+    INTEGRATORS,
+    default=None,
+    help=f"MuJoCo integrator (default {choices.DEFAULT_INTEGRATOR})",
+  )
+  add_choice(p, "--motor", MOTORS, default=None, help=f"motor backend (default {choices.DEFAULT_MOTOR})")
   add_choice(
     p,
     "--contact-cone",
     CONTACT_CONES,
     default=None,
-    help="friction cone of the wheel-floor contact (default pyramidal; elliptic: no tangential slip)",
+    help=f"friction cone of the wheel-floor contact (default {choices.DEFAULT_CONTACT_CONE}; "
+    "elliptic: no tangential slip)",
   )
 
 

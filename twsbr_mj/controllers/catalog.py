@@ -11,6 +11,7 @@ value the constructor refuses.
 from __future__ import annotations
 
 import inspect
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -26,6 +27,14 @@ PRESTABILISED_DEFAULT_N = 30
 # every kind's option: wrap the controller in the delay predictor (controllers.delay),
 # which compensates the run's delay (bound by the runner)
 COMPENSATE_DELAY = "compensate_delay"
+# build(..., cache=True): the controllers designed in this process, (kind, params, options) ->
+# controller. A campaign worker designs each of its spec's controllers once (the spec's own
+# check builds them), not once per episode: the runner resets a controller before every run,
+# and reset() forgets all its state (base.Controller). Bounded: cleared when full.
+_DESIGNED: dict = {}
+DESIGN_CACHE_SIZE = 32
+# kinds never cached: a policy is loaded from a file that may change between builds
+_NOT_CACHED = ("policy",)
 
 
 def _constructor(kind: str):
@@ -74,12 +83,24 @@ def option_names(kind: str) -> tuple[str, ...]:
   return (*names, COMPENSATE_DELAY)
 
 
-def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where: str | None = None):
+def build(
+  kind: str,
+  params,
+  options: Mapping[str, Any] | None = None,
+  *,
+  where: str | None = None,
+  cache: bool = False,
+):
   """A controller of ``kind`` ("lqr", "lqt", "mpc") for ``params``.
 
   ``options``: keyword arguments of its constructor; for the prestabilised
   MPC p defaults to :data:`PRESTABILISED_DEFAULT_N` and m to p. Errors name
   ``where`` (if given) and the option.
+
+  ``cache``: the controller designed for the same (kind, params, options)
+  earlier in this process, if any (the same object: for runs that each
+  start with ``reset()``, as :func:`twsbr_mj.sim.runner.run` does); a delay
+  predictor around it is new on every call (it holds the run's delay).
   """
   kind = validators.choice(f"{where}.kind" if where else "controller kind", kind, KINDS)
   prefix = f"{where}: " if where else ""
@@ -94,7 +115,7 @@ def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where:
   if kind == "tube" and options.get("u_limit", 0.0) is None:
     del options["u_limit"]  # the command line's "no --u-limit": the tube keeps its 5 V clip
   try:
-    ctrl = _constructor(kind)(params, **options)
+    ctrl = _designed(kind, params, options) if cache else _constructor(kind)(params, **options)
     if compensate:
       from twsbr_mj.controllers.delay import DelayCompensated
 
@@ -104,3 +125,21 @@ def build(kind: str, params, options: Mapping[str, Any] | None = None, *, where:
     raise type(e)(f"{prefix}{e}") from None
   except (TypeError, ValueError) as e:  # a value of the wrong type deep in a constructor
     raise InputError(f"{prefix}{e}") from None
+
+
+def _designed(kind: str, params, options: dict):
+  """The cached controller of (kind, params, options), designed on a miss."""
+  try:
+    key = (kind, params, json.dumps(options, sort_keys=True, allow_nan=True))
+    hash(key)
+  except (TypeError, ValueError):  # options that are not plain data: no key, no cache
+    key = None
+  if key is None or kind in _NOT_CACHED:
+    return _constructor(kind)(params, **options)
+  ctrl = _DESIGNED.get(key)
+  if ctrl is None:
+    ctrl = _constructor(kind)(params, **options)
+    if len(_DESIGNED) >= DESIGN_CACHE_SIZE:
+      _DESIGNED.clear()
+    _DESIGNED[key] = ctrl
+  return ctrl

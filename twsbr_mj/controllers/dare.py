@@ -100,3 +100,58 @@ def controllable_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
   return DARESolution(
     P=Tc @ Pc @ Tc.T, K=Kc @ Tc.T, basis=Tc, n_uncontrollable=A.shape[0] - nc, radius=radius
   )
+
+
+# --- python-control's LQR/LQE entry points, without python-control --------------------
+# python-control costs ~1 s to import (scipy.signal, matplotlib) and, without slycot, its
+# dlqr/lqr/dlqe are these SciPy calls: the same operations in the same order give the
+# same floats (tests/controllers/test_dare.py checks them against python-control).
+
+
+def dlqr(
+  A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Discrete LQR of x(k+1) = A x + B u, cost sum x'Qx + u'Ru: (K (m, n), S (n, n), E (n,)).
+
+  u = -K x; S the Riccati solution; E the closed-loop eigenvalues of A - B K.
+  python-control's ``dlqr(A, B, Q, R)`` (a zero cross weight). SciPy's
+  errors (ValueError, LinAlgError) pass through.
+  """
+  A, B, Q, R = (np.array(M, ndmin=2, dtype=float) for M in (A, B, Q, R))
+  return _dare(A, B, Q, R, np.zeros((Q.shape[0], R.shape[1])))
+
+
+def lqr(
+  A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Continuous LQR of x' = A x + B u, cost int x'Qx + u'Ru: (K (m, n), S (n, n), E (n,)).
+
+  python-control's ``lqr(A, B, Q, R)``; SciPy's errors pass through.
+  """
+  A, B, Q, R = (np.array(M, ndmin=2, dtype=float) for M in (A, B, Q, R))
+  X = scipy.linalg.solve_continuous_are(A, B, Q, R)
+  K = np.linalg.solve(R, B.T @ X)
+  E, _ = np.linalg.eig(A - B @ K)
+  return K, X, E
+
+
+def dlqe(
+  A: np.ndarray, G: np.ndarray, C: np.ndarray, QN: np.ndarray, RN: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Steady-state Kalman gain of x(k+1) = A x + G w, y = C x + v, cov(w) = QN,
+  cov(v) = RN: (L (n, p), P (n, n) the a-priori covariance, E (n,)).
+
+  python-control's ``dlqe(A, G, C, QN, RN)``: the DARE of the dual system.
+  """
+  A, G, C, QN, RN = (np.array(M, ndmin=2, dtype=float) for M in (A, G, C, QN, RN))
+  LT, P, E = _dare(np.array(A.T, ndmin=2), np.array(C.T, ndmin=2), np.array(G @ QN @ G.T, ndmin=2), RN, None)
+  return LT.T, P, E
+
+
+def _dare(A, B, Q, R, S):
+  """(G, X, L) of python-control's ``dare(A, B, Q, R, S)`` by its SciPy method."""
+  X = scipy.linalg.solve_discrete_are(A, B, Q, R, e=None, s=S)
+  rhs = B.T @ X @ A if S is None else B.T @ X @ A + S.T
+  G = scipy.linalg.solve(B.T @ X @ B + R, rhs)
+  L = scipy.linalg.eigvals(A - B @ G)
+  return G, X, L

@@ -1,9 +1,11 @@
 """LQR state feedback tracking references on theta and phi.
 
-Designed with python-control on the analytic model linearised at upright:
-``dlqr`` on the ZOH-discretised model at Ts (default: the design that is exact
-for a controller applied once per period), or ``lqr`` on the continuous model
-(``continuous=True``: the paper's design, applied at Ts).
+Designed on the analytic model linearised at upright: ``dlqr`` on the
+ZOH-discretised model at Ts (default: the design that is exact for a
+controller applied once per period), or ``lqr`` on the continuous model
+(``continuous=True``: the paper's design, applied at Ts). Both are
+python-control's functions of those names, computed as it computes them
+(:mod:`.dare`) without importing it.
 
 Weights (``weights``): "paper", the paper's structure Q = diag(q_theta, q_psi,
 1, 1, q_phi, 1), R = r I in radians and volts (DEFAULT_Q_DIAG, DEFAULT_R); or
@@ -20,9 +22,9 @@ import dataclasses
 import math
 import warnings
 
-import control
 import numpy as np
 
+from twsbr_mj.controllers import dare
 from twsbr_mj.controllers.base import (
   DEFAULT_TS,
   DesignError,
@@ -135,10 +137,10 @@ def design_lqr(
   Q, R = design_weights(weights, Q=Q, R=R)
   if continuous:
     A, B, _ = analytic.linearize(params)
-    solve = lambda: control.lqr(A, B, Q, R)  # noqa: E731
+    solve = lambda: dare.lqr(A, B, Q, R)  # noqa: E731
   else:
     Ad, Bd, _ = analytic.discretize(params, Ts)
-    solve = lambda: control.dlqr(Ad, Bd, Q, R)  # noqa: E731
+    solve = lambda: dare.dlqr(Ad, Bd, Q, R)  # noqa: E731
   why = None
   with np.errstate(all="ignore"), warnings.catch_warnings():
     warnings.simplefilter("ignore")  # an ill-conditioned solve warns; the checks below judge

@@ -101,6 +101,7 @@ PSI_TOL = 1e-3
 # u(k-1) before the first call; shared by every fresh MPCState, hence read-only
 _NO_INPUT = np.zeros(analytic.NU)
 _NO_INPUT.flags.writeable = False
+_FLOAT = np.dtype(float)
 
 
 class MPCState(NamedTuple):
@@ -359,13 +360,16 @@ class MPCController:
     w[self._ix] = x
     w[self._ixp] = x if state.x_prev is None else state.x_prev
     w[self._ir] = ref[1:].ravel()
-    up = np.asarray(state.u_prev, dtype=float)
+    up = state.u_prev  # the controller's own states hold float arrays: no conversion
+    if type(up) is not np.ndarray or up.dtype != _FLOAT:
+      up = np.asarray(up, dtype=float)
     w[self._iup] = up
     res = self.qp_solver.solve(w)
     z = res.z
     if z is not None:
-      plan = z[: self._nv].reshape(cfg.m, analytic.NU)
-      du = np.dot(self._M0, w) + np.dot(self._Mv, z[: self._nv]) if self._feedback else plan[0]
+      v = z[: self._nv]
+      plan = v.reshape(cfg.m, analytic.NU)
+      du = np.dot(self._M0, w) + np.dot(self._Mv, v) if self._feedback else plan[0]
       next_move = 1
     else:
       # follow the previous plan from the row due now (velocity form: its
@@ -380,24 +384,30 @@ class MPCController:
         du = np.dot(self._M0, w) + np.dot(self._Mv, v)
       else:
         du = plan[j] if plan is not None and j < cfg.m else _NO_INPUT
-    # applied input: u(k-1) + du within the hard bounds
+    # applied input: u(k-1) + du within the hard bounds. The tests on Python floats
+    # (one tolist each), not on NumPy scalars: in an episode, with the caches cold after
+    # the physics steps, every NumPy operation costs several times its warm time
     saturated = False
     lim = cfg.du_limit
-    if lim is not None and (abs(du[0]) > lim or abs(du[1]) > lim):
-      du = np.clip(du, -lim, lim)
-      saturated = True
+    if lim is not None:
+      d0, d1 = du.tolist()
+      if abs(d0) > lim or abs(d1) > lim:
+        du = np.clip(du, -lim, lim)
+        saturated = True
     u = up + du
+    u0, u1 = u.tolist()
     lim = cfg.u_limit
-    if lim is not None and (abs(u[0]) > lim or abs(u[1]) > lim):
+    if lim is not None and (abs(u0) > lim or abs(u1) > lim):
       np.clip(u, -lim, lim, out=u)
       saturated = True
+      u0, u1 = u.tolist()
     info = ControlInfo(
       status=res.status, solve_time=res.solve_time, iterations=res.iterations, saturated=saturated
     )
     # copies: the caller may reuse its x buffer and change the u it was given. u(k-1) is
     # what the motors got: the command within the driver's supply clip (runner), not beyond
     vs = self._v_supply
-    held = u.copy() if (abs(u[0]) <= vs and abs(u[1]) <= vs) else np.clip(u, -vs, vs)
+    held = u.copy() if (abs(u0) <= vs and abs(u1) <= vs) else np.clip(u, -vs, vs)
     nxt = MPCState(np.array(x, dtype=float), held, plan, next_move)
     return MPCStep(u, info, plan, z, res.stage, nxt)
 

@@ -23,9 +23,17 @@ MPC_SOLVERS = ("auto", *QP_BACKENDS)  # auto: DAQP where it applies, else OSQP
 PLANTS = ("mujoco", "analytic")
 INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
 MOTORS = ("affine", "callback", "dcmotor")
-# the wheel-floor friction cone: pyramidal (MuJoCo's default, today's model) or
-# elliptic with impratio 100 (no tangential compliance: docs/fidelity.md, "Across the box")
+# the wheel-floor friction cone: pyramidal (MuJoCo's default) or elliptic with
+# impratio 100 (no tangential compliance: docs/fidelity.md, "Across a campaign's box")
 CONTACT_CONES = ("pyramidal", "elliptic")
+# the physics defaults (twsbr_mj.robot.mjmodel.SimOptions, models/twsbr.xml): RK4 at
+# 2 ms with a 4 ms elliptic contact passes every fidelity check on all 64 corners of
+# the robustness box at implicitfast-at-0.5-ms's cost per simulated second
+DEFAULT_TIMESTEP = 0.002  # [s]
+DEFAULT_INTEGRATOR = "rk4"
+DEFAULT_CONTACT_TIMECONST = 0.004  # [s] solref time constant, 2 physics steps
+DEFAULT_CONTACT_CONE = "elliptic"
+DEFAULT_MOTOR = "affine"
 ESTIMATORS = ("kf", "complementary", "none")
 DEFAULT_TS = 0.1  # [s] the control period (the paper's)
 DEFAULT_LIVE_PORT = 8765  # the Foxglove WebSocket default

@@ -144,13 +144,13 @@ class KalmanFilter(_KalmanModel, LinearFilter):
     bias_walk: float | None = None,
     initial_bias_std: float | None = None,
   ):
-    import control
+    from twsbr_mj.controllers.dare import dlqe  # python-control's, without its 1 s import
 
     self._build(params, profile, accel_noise, bias_walk, initial_bias_std)
     A, B, C = self.A, self.B, self.C
     # dlqe: the a-priori steady-state covariance P of x[n+1] = A x + G w, y = C x + v
     try:
-      _, P, _ = control.dlqe(A, np.eye(NZ), C, self.Q, self.R)
+      _, P, _ = dlqe(A, np.eye(NZ), C, self.Q, self.R)
     except (np.linalg.LinAlgError, ValueError) as e:  # e.g. 3 Hz: no stabilising solution
       from twsbr_mj.sensing.profile import SensingError
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Mapping
+from typing import Any
 
 from twsbr_mj.cli.options import (
   Checked,
@@ -18,7 +20,7 @@ from twsbr_mj.cli.options import (
   parse_assignments,
   robot_from_args,
 )
-from twsbr_mj.core import validators
+from twsbr_mj.core import choices, validators
 from twsbr_mj.core.errors import UsageError
 from twsbr_mj.core.jsonio import dumps
 from twsbr_mj.core.outputs import folder_option
@@ -59,7 +61,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
   p.add_argument("--analytic-set", metavar="NAME=VALUE", action="append", default=[], help=argparse.SUPPRESS)
   add_robot_arguments(p)
   p.add_argument(
-    "--contact-timeconst", type=float, metavar="S", help="solref time constant of the wheel-floor contact [s]"
+    "--contact-timeconst",
+    type=float,
+    metavar="S",
+    help="solref time constant of the wheel-floor contact [s] "
+    f"(default {choices.DEFAULT_CONTACT_TIMECONST:g})",
   )
   box = p.add_argument_group("across a campaign's robots (--range)")
   box.add_argument(
@@ -117,6 +123,19 @@ def run(args) -> int:
   return report.exit_code
 
 
+def range_physics(physics: Mapping[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+  """The SimOptions fields of a ``--range`` run: the campaign's own plant (its
+  ``[physics]``, resolved), with the options given on the command line over it."""
+  given = {
+    "timestep": args.timestep,
+    "integrator": args.integrator,
+    "motor_backend": args.motor,
+    "contact_cone": args.contact_cone,
+    "contact_timeconst": args.contact_timeconst,
+  }
+  return {**physics, **{k: v for k, v in given.items() if v is not None}}
+
+
 def _run_range(args, lines) -> int:
   """``twsbr validate --range``: the checks across a campaign's box
   (:mod:`twsbr_mj.campaign.fidelity_box`)."""
@@ -139,10 +158,8 @@ def _run_range(args, lines) -> int:
   spec = specs.load(args.range)
   samples = spec.samples if args.samples is None else args.samples
   out = outputs.output_dir("--out", args.out if args.out != DEFAULT_OUT else f"{RANGE_OUT}-{spec.name}")
-  robot = robot_from_args(args)  # the simulation settings (--timestep, --integrator, --motor)
-  options = dataclasses.asdict(robot.options)
-  if args.contact_timeconst is not None:
-    options["contact_timeconst"] = args.contact_timeconst
+  robot_from_args(args)  # the physics options given, checked on the nominal robot
+  options = range_physics(spec.physics, args)
   quiet = args.json or not sys.stderr.isatty()
 
   def progress(done: int, total: int) -> None:

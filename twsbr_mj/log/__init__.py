@@ -4,7 +4,11 @@
   runner observer that writes a log (the only module that writes a log);
 * :mod:`twsbr_mj.log.blocks` - the exact run record as Arrow blocks;
 * :mod:`twsbr_mj.log.encoding` - the viewer channels' schemas (derived from
-  the record's declaration) and their fast encoders;
+  the record's declaration) and their bulk encoders;
+* :mod:`twsbr_mj.log.batch` - a flush's messages of one channel as one buffer
+  of MCAP records;
+* :mod:`twsbr_mj.log.mcapfile` - the file writer: batches into chunks in one
+  call each, the summary;
 * :mod:`twsbr_mj.log.reader` - :func:`~twsbr_mj.log.reader.read_record` /
   :func:`~twsbr_mj.log.reader.read_log`: a log back into its run record;
 * :mod:`twsbr_mj.log.scan` - walking an MCAP file record by record (for

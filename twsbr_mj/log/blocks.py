@@ -61,22 +61,74 @@ def arrow_schema(settings: RunSettings, rate: str) -> pa.Schema:
   return pa.schema(fields)
 
 
-def encode(rec: RunRecord, rate: str, start: int, stop: int, *, schema: pa.Schema | None = None) -> bytes:
-  """Rows [start, stop) of ``rate`` as one Arrow IPC stream (``schema``: the
-  rate's :func:`arrow_schema`, if the caller keeps it across blocks)."""
+# the end of an Arrow IPC stream: continuation marker, then a zero length
+_EOS = b"\xff\xff\xff\xff\x00\x00\x00\x00"
+
+
+def _array(field: pa.Field, data: np.ndarray) -> pa.Array:
+  """``data`` (rows of a record buffer) as an Arrow array of ``field``'s type,
+  on the buffer's own memory (no copy; booleans are bit-packed)."""
+  n = data.shape[0]
+  if pa.types.is_fixed_size_list(field.type):
+    child = field.type.value_type
+    values = pa.Array.from_buffers(child, data.size, [None, pa.py_buffer(np.ascontiguousarray(data))])
+    return pa.Array.from_buffers(field.type, n, [None], children=[values])
+  if pa.types.is_boolean(field.type):
+    return pa.Array.from_buffers(field.type, n, [None, pa.py_buffer(np.packbits(data, bitorder="little"))])
+  return pa.Array.from_buffers(field.type, n, [None, pa.py_buffer(np.ascontiguousarray(data))])
+
+
+# (rate's columns: (name, dtype, row shape), rows) -> the record batch message's
+# bytes before its body (continuation, length, flatbuffer metadata); or None
+# where the body is not the columns' bytes back to back (see _batch_message)
+_PREFIXES: dict[tuple, bytes | None] = {}
+_UNKNOWN = object()
+
+
+def _batch_message(schema: pa.Schema, columns: list[np.ndarray]) -> list:
+  """The record batch IPC message of ``columns`` (rows of the record's
+  buffers, in schema order), as buffers to write one after the other.
+
+  A block of float64 columns only (the physics rate's) has a body that is
+  the columns' bytes back to back (every buffer a multiple of 8 bytes, no
+  validity bitmaps), and a metadata part that depends only on the schema and
+  the row count: it is taken once from pyarrow's own serialisation (and
+  checked against it), then the columns are written from the record's memory
+  as they are. Any other block is pyarrow's serialisation."""
+  n = columns[0].shape[0]
+  key = (tuple((f.name, c.dtype.str, c.shape[1:]) for f, c in zip(schema, columns)), n)
+  prefix = _PREFIXES.get(key, _UNKNOWN)
+  if isinstance(prefix, bytes):
+    return [prefix, *columns]
+  arrays = [_array(f, c) for f, c in zip(schema, columns)]
+  message = pa.RecordBatch.from_arrays(arrays, schema=schema).serialize()
+  if prefix is _UNKNOWN:
+    prefix = None
+    if all(c.dtype == np.float64 and c.flags.c_contiguous for c in columns):
+      body = b"".join(c.tobytes() for c in columns)
+      head = message.size - len(body)
+      if head > 0 and message[head:].equals(pa.py_buffer(body)):
+        prefix = message[:head].to_pybytes()
+    _PREFIXES[key] = prefix
+  return [message]
+
+
+def encode_parts(
+  rec: RunRecord, rate: str, start: int, stop: int, *, schema: pa.Schema | None = None
+) -> list:
+  """Rows [start, stop) of ``rate`` as one Arrow IPC stream, in its parts
+  (schema message, record batch message, end of stream) for a writer to write
+  one after the other: the physics rows are not copied at all
+  (:func:`_batch_message`), the control rows once (``schema``: the rate's
+  :func:`arrow_schema`, if the caller keeps it across blocks)."""
   schema = (schema or arrow_schema(rec.settings, rate)).with_metadata({"first_row": str(start), "rate": rate})
-  arrays = []
-  for f in schema:
-    data = rec.buffers[f.name][start:stop]
-    if data.ndim == 2:
-      arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(data.reshape(-1)), data.shape[1]))
-    else:
-      arrays.append(pa.array(data))
-  batch = pa.RecordBatch.from_arrays(arrays, schema=schema)
-  sink = pa.BufferOutputStream()
-  with pa.ipc.new_stream(sink, schema) as w:
-    w.write_batch(batch)
-  return sink.getvalue().to_pybytes()
+  columns = [rec.buffers[f.name][start:stop] for f in schema]
+  return [schema.serialize(), *_batch_message(schema, columns), _EOS]
+
+
+def encode(rec: RunRecord, rate: str, start: int, stop: int, *, schema: pa.Schema | None = None) -> bytes:
+  """Rows [start, stop) of ``rate`` as one Arrow IPC stream (:func:`encode_parts`, joined)."""
+  return b"".join(encode_parts(rec, rate, start, stop, schema=schema))
 
 
 def decode(data: bytes) -> tuple[str, int, dict[str, np.ndarray]]:

@@ -98,16 +98,17 @@ def run(args) -> int:
       print(f"metrics recomputed from the log equal the in-run metrics (max |diff| {worst:.3g})")
     for f in files:
       print(f"wrote {f}")
-  if damage:
-    print(f"twsbr report: the log is damaged: {'; '.join(damage)}", file=sys.stderr)
+  # one line on stderr, whatever went wrong (a damaged log's metrics differ too)
+  problems = [f"the log is damaged: {'; '.join(damage)}"] if damage else []
   if data.stored_metrics is not None and not ok:
-    print(
-      f"twsbr report: recomputed metrics differ from the in-run metrics: {', '.join(bad)} "
-      f"(max |diff| {worst:.3g}" + ("; the log lost rows" if data.gaps else "") + ")",
-      file=sys.stderr,
+    problems.append(
+      f"recomputed metrics differ from the in-run metrics: {', '.join(bad)} "
+      f"(max |diff| {worst:.3g}" + ("; the log lost rows" if data.gaps else "") + ")"
     )
+  if problems:
+    print(f"twsbr report: {'; '.join(problems)}", file=sys.stderr)
     return EXIT_FAIL
-  return EXIT_FAIL if damage else EXIT_OK
+  return EXIT_OK
 
 
 def add_recover_arguments(p: argparse.ArgumentParser) -> None:

@@ -9,8 +9,9 @@ double holds NaN and infinities exactly, JSON cannot, and Foxglove Studio
 schema.
 
 Protobuf rows are encoded for a whole block at once with NumPy (doubles are
-written as their 8 IEEE bytes, so values round-trip exactly); the writer only
-makes one SDK call per message. A per-message Python encoder (the SDK's typed
+written as their 8 IEEE bytes, so values round-trip exactly), straight into a
+:class:`~twsbr_mj.log.batch.MessageBatch` of MCAP records that the file
+writer takes whole (no call per message). A per-message Python encoder (the SDK's typed
 messages) costs 7-14 us per message, more than a physics step: see
 docs/logging.md for the measured figures.
 
@@ -23,13 +24,13 @@ import dataclasses
 import functools
 import json
 import math
-import struct
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 from google.protobuf import descriptor_pb2
 
 from twsbr_mj.controllers.base import ControlStatus
+from twsbr_mj.log.batch import RECORD_HEADER, MessageBatch
 from twsbr_mj.sim import record
 
 PROTO_PACKAGE = "twsbr"
@@ -295,7 +296,11 @@ def encode_metrics(spec: MessageSpec, metrics: Mapping[str, object]) -> bytes:
 # Rows of one message type differ only in the lengths of their varints (and of
 # the Timestamp inside a FrameTransform). Rows are grouped by those lengths;
 # within a group every row has the same byte layout: a constant template with
-# the values written into fixed columns of an (n, width) uint8 array.
+# the values written into fixed columns of a (k, RECORD_HEADER + width) uint8
+# array, each row the room for its MCAP record header and then the message
+# (:class:`~twsbr_mj.log.batch.MessageBatch`). Doubles are written straight
+# into their columns through a strided float64 view of the array (one copy per
+# field, no temporaries).
 
 
 def _uvarint(value: int) -> bytes:
@@ -312,194 +317,204 @@ def _tag(number: int, wire: int) -> bytes:
   return _uvarint((number << 3) | wire)
 
 
+# a varint of v is j + 1 bytes long for 2^(7 j) <= v < 2^(7 (j + 1)) (v as uint64)
+_VARINT_LIMITS = np.array([1 << (7 * j) for j in range(1, 10)], dtype=np.uint64)
+_SEVENS = np.arange(0, 70, 7, dtype=np.uint64)
+
+
 def varint(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-  """Protobuf varints of (n,) integers: bytes (n, w) uint8 and lengths (n,).
+  """Protobuf varints of (n,) integers: bytes (n, w) uint8 and lengths (n,),
+  w the longest (a row's bytes past its length are 0).
 
   Negative values become 10-byte two's complement, as protobuf's int32/int64.
+  All rows at once: their lengths from the thresholds, their 7-bit groups by
+  one broadcast shift, the continuation bits by one comparison.
   """
   v = np.asarray(values).astype(np.int64).view(np.uint64)
-  n = v.shape[0]
-  out = np.empty((n, 10), np.uint8)
-  length = np.ones(n, np.int64)
-  for j in range(10):
-    low = (v & np.uint64(0x7F)).astype(np.uint8)
-    v = v >> np.uint64(7)
-    more = v != 0
-    out[:, j] = low | (more.astype(np.uint8) << 7)
-    length += more
-    if not more.any():
-      return out[:, : j + 1], length
+  length = np.searchsorted(_VARINT_LIMITS, v, side="right") + 1
+  w = int(length.max()) if v.size else 1
+  out = ((v[:, None] >> _SEVENS[:w]) & np.uint64(0x7F)).astype(np.uint8)
+  out |= (np.arange(w) < (length - 1)[:, None]).view(np.uint8) << 7
   return out, length
 
 
-def _fixed(k: int, parts: Sequence) -> np.ndarray:
-  """Rows of one layout: parts are bytes (the same in every row), (k,) or (k, m)
-  float arrays (little-endian doubles) or (k, w) uint8 arrays. -> (k, width) uint8."""
-  template = bytearray()
-  columns = []
-  for p in parts:
-    if isinstance(p, (bytes, bytearray)):
-      template += p
-      continue
-    a = np.asarray(p)
-    if a.dtype == np.uint8:
-      block = a
+def _doubles(buf: np.ndarray, offset: int, count: int, stride: int = 8) -> np.ndarray:
+  """A (k, count) little-endian float64 view of ``count`` doubles per row of
+  the (k, w) uint8 array ``buf``, the first at byte ``offset``, ``stride``
+  bytes apart (unaligned: numpy copies into it all the same)."""
+  k, w = buf.shape
+  return np.ndarray((k, count), dtype="<f8", buffer=buf, offset=offset, strides=(w, stride))
+
+
+# (spec name, fields present with their value counts, varint lengths) -> layout
+_LAYOUTS: dict[tuple, tuple[np.ndarray, tuple[tuple[int, int, str, int], ...]]] = {}
+
+
+def _layout(spec: MessageSpec, present: tuple[tuple[int, int], ...], widths: tuple[int, ...]):
+  """The record layout of ``spec`` rows with the fields ``present`` ((index
+  in spec.fields, count of a "doubles" field or 0), in field order) and
+  varints of lengths ``widths``: (template (w,) uint8, RECORD_HEADER bytes of
+  room first; slots (offset, index in ``present``, kind, values or bytes)).
+  Built once per layout (a run has one or two), so encoding a batch is only
+  the copies into it."""
+  key = (spec.name, present, widths)
+  hit = _LAYOUTS.get(key)
+  if hit is not None:
+    return hit
+  template = bytearray(RECORD_HEADER)
+  slots = []
+  v = 0
+  for j, (i, count) in enumerate(present):
+    f = spec.fields[i]
+    if f.kind == "double":
+      template += _tag(f.number, _I64)
+      slots.append((len(template), j, "f8", 1))
+      template += bytes(8)
+    elif f.kind == "doubles":
+      template += _tag(f.number, _LEN) + _uvarint(8 * count)
+      slots.append((len(template), j, "f8", count))
+      template += bytes(8 * count)
     else:
-      block = np.ascontiguousarray(a, dtype="<f8").reshape(k, -1).view(np.uint8)
-    columns.append((len(template), block))
-    template += bytes(block.shape[1])
-  buf = np.empty((k, len(template)), np.uint8)
-  buf[:] = np.frombuffer(bytes(template), np.uint8)
-  for offset, block in columns:
-    buf[:, offset : offset + block.shape[1]] = block
-  return buf
+      template += _tag(f.number, _VARINT)
+      slots.append((len(template), j, "varint", widths[v]))
+      template += bytes(widths[v])
+      v += 1
+  out = np.frombuffer(bytes(template), np.uint8), tuple(slots)
+  _LAYOUTS[key] = out
+  return out
 
 
-@functools.lru_cache(maxsize=64)
-def _splitter(n: int, w: int) -> struct.Struct:
-  return struct.Struct(f"{w}s" * n)
-
-
-def _rows(buf: np.ndarray) -> Sequence[bytes]:
-  """The rows of an (n, w) uint8 array as n bytes objects. One struct unpack
-  makes them in C (10x a Python loop of slices); the formats are cached per
-  shape, and a flush has one or two shapes."""
-  n, w = buf.shape
-  return _splitter(n, w).unpack(buf.tobytes()) if n else ()
-
-
-def _by_lengths(lengths: np.ndarray) -> list[tuple[np.ndarray, tuple[int, ...]]]:
-  """Rows grouped by their varint lengths: [(row indices, lengths)]; lengths (n, v)."""
+def _runs(lengths: np.ndarray) -> list[tuple[int, int, tuple[int, ...]]]:
+  """The maximal runs of consecutive rows whose varints have the same lengths
+  (so the same layout): [(first row, stop, lengths)]; lengths (n, v). A
+  flush's /tf has three (the row on a whole second has a 1-byte nsec, the
+  rows from 0.27 s on a 5-byte one), /state one."""
   n, nv = lengths.shape
+  if n == 0:
+    return []
   if nv == 0:
-    return [(np.arange(n), ())]
-  key = lengths @ (11 ** np.arange(nv))  # varints are 1..10 bytes long
-  first = key[0]
-  if np.all(key == first):
-    return [(np.arange(n), tuple(lengths[0].tolist()))]
-  out = []
-  for value in np.unique(key):
-    idx = np.flatnonzero(key == value)
-    out.append((idx, tuple(lengths[idx[0]].tolist())))
-  return out
+    return [(0, n, ())]
+  bounds = [0, *(np.flatnonzero((lengths[1:] != lengths[:-1]).any(axis=1)) + 1).tolist(), n]
+  return [(a, b, tuple(lengths[a].tolist())) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def _scatter(n: int, groups: list[tuple[np.ndarray, list[bytes]]]) -> list[bytes]:
-  if len(groups) == 1:
-    return groups[0][1]
-  out: list[bytes] = [b""] * n
-  for idx, msgs in groups:
-    for i, m in zip(idx.tolist(), msgs):
-      out[i] = m
-  return out
+def _no_times(n: int) -> np.ndarray:
+  return np.zeros(n, np.int64)
 
 
-def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> list[bytes]:
-  """Encode n rows of ``spec``; one array per field present, (n,) or (n, count).
+def protobuf_batch(spec: MessageSpec, columns: Mapping[str, np.ndarray], log_ns=None) -> MessageBatch:
+  """n rows of ``spec`` as one :class:`MessageBatch` stamped ``log_ns`` (n,)
+  [ns] (None: 0); one array per field present, (n,) or (n, count).
 
   Fields missing from ``columns`` (or a "doubles" field with 0 columns) are
   left out of the message.
   """
   n = None
-  fields = []  # (field, column)
-  for f in spec.fields:
-    if f.name not in columns:
+  present = []  # (field index, count)
+  cols = []  # the field's column: doubles as they are, varint fields as (bytes (n, w), lengths)
+  for i, f in enumerate(spec.fields):
+    col = columns.get(f.name)
+    if col is None:
       continue
-    col = np.asarray(columns[f.name])
+    col = np.asarray(col)
     if n is None:
       n = col.shape[0]
     elif col.shape[0] != n:
       raise ValueError(f"column {f.name!r} has {col.shape[0]} rows, expected {n}")
+    count = 0
     if f.kind == "doubles":
-      k = col.shape[1] if col.ndim == 2 else 0
-      if f.count and k != f.count:
+      count = col.shape[1] if col.ndim == 2 else 0
+      if f.count and count != f.count:
         raise ValueError(f"column {f.name!r} must have shape (n, {f.count}), got {col.shape}")
-      if k == 0:
+      if count == 0:
         continue
     elif col.ndim != 1:
       raise ValueError(f"column {f.name!r} must have shape (n,), got {col.shape}")
-    fields.append((f, col))
+    present.append((i, count))
+    cols.append(varint(col) if f.kind in ("bool", "int32", "enum") else col)
   if n is None:
     raise ValueError(f"no columns given for {spec.name}")
-  varints = [varint(col.astype(np.int64)) for f, col in fields if f.kind in ("bool", "int32", "enum")]
-  lengths = np.stack([ln for _, ln in varints], 1) if varints else np.zeros((n, 0), np.int64)
-  groups = []
-  for idx, widths in _by_lengths(lengths):
-    k = idx.size
-    whole = k == n
-    parts: list = []
-    v = 0
-    for f, col in fields:
-      rows = col if whole else col[idx]
-      if f.kind == "double":
-        parts += [_tag(f.number, _I64), rows]
-      elif f.kind == "doubles":
-        parts += [_tag(f.number, _LEN) + _uvarint(8 * col.shape[1]), rows]
+  varints = [c[1] for c in cols if isinstance(c, tuple)]
+  lengths = np.stack(varints, 1) if varints else np.zeros((n, 0), np.int64)
+  key = tuple(present)
+  runs = [(a, b, _layout(spec, key, widths)) for a, b, widths in _runs(lengths)]
+  batch, views = MessageBatch.allocate(
+    [(b - a, lay[0].size) for a, b, lay in runs], _no_times(n) if log_ns is None else log_ns
+  )
+  for buf, (a, b, (template, slots)) in zip(views, runs):
+    buf[:] = template
+    for offset, j, kind, size in slots:
+      c = cols[j]
+      if kind == "f8":
+        _doubles(buf, offset, size)[...] = c[a:b].reshape(b - a, size)
       else:
-        buf = varints[v][0]
-        parts += [_tag(f.number, _VARINT), (buf if whole else buf[idx])[:, : widths[v]]]
-        v += 1
-    groups.append((idx, _rows(_fixed(k, parts))))
-  return _scatter(n, groups)
+        buf[:, offset : offset + size] = c[0][a:b, :size]
+  return batch
+
+
+def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> list[bytes]:
+  """n rows of ``spec`` as n protobuf messages (:func:`protobuf_batch`'s payloads)."""
+  return list(protobuf_batch(spec, columns).payloads())
+
+
+@dataclasses.dataclass(frozen=True)
+class _TfLayout:
+  """The byte layout of one FrameTransforms record (header room + message)
+  whose timestamp varints are ``ls`` and ``ln`` bytes long: the template and,
+  per frame, the offsets of its sec and nsec varints, of its first
+  translation double and of its first rotation double (the doubles of a
+  Vector3 or Quaternion are 9 bytes apart: a tag byte, then 8)."""
+
+  template: np.ndarray
+  ls: int
+  ln: int
+  sec: tuple[int, ...]
+  nsec: tuple[int, ...]
+  tr: tuple[int, ...]
+  rot: tuple[int, ...]
 
 
 @functools.lru_cache(maxsize=64)
-def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int):
-  """The byte layout of one FrameTransforms message whose timestamp varints
-  are ``ls`` and ``ln`` bytes long: (template (w,) uint8, positions), the
-  positions of its slots by kind (:func:`_tf_positions`), a slot being
-  (offset, kind, frame j, component i) with kind "sec"/"nsec" (a varint of
-  the group's length) or "tr"/"rot" (one little-endian double). Built once
-  per layout; encoding then only copies columns into it."""
+def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int) -> _TfLayout:
+  """Built once per layout; encoding then only copies columns into it."""
   stamp_size = 2 + ls + ln
-  template = bytearray()
-  slots = []
+  template = bytearray(RECORD_HEADER)
+  at: dict[str, list[int]] = {"sec": [], "nsec": [], "tr": [], "rot": []}
 
-  def slot(kind, j, i, width):
-    slots.append((len(template), kind, j, i))
+  def slot(kind, width):
+    at[kind].append(len(template))
     template.extend(bytes(width))
 
-  for j, (parent, child) in enumerate(frames):
+  for parent, child in frames:
     p, c = parent.encode(), child.encode()
     size = 2 + stamp_size + 2 + len(p) + 2 + len(c) + 2 + 27 + 2 + 36
     template.extend(_tag(1, _LEN) + _uvarint(size))  # FrameTransforms.transforms[j]
     template.extend(_tag(1, _LEN) + _uvarint(stamp_size))  # .timestamp
     template.extend(_tag(1, _VARINT))
-    slot("sec", j, 0, ls)
+    slot("sec", ls)
     template.extend(_tag(2, _VARINT))
-    slot("nsec", j, 0, ln)
+    slot("nsec", ln)
     template.extend(_tag(2, _LEN) + _uvarint(len(p)) + p + _tag(3, _LEN) + _uvarint(len(c)) + c)
     template.extend(_tag(4, _LEN) + _uvarint(27))  # .translation (3 doubles)
     for i in range(3):
       template.extend(_tag(i + 1, _I64))
-      slot("tr", j, i, 8)
+      slot("tr", 8) if i == 0 else template.extend(bytes(8))
     template.extend(_tag(5, _LEN) + _uvarint(36))  # .rotation (4 doubles)
     for i in range(4):
       template.extend(_tag(i + 1, _I64))
-      slot("rot", j, i, 8)
-  return np.frombuffer(bytes(template), np.uint8), _tf_positions(slots, ls, ln)
+      slot("rot", 8) if i == 0 else template.extend(bytes(8))
+  return _TfLayout(
+    np.frombuffer(bytes(template), np.uint8), ls, ln, *(tuple(at[k]) for k in ("sec", "nsec", "tr", "rot"))
+  )
 
 
-def _tf_positions(slots, ls: int, ln: int) -> dict[str, np.ndarray]:
-  """Byte positions in a message of each kind's slots, in slot order:
-  "sec" (m ls,), "nsec" (m ln,) and "values" (56 m,): the doubles in the
-  order frame j, translation x y z, rotation x y z w, which is the order of
-  ``concatenate([tr, rot], axis=2)`` (n, m, 7) flattened per row. One fancy
-  assignment per kind then fills every message of a group."""
-  width = {"sec": ls, "nsec": ln, "tr": 8, "rot": 8}
-  pos = {"sec": [], "nsec": [], "values": []}
-  for off, kind, _, _ in slots:
-    pos["values" if kind in ("tr", "rot") else kind].extend(range(off, off + width[kind]))
-  return {k: np.asarray(v, dtype=np.intp) for k, v in pos.items()}
-
-
-def encode_frame_transforms(
+def frame_transforms_batch(
   log_ns: np.ndarray, frames: Sequence[tuple[str, str]], translations: np.ndarray, rotations: np.ndarray
-) -> Sequence[bytes]:
-  """foxglove.FrameTransforms messages, one per row.
+) -> MessageBatch:
+  """foxglove.FrameTransforms messages, one per row, as one :class:`MessageBatch`.
 
   Args:
-    log_ns: (n,) timestamps [ns] (stamped on every transform).
+    log_ns: (n,) timestamps [ns] (stamped on every transform, and the log time).
     frames: (parent, child) frame ids, m of them.
     translations: (n, m, 3) [m].
     rotations: (n, m, 4) quaternions in Foxglove's order x, y, z, w.
@@ -508,38 +523,91 @@ def encode_frame_transforms(
   n = log_ns.shape[0]
   frames = tuple((str(a), str(b)) for a, b in frames)
   m = len(frames)
-  # (n, 56 m) bytes: per row the doubles of every frame, in the layout's order
-  values = (
-    np.ascontiguousarray(
-      np.concatenate(
-        [
-          np.asarray(translations, dtype="<f8").reshape(n, m, 3),
-          np.asarray(rotations, dtype="<f8").reshape(n, m, 4),
-        ],
-        axis=2,
-      )
-    )
-    .view(np.uint8)
-    .reshape(n, -1)
-  )
+  tr = np.asarray(translations, dtype=float).reshape(n, m, 3)
+  rot = np.asarray(rotations, dtype=float).reshape(n, m, 4)
   sec, sec_len = varint(log_ns // 1_000_000_000)
   nsec, nsec_len = varint(log_ns % 1_000_000_000)
-  groups = []
-  for idx, (ls, ln) in _by_lengths(np.stack([sec_len, nsec_len], 1)):
-    whole = idx.size == n
-    template, pos = _tf_layout(frames, ls, ln)
-    buf = np.empty((idx.size, template.size), np.uint8)
-    buf[:] = template
-    rows = slice(None) if whole else idx
-    buf[:, pos["values"]] = values[rows]
-    buf[:, pos["sec"]] = np.tile(sec[rows, :ls], (1, m))  # the same stamp on every frame
-    buf[:, pos["nsec"]] = np.tile(nsec[rows, :ln], (1, m))
-    groups.append((idx, _rows(buf)))
-  return _scatter(n, groups)
+  runs = [(a, b, _tf_layout(frames, ls, ln)) for a, b, (ls, ln) in _runs(np.stack([sec_len, nsec_len], 1))]
+  batch, views = MessageBatch.allocate([(b - a, lay.template.size) for a, b, lay in runs], log_ns)
+  for buf, (a, b, lay) in zip(views, runs):
+    buf[:] = lay.template
+    s, ns_ = sec[a:b, : lay.ls], nsec[a:b, : lay.ln]
+    for j in range(m):  # the same stamp on every frame
+      buf[:, lay.sec[j] : lay.sec[j] + lay.ls] = s
+      buf[:, lay.nsec[j] : lay.nsec[j] + lay.ln] = ns_
+      _doubles(buf, lay.tr[j], 3, 9)[...] = tr[a:b, j]
+      _doubles(buf, lay.rot[j], 4, 9)[...] = rot[a:b, j]
+  return batch
+
+
+def encode_frame_transforms(
+  log_ns: np.ndarray, frames: Sequence[tuple[str, str]], translations: np.ndarray, rotations: np.ndarray
+) -> list[bytes]:
+  """foxglove.FrameTransforms messages, one per row (:func:`frame_transforms_batch`'s payloads)."""
+  return list(frame_transforms_batch(log_ns, frames, translations, rotations).payloads())
+
+
+def _check_encoding(encoding: str) -> None:
+  if encoding != "protobuf":
+    raise ValueError(f"scalar encoding must be 'protobuf', got {encoding!r}")
 
 
 def encode(spec: MessageSpec, columns: Mapping[str, np.ndarray], encoding: str = "protobuf") -> list[bytes]:
   """n messages of ``spec`` (protobuf, the one encoding of the viewer channels)."""
-  if encoding == "protobuf":
-    return encode_protobuf(spec, columns)
-  raise ValueError(f"scalar encoding must be 'protobuf', got {encoding!r}")
+  _check_encoding(encoding)
+  return encode_protobuf(spec, columns)
+
+
+def encode_batch(
+  spec: MessageSpec, columns: Mapping[str, np.ndarray], log_ns, encoding: str = "protobuf"
+) -> MessageBatch:
+  """n messages of ``spec`` stamped ``log_ns`` (n,) [ns], as one :class:`MessageBatch`."""
+  _check_encoding(encoding)
+  return protobuf_batch(spec, columns, log_ns)
+
+
+# --- /scene: the same entities at every flush, stamped anew --------------------
+
+
+def _read_uvarint(data: bytes, at: int) -> tuple[int, int]:
+  """(value, offset after it) of the varint at ``data[at]``."""
+  value = shift = 0
+  while True:
+    b = data[at]
+    at += 1
+    value |= (b & 0x7F) << shift
+    shift += 7
+    if not b & 0x80:
+      return value, at
+
+
+def scene_entity_bodies(unstamped: bytes) -> list[bytes]:
+  """The entities of an encoded ``foxglove.SceneUpdate`` whose entities have
+  no timestamp (only field 2, ``entities``): each entity's own bytes."""
+  out, at = [], 0
+  while at < len(unstamped):
+    tag, at = _read_uvarint(unstamped, at)
+    if tag != (2 << 3) | _LEN:
+      raise ValueError(f"not a SceneUpdate of entities only (tag {tag})")
+    size, at = _read_uvarint(unstamped, at)
+    out.append(unstamped[at : at + size])
+    at += size
+  return out
+
+
+def stamped_scene_update(bodies: Sequence[bytes], t_ns: int) -> bytes:
+  """The ``foxglove.SceneUpdate`` of the entities ``bodies``
+  (:func:`scene_entity_bodies`), each stamped ``t_ns`` [ns]: the
+  SceneEntity's timestamp is its field 1, written first (the SDK's encoder
+  writes fields in number order, and a set timestamp even when it is 0: two
+  bytes), so the entity is its timestamp, then its other fields as they
+  were. Built once per flush from cached bytes instead of SDK objects."""
+  sec, nsec = divmod(int(t_ns), 1_000_000_000)
+  stamp = (_tag(1, _VARINT) + _uvarint(sec) if sec else b"") + (
+    _tag(2, _VARINT) + _uvarint(nsec) if nsec else b""
+  )
+  head = _tag(1, _LEN) + _uvarint(len(stamp)) + stamp
+  out = bytearray()
+  for body in bodies:
+    out += _tag(2, _LEN) + _uvarint(len(head) + len(body)) + head + body
+  return bytes(out)

@@ -1,9 +1,11 @@
 """Live streaming of a run to Foxglove over the Foxglove SDK's WebSocket server.
 
-The server is a second sink on the :class:`twsbr_mj.log.writer.McapLogger`'s
-foxglove context, so a client receives the very messages the log file holds
-(the same schemas, bytes and timestamps; ``/state`` at 100 Hz, below);
-without a file the logger feeds only the server. ::
+The server is the sink of the :class:`twsbr_mj.log.writer.McapLogger`'s
+foxglove context (the logger writes its file itself, and hands a channel's
+messages to the context, as payloads of the batches the file got, only while
+a client is subscribed to it), so a client receives the very messages the
+log file holds (the same schemas, bytes and timestamps; ``/state`` and
+``/tf`` at 50 Hz, below); without a file the logger feeds only the server. ::
 
     with LiveServer(port=8765) as live:                    # refuses a taken port first
       logger = live.follow(McapLogger("run.mcap", robot=robot, **live.logger_options()))

@@ -217,6 +217,18 @@ class SceneModel:
     self.frames = frames_of(m)
     self.primitives = primitives_of(m)
     self.nq = int(m.nq)
+    # the hinges about their body's origin, posed together in one pass of the
+    # same elementwise arithmetic (the values do not change; the NumPy calls per
+    # flush halve): frame indices, qpos addresses, unit axes (h, 3), rest
+    # quaternions (h, 4) and positions (h, 3)
+    hinges = [i for i, f in enumerate(self.frames) if f.kind == "hinge" and not any(f.joint_pos)]
+    self._hinges = np.array(hinges, dtype=np.intp)
+    self._hinge_qpos = np.array([self.frames[i].qpos_adr for i in hinges], dtype=np.intp)
+    self._hinge_axis = np.array(
+      [np.asarray(self.frames[i].axis) / np.linalg.norm(self.frames[i].axis) for i in hinges]
+    ).reshape(-1, 3)
+    self._hinge_quat = np.array([self.frames[i].body_quat for i in hinges], dtype=float).reshape(-1, 4)
+    self._hinge_pos = np.array([self.frames[i].body_pos for i in hinges], dtype=float).reshape(-1, 3)
 
   @property
   def frame_pairs(self) -> list[tuple[str, str]]:
@@ -233,7 +245,14 @@ class SceneModel:
     n = qpos.shape[0]
     tr = np.empty((n, len(self.frames), 3))
     rot = np.empty((n, len(self.frames), 4))
+    if self._hinges.size:
+      half = 0.5 * qpos[:, self._hinge_qpos]  # (n, h)
+      q_joint = np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * self._hinge_axis], axis=-1)
+      tr[:, self._hinges] = self._hinge_pos
+      rot[:, self._hinges] = wxyz_to_xyzw(quat_mul(np.broadcast_to(self._hinge_quat, q_joint.shape), q_joint))
     for i, f in enumerate(self.frames):
+      if i in self._hinges:
+        continue
       if f.kind == "free":
         a = f.qpos_adr
         tr[:, i] = qpos[:, a : a + 3]

@@ -1,4 +1,4 @@
-"""MCAP logging of a run: the only module that writes a log (foxglove-sdk).
+"""MCAP logging of a run: the only module that writes a log.
 
 :class:`McapLogger` is an observer of :func:`twsbr_mj.sim.runner.run`::
 
@@ -33,8 +33,19 @@ and Foxglove Studio 1.48 reads no nullable JSON-schema type), and every
 channel has a ``units`` metadata entry. Metadata values are standard JSON
 text (:mod:`twsbr_mj.log.metajson`). ``/state`` and ``/control`` fields come
 from the record's declaration
-(:data:`twsbr_mj.sim.record.COLUMNS`). The 3D view does not need every 0.5 ms, so
-``/tf`` is logged at ``tf_rate`` (each message costs one SDK call, ~1 us).
+(:data:`twsbr_mj.sim.record.COLUMNS`). The 3D view does not need every physics
+step, so ``/tf`` is logged at ``tf_rate``.
+
+How a flush is written (docs/logging.md, "What logging costs"): the viewer
+messages of the rows that became final are encoded per channel in one
+vectorised pass, as one :class:`~twsbr_mj.log.batch.MessageBatch` of MCAP
+records, and the file takes each batch in one call
+(:class:`~twsbr_mj.log.mcapfile.McapFile`: the Foxglove SDK's writer takes
+one message per call and has no batch call); the exact blocks are Arrow
+streams written from the record's own buffers. The channels also exist in a
+foxglove context (:attr:`McapLogger.context`) for a live stream: a channel
+there gets the same payloads, sliced from the same batches, and only while a
+sink (a subscribed client) wants it.
 
 Crash safety: the file is written as ``NAME.mcap.part`` (locked while written,
 :mod:`twsbr_mj.log.lifecycle`; both names checked by
@@ -74,9 +85,8 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
+import mcap.writer as _mcap_writer
 import numpy as np
-from foxglove.channels import SceneUpdateChannel
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
   Color,
   CubePrimitive,
@@ -87,15 +97,16 @@ from foxglove.messages import (
   SceneEntity,
   SceneUpdate,
   SpherePrimitive,
-  Timestamp,
   Vector3,
 )
 
 from twsbr_mj.core import outputs, validators
 from twsbr_mj.log import blocks, metajson
 from twsbr_mj.log import encoding as enc
+from twsbr_mj.log.batch import MessageBatch
 from twsbr_mj.log.layout import LAYOUT_FILE, build_layout, render
 from twsbr_mj.log.lifecycle import PART_SUFFIX, LogWriteError, PartFile, part_path
+from twsbr_mj.log.mcapfile import FileChannel, McapFile
 from twsbr_mj.log.provenance import provenance
 from twsbr_mj.log.scene import SceneModel, qpos_from_state
 from twsbr_mj.sim import record
@@ -110,11 +121,13 @@ TOPICS = {
   "metrics": "/metrics",
 }
 ENCODINGS = ("protobuf",)
-COMPRESSIONS = {"lz4": MCAPCompression.Lz4, "zstd": MCAPCompression.Zstd, None: None}
+COMPRESSIONS = ("lz4", "zstd", None)
+# the Header record's writer field
+LIBRARY = f"twsbr-mj (twsbr_mj.log.mcapfile, {_mcap_writer.LIBRARY_IDENTIFIER})"
 DEFAULT_TF_RATE = 100.0  # Hz
 # the /state viewer channel's default rate: the exact record holds every physics
-# step; Foxglove plots each signal at 2 ms (20x the control rate), which costs a
-# quarter of the SDK calls of every step (benchmarks/logging_cost.py)
+# step; Foxglove plots each signal at 2 ms (20x the control rate), which needs
+# no more (benchmarks/logging_cost.py)
 DEFAULT_VIEWER_RATE = 500.0  # Hz
 # channel metadata key of a channel for the live stream only (not in the file):
 # the stream's own /state and /tf at ``stream_rates`` (twsbr_mj.log.live)
@@ -139,7 +152,8 @@ def _ns(t: np.ndarray | float) -> np.ndarray:
 
 def _each(log, messages, times) -> None:
   """log(message, time) for each pair, iterated in C (map into a zero-length
-  deque): one SDK call per message and no Python bytecode between them."""
+  deque): one SDK call per message (the SDK has no batch call) and no Python
+  bytecode between them."""
   collections.deque(map(log, messages, times), maxlen=0)
 
 
@@ -206,6 +220,9 @@ class _NoFile:
   def attach(self, *args, **kwargs) -> None:
     pass
 
+  def write(self, *args, **kwargs) -> None:
+    pass
+
   def flush(self) -> None:
     pass
 
@@ -214,8 +231,9 @@ class _NoFile:
 
 
 class _Guarded:
-  """The SDK's MCAP writer, whose first failure (a full disk, a file size
-  limit: the SDK raises ``RuntimeError: FoxgloveError: ...``) is kept as one
+  """The file's writer (:class:`~twsbr_mj.log.mcapfile.McapFile`), whose
+  first failure (a full disk, a file size limit: an OSError; a RuntimeError
+  from a writer library) is kept as one
   :class:`LogWriteError` line instead of ending the run: the writer is then
   closed and every later call does nothing (the channels, and a live stream
   on them, go on). The run's metrics are still computed and
@@ -249,6 +267,9 @@ class _Guarded:
   def attach(self, *args, **kwargs) -> None:
     self._call("attach", *args, **kwargs)
 
+  def write(self, *args, **kwargs) -> None:
+    self._call("write", *args, **kwargs)
+
   def flush(self) -> None:
     self._call("flush")
 
@@ -257,9 +278,9 @@ class _Guarded:
 
 
 def _os_reason(fd: int | None) -> str | None:
-  """The OS's reason a write to ``fd`` fails (the SDK's message does not give
-  it): one byte written past the end and truncated away again; None if that
-  byte could be written."""
+  """The OS's reason a write to ``fd`` fails (a writer library's message may
+  not give it): one byte written past the end and truncated away again; None
+  if that byte could be written."""
   if fd is None:
     return None
   try:
@@ -272,20 +293,10 @@ def _os_reason(fd: int | None) -> str | None:
   return None
 
 
-def _sdk_path(file: PartFile) -> str:
-  """The name the SDK opens: the locked descriptor itself where the OS has
-  /proc/self/fd (the very file checked and locked, whatever its name), else
-  the ``.part``'s name."""
-  fd = file.fd
-  if fd is not None and os.path.isdir("/proc/self/fd"):
-    return f"/proc/self/fd/{fd}"
-  return os.fspath(file.part)
-
-
 class McapLogger:
   """Writes one run to an MCAP file that Foxglove opens (3D robot, plots).
 
-  Its channels live in its own foxglove context (:attr:`context`): another
+  Its channels also live in its own foxglove context (:attr:`context`): a
   sink on that context (the live server, :mod:`twsbr_mj.log.live`) receives
   the very messages the file holds.
 
@@ -363,7 +374,7 @@ class McapLogger:
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
     self._last_flush_t = 0.0
     self._scene_due = False  # the next viewer rows start a chunk: /scene first
-    self._scene_parts = None  # (primitives by frame, /limits bytes): built at the first /scene
+    self._scene_parts = None  # (the scene's entities, /limits) encoded: at the first /scene
     # streaming (set by twsbr_mj.log.live.LiveServer.follow): viewer messages
     # between flushes, at most every stream_every wall-clock seconds, while
     # has_viewers() (someone subscribed); None: with the flushes only
@@ -385,22 +396,13 @@ class McapLogger:
       return
     self._file = PartFile(path, force=force, option=option)
     self.path, self.part = self._file.path, self._file.part
-    opts = MCAPWriteOptions(
-      compression=COMPRESSIONS[compression], profile=PROFILE, chunk_size=4 * 2**20, compression_threads=0
-    )
     try:
-      sdk = foxglove.open_mcap(
-        _sdk_path(self._file),
-        allow_overwrite=True,
-        context=self._ctx,
-        writer_options=opts,
-        channel_filter=lambda ch: STREAM_KEY not in ch.metadata,
-      )
-    except (OSError, RuntimeError) as e:  # the SDK's message does not name the file
+      assert self._file.fd is not None
+      mcap = McapFile(self._file.fd, profile=PROFILE, library=LIBRARY, compression=compression)
+    except OSError as e:  # name the file
       self._file.release()
-      reason = e.strerror if isinstance(e, OSError) and e.strerror else e
-      raise LogWriteError(f"cannot write {option} {outputs.quote(self.part)}: {reason}") from None
-    self._writer = _Guarded(sdk, option=option, part=self.part, fd=self._file.fd)
+      raise LogWriteError(f"cannot write {option} {outputs.quote(self.part)}: {e.strerror or e}") from None
+    self._writer = _Guarded(mcap, option=option, part=self.part, fd=self._file.fd)
     self._open_channels()
 
   @property
@@ -418,59 +420,69 @@ class McapLogger:
 
   # --- setup ------------------------------------------------------------------
   def _open_channels(self) -> None:
+    """The viewer channels, each twice: in the file (:attr:`_file_ch`, key ->
+    :class:`~twsbr_mj.log.mcapfile.FileChannel`) and in the foxglove context
+    for a live stream (:attr:`_ch`, key -> foxglove.Channel; the stream's own
+    /state and /tf as "stream_state", "stream_tf"). Same topics, schemas and
+    metadata; the context's channels are created in the order the SDK's file
+    writer used to see them."""
     ctx = self._ctx
     fds = enc.file_descriptor_set()
     self._ch: dict[str, Any] = {}
+    self._file_ch: dict[str, FileChannel] = {}
     tf_meta = {"units": metajson.dumps(enc.TF_UNITS), "description": "world -> chassis -> wheel_l / wheel_r"}
-    state_meta = {"units": enc.channel_units(enc.STATE), "description": enc.STATE.doc}
-    state_schema = foxglove.Schema(name=enc.STATE.name, encoding="protobuf", data=fds)
+    scene_meta = {
+      "units": metajson.dumps(enc.SCENE_UNITS),
+      "description": "robot and floor primitives, frame-locked",
+    }
+    tf_schema, scene_schema = FrameTransforms.get_schema(), SceneUpdate.get_schema()
+    schemas = {
+      "tf": (tf_schema.name, tf_schema.encoding, bytes(tf_schema.data)),
+      "scene": (scene_schema.name, scene_schema.encoding, bytes(scene_schema.data)),
+    }
+    metas = {"tf": tf_meta, "scene": scene_meta}
+    for key, spec in (("state", enc.STATE), ("control", enc.CONTROL), ("limits", enc.LIMITS)):
+      schemas[key] = (spec.name, "protobuf", fds)
+      metas[key] = {"units": enc.channel_units(spec), "description": spec.doc}
 
     def channel(key: str, metadata: dict):
+      name, encoding, data = schemas[key]
       with _same_topic_allowed():  # the stream's own /state and /tf: a second one
-        if key == "tf":
-          return foxglove.Channel(
-            TOPICS["tf"],
-            schema=FrameTransforms.get_schema(),
-            message_encoding="protobuf",
-            context=ctx,
-            metadata=metadata,
-          )
         return foxglove.Channel(
-          TOPICS["state"], schema=state_schema, message_encoding="protobuf", context=ctx, metadata=metadata
+          TOPICS[key],
+          schema=foxglove.Schema(name=name, encoding=encoding, data=data),
+          message_encoding="protobuf",
+          context=ctx,
+          metadata=metadata,
         )
 
-    # the stream's own /state and /tf (the live server leaves out the file's;
-    # the file, these): key -> its raw log; decimations known at start()
-    self._stream_log: dict[str, Any] = {}
+    # the stream's own /state and /tf (the live server leaves out the file's);
+    # decimations known at start()
     self._stream_every: dict[str, int] = {}
     for key, hz in self.stream_rates.items():
-      meta = {"tf": tf_meta, "state": state_meta}[key]
-      ch = channel(key, {**meta, STREAM_KEY: f"the log's {TOPICS[key]} at multiples of 1/{hz:g} s"})
-      self._ch[f"stream_{key}"] = ch
-      self._stream_log[key] = ch.base.log
-    self._ch["tf"] = channel("tf", tf_meta)
-    self._ch["scene"] = SceneUpdateChannel(
-      TOPICS["scene"],
-      context=ctx,
-      metadata={
-        "units": metajson.dumps(enc.SCENE_UNITS),
-        "description": "robot and floor primitives, frame-locked",
-      },
-    )
-    self._ch["state"] = channel("state", state_meta)
-    for key, spec in (("control", enc.CONTROL), ("limits", enc.LIMITS)):
-      meta = {"units": enc.channel_units(spec), "description": spec.doc}
-      schema = foxglove.Schema(name=spec.name, encoding="protobuf", data=fds)
-      self._ch[key] = foxglove.Channel(
-        TOPICS[key], schema=schema, message_encoding="protobuf", context=ctx, metadata=meta
-      )
-    # channel.base.log(bytes, log_time) is the SDK's raw entry point (the typed
-    # wrapper adds ~0.4 us of Python per message)
-    self._log = {
-      k: getattr(c, "base", c).log
-      for k, c in self._ch.items()
-      if k != "scene" and not k.startswith("stream_")
-    }
+      meta = {**metas[key], STREAM_KEY: f"the log's {TOPICS[key]} at multiples of 1/{hz:g} s"}
+      self._ch[f"stream_{key}"] = channel(key, meta)
+    for key in ("tf", "scene", "state", "control", "limits"):
+      self._ch[key] = channel(key, metas[key])
+      self._file_ch[key] = FileChannel(TOPICS[key], "protobuf", schemas[key], metas[key])
+    # channel.base: the SDK's raw entry points (log(bytes, log_time), has_sinks())
+    self._sdk = {k: c.base for k, c in self._ch.items()}
+
+  def _send(self, key: str, batch: MessageBatch, rows: np.ndarray | None = None) -> None:
+    """``batch`` of channel ``key``: to the file whole, in one call; to the
+    context's channel only if a sink wants it (a live client), as its
+    payloads. ``rows``: the batch's physics rows, for the stream's own channel
+    of ``key`` (the messages at multiples of its period)."""
+    if not len(batch):
+      return
+    self._writer.write(self._file_ch[key], batch)
+    sdk = self._sdk[key]
+    if sdk.has_sinks():
+      _each(sdk.log, batch.payloads(), batch.log_ns.tolist())
+    own = self._sdk.get(f"stream_{key}")
+    if own is not None and rows is not None and own.has_sinks():
+      sel = np.flatnonzero(rows % self._stream_every[key] == 0)
+      _each(own.log, batch.payloads(sel), batch.log_ns[sel].tolist())
 
   def log_options(self) -> dict:
     return {
@@ -549,19 +561,23 @@ class McapLogger:
     m = self.metrics = rec.metrics()
     t_end = int(_ns(rec.end_time))
     spec = enc.metrics_spec(m)
-    schema = foxglove.Schema(
-      name=spec.name, encoding="protobuf", data=enc.file_descriptor_set((spec,), file=enc.METRICS_FILE)
-    )
+    data = enc.file_descriptor_set((spec,), file=enc.METRICS_FILE)
+    meta = {"units": enc.channel_units(spec), "description": spec.doc}
     ch = foxglove.Channel(
       TOPICS["metrics"],
-      schema=schema,
+      schema=foxglove.Schema(name=spec.name, encoding="protobuf", data=data),
       message_encoding="protobuf",
       context=self._ctx,
-      metadata={"units": enc.channel_units(spec), "description": spec.doc},
+      metadata=meta,
     )
     if self.on_new_channel is not None:
       self.on_new_channel(ch)
-    ch.log(enc.encode_metrics(spec, m), log_time=t_end)
+    message = enc.encode_metrics(spec, m)
+    self._writer.write(
+      FileChannel(TOPICS["metrics"], "protobuf", (spec.name, "protobuf", data), meta),
+      MessageBatch.of([message], [t_end]),
+    )
+    ch.base.log(message, t_end)
     self._writer.write_metadata("metrics", _strings(m))
     self._writer.write_metadata(
       "episode",
@@ -580,17 +596,20 @@ class McapLogger:
   # --- writing ---------------------------------------------------------------------
   def _log_scene(self, t_ns: int) -> None:
     """/scene and /limits at t_ns [ns]: the same primitives and limits every
-    time (built once per run), stamped anew."""
+    time (encoded once per run, by the SDK), stamped anew."""
     if self._scene_parts is None:
-      self._scene_parts = self._scene_lists(), self._limits_message()
-    by_frame, limits = self._scene_parts
-    stamp = Timestamp(int(t_ns // 1_000_000_000), int(t_ns % 1_000_000_000))
-    entities = [
-      SceneEntity(timestamp=stamp, frame_id=frame, id=frame, frame_locked=True, **lists)
-      for frame, lists in by_frame.items()
-    ]
-    self._ch["scene"].log(SceneUpdate(entities=entities), log_time=int(t_ns))
-    self._log["limits"](limits, int(t_ns))
+      entities = [
+        SceneEntity(frame_id=frame, id=frame, frame_locked=True, **lists)
+        for frame, lists in self._scene_lists().items()
+      ]
+      self._scene_parts = (
+        enc.scene_entity_bodies(SceneUpdate(entities=entities).encode()),
+        self._limits_message(),
+      )
+    bodies, limits = self._scene_parts
+    t = [int(t_ns)]
+    self._send("scene", MessageBatch.of([enc.stamped_scene_update(bodies, int(t_ns))], t))
+    self._send("limits", MessageBatch.of([limits], t))
 
   def _scene_lists(self) -> dict[str, dict[str, list]]:
     """frame -> {"cubes" | "cylinders" | "spheres": primitives} of the robot's scene."""
@@ -652,8 +671,8 @@ class McapLogger:
   def _push_control(self, rec: record.RunRecord) -> None:
     a, b = self._sent[record.CONTROL], self._final[record.CONTROL]
     if b > a:
-      msgs = enc.encode(enc.CONTROL, enc.viewer_columns(rec, record.CONTROL, slice(a, b)), self.encoding)
-      _each(self._log["control"], msgs, _ns(rec.buffers["tc"][a:b]).tolist())
+      cols = enc.viewer_columns(rec, record.CONTROL, slice(a, b))
+      self._send("control", enc.encode_batch(enc.CONTROL, cols, _ns(rec.buffers["tc"][a:b]), self.encoding))
       self._sent[record.CONTROL] = b
 
   def _flush(self) -> None:
@@ -688,21 +707,20 @@ class McapLogger:
       create_time=now,
       name=blocks.block_name(rate, a),
       media_type=blocks.MEDIA_TYPE,
-      data=blocks.encode(rec, rate, a, b, schema=self._schemas[rate]),
+      data=blocks.encode_parts(rec, rate, a, b, schema=self._schemas[rate]),
     )
 
   def _write_physics_viewer(self, rec: record.RunRecord, a: int, b: int) -> None:
     m = self._decimation
-    rows = slice(a, b) if m == 1 else np.arange(-(-a // m) * m, b, m)
+    rows = np.arange(-(-a // m) * m, b, m)
     t_all = rec.buffers["t"]
-    ns = _ns(t_all[rows])
-    if ns.size:
+    if rows.size:
+      ns = _ns(t_all[rows])
       if self._scene_due and ns[0] > 0:  # each flushed chunk starts with the scene
         self._log_scene(int(ns[0]))
         self._scene_due = False
-      msgs = enc.encode(enc.STATE, enc.viewer_columns(rec, record.PHYSICS, rows), self.encoding)
-      _each(self._log["state"], msgs, ns.tolist())
-      self._stream_subset("state", np.arange(a, b) if isinstance(rows, slice) else rows, msgs, ns)
+      cols = enc.viewer_columns(rec, record.PHYSICS, slice(a, b) if m == 1 else rows)
+      self._send("state", enc.encode_batch(enc.STATE, cols, ns, self.encoding), rows)
     q = self._tf_decimation
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:
@@ -713,18 +731,7 @@ class McapLogger:
         else qpos_from_state(self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
       )
       tr, rot = self.scene.transforms(qp)
-      tf_ns = _ns(t_all[tf_rows])
-      msgs = enc.encode_frame_transforms(tf_ns, self._frames, tr, rot)
-      _each(self._log["tf"], msgs, tf_ns.tolist())
-      self._stream_subset("tf", tf_rows, msgs, tf_ns)
-
-  def _stream_subset(self, key: str, rows: np.ndarray, msgs: list, ns: np.ndarray) -> None:
-    """The stream's own ``key`` channel: of the file's messages ``msgs`` (of
-    physics rows ``rows``, stamps ``ns``), those at multiples of its period."""
-    log = self._stream_log.get(key)
-    if log is not None:
-      sel = np.flatnonzero(rows % self._stream_every[key] == 0)
-      _each(log, [msgs[i] for i in sel], ns[sel].tolist())
+      self._send("tf", enc.frame_transforms_batch(_ns(t_all[tf_rows]), self._frames, tr, rot), tf_rows)
 
   def close(self) -> Path:
     """Finish the file. After :meth:`finish` it is renamed to its final name;

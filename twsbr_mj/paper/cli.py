@@ -59,6 +59,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     help="folder for one MCAP log per run (default: the output folder)",
   )
   paper.add_argument("--no-log", action="store_true", help="write no MCAP logs")
+  paper.add_argument(
+    "--policy",
+    default=None,
+    metavar="FILE",
+    help="add a learned policy's row to both cases: a linear policy .npz (twsbr train ars) "
+    "or a Stable-Baselines3 .zip",
+  )
   paper.add_argument("--no-figures", action="store_true", help="write no PNG figures")
   # --sensing nxt: every run through the sensors and an estimator (rows labelled;
   # default output folder out/paper_nxt)
@@ -80,6 +87,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
   add_robot_arguments(sweep)
 
 
+def _check_policy(path: str, params) -> None:
+  """The policy file loads (one line naming --policy if it does not), before any run."""
+  from twsbr_mj.controllers.policy import PolicyController
+  from twsbr_mj.core.errors import InputError, UsageError
+
+  try:
+    PolicyController(params, policy=path)
+  except InputError as e:
+    raise UsageError(f"--policy {path!r}: {e}") from None
+
+
 def run(args) -> int:
   """``twsbr bench paper|sweep`` (options: :func:`add_arguments`)."""
   from twsbr_mj.paper.study import run_paper, run_sweep
@@ -98,7 +116,17 @@ def run(args) -> int:
         args.out = str(DEFAULT_OUT.parent / f"paper_{setup.sensing.name}{tail}")
     out = output_dir("--out", args.out)  # checked before any work
     log_dir = None if args.no_log else output_dir("--log-dir", args.log_dir) if args.log_dir else out
-    run_paper(out=out, robot=robot, plants=plants, figures=not args.no_figures, log_dir=log_dir, loop=loop)
+    if args.policy is not None:
+      _check_policy(args.policy, robot.params)
+    run_paper(
+      out=out,
+      robot=robot,
+      plants=plants,
+      figures=not args.no_figures,
+      log_dir=log_dir,
+      loop=loop,
+      policy=args.policy,
+    )
     return 0
   run_sweep(out=output_dir("--out", args.out), robot=robot, smoke=args.smoke)
   return 0

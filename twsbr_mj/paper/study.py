@@ -16,7 +16,7 @@ it writes ``paper.json``, one PNG per case and plant, and (unless
   with the pitch bound backed off 2% in the prediction (beyond the paper: a
   margin for the model error, the bound in the prediction is 0.0098 rad);
   beyond the paper, the prestabilised MPC with a 3 s horizon (N = 30) and
-  both bounds, without and with a 5 % back-off (which keeps the bound
+  both bounds, without and with a 4.5 % back-off (which keeps the bound
   between the control instants too);
   LQR clipped at 5 V; and, for reference, the unconstrained LQR. Under the
   table: the minimum-time bound of the 0.5 m move under the pitch bound
@@ -71,10 +71,13 @@ PSI_BOUND = 0.01  # rad, the paper's pitch interval
 PSI_BACKOFF = 0.02  # relative margin of the backed-off variant (chosen by measurement)
 # The prestabilised MPC of case 2: a horizon that sees the braking distance
 # (braking from 0.17 m/s under the pitch bound takes ~2.9 s) and a back-off
-# that keeps |psi| <= 0.01 rad between the control instants too (measured:
-# 0.0099 rad at every physics step with 5 %, 0.0107 without)
+# that keeps |psi| <= 0.01 rad between the control instants too. Measured on
+# the RK4 plant (docs/paper.md, "The back-off"): 4.5 % gives 0.00985 rad at
+# every physics step with 9.5 % overshoot and 4.95 s settling; the peak is not
+# monotonic in the back-off (5 %: 0.010006 rad; 5.8 %: 0.0099), and from 6 %
+# on the return edge overshoots more than 10 %; without it, 0.0107 rad
 PRESTAB_N = 30
-PRESTAB_BACKOFF = 0.05
+PRESTAB_BACKOFF = 0.045
 SWEEP_PRESTAB_N = (10, 20, 30, 45, 60)
 # the tube MPC with its defaults (controllers.tube: N = 30 planner on the nominal state,
 # R_du = 1000, 40 % pitch back-off, 4.5 V plan, robust correction gain, 5 V clip)
@@ -104,6 +107,14 @@ class ControllerSpec:
   key: str
   label: str
   make: Callable[[RobotParams], Any]
+
+
+def policy_spec(path: str | Path) -> ControllerSpec:
+  """A learned policy's row (``twsbr bench paper --policy FILE``): the file as
+  a :class:`~twsbr_mj.controllers.policy.PolicyController`, no input limit."""
+  from twsbr_mj.controllers.policy import PolicyController
+
+  return ControllerSpec("policy", f"policy ({Path(path).name})", lambda p: PolicyController(p, policy=path))
 
 
 def case_controllers(case: str) -> list[ControllerSpec]:
@@ -150,7 +161,7 @@ def case_controllers(case: str) -> list[ControllerSpec]:
       ),
       ControllerSpec(
         "mpc_pre_u_psi_backoff",
-        f"MPC pre-stabilised N={PRESTAB_N} |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF:.0%} back-off)",
+        f"MPC pre-stabilised N={PRESTAB_N} |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF * 100:g}% back-off)",
         lambda p: prestabilised_mpc(p, u_limit=U_LIMIT, psi_limit=PSI_BOUND),
       ),
       tube,
@@ -372,11 +383,13 @@ def run_paper(
   log_dir: Path | None = None,
   echo=print,
   loop: dict | None = None,
+  policy: str | Path | None = None,
 ) -> dict:
   """``twsbr bench paper``: both cases, tables, JSON, figures, logs. Returns the JSON dict.
 
   ``loop``: every run through these sensors, estimator and delay
-  (:func:`run_one`; rows labelled, estimation errors printed below each table)."""
+  (:func:`run_one`; rows labelled, estimation errors printed below each table).
+  ``policy``: a learned policy's file, run as one more row of both cases."""
   from twsbr_mj.robot.mjmodel import RobotModel
 
   t0 = time.perf_counter()
@@ -397,6 +410,7 @@ def run_paper(
     "u_limit": U_LIMIT,
     "psi_bound": PSI_BOUND,
     "psi_backoff": PSI_BACKOFF,
+    "policy": None if policy is None else str(policy),
     "cases": {},
   }
   if loop:
@@ -410,7 +424,8 @@ def run_paper(
       "seed": loop["seed"],
     }
   for case in CASES:
-    res = run_case(case, robot=robot, plants=plants, observers_factory=factory, loop=loop)
+    specs = case_controllers(case) + ([policy_spec(policy)] if policy is not None else [])
+    res = run_case(case, robot=robot, plants=plants, observers_factory=factory, loop=loop, specs=specs)
     sc = CASES[case]
     echo(f"\n== {case}: {sc.description} ==")
     echo(format_case_table(res["rows"]))
@@ -650,7 +665,7 @@ def run_sweep(*, out: Path = DEFAULT_SWEEP_OUT, robot=None, smoke: bool = False,
           add(label, lambda kw=kw, p=p, m=m: MPCController(params, p=p, m=m, **kw), p, m)
   for N in (PRESTAB_N,) if smoke else SWEEP_PRESTAB_N:
     add(
-      f"MPC pre-stabilised |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF:.0%} back-off)",
+      f"MPC pre-stabilised |u|<=5V |psi|<=0.01 ({PRESTAB_BACKOFF * 100:g}% back-off)",
       lambda N=N: prestabilised_mpc(params, N=N, u_limit=U_LIMIT, psi_limit=PSI_BOUND),
       N,
       N,

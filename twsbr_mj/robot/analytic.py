@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 import warnings
 
-import control
 import numpy as np
 
 from twsbr_mj.core import validators
@@ -175,7 +174,11 @@ def output_matrix() -> np.ndarray:
 
 
 def discretize(p: RobotParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-  """Zero-order-hold discretisation at ``Ts`` seconds (python-control).
+  """Zero-order-hold discretisation at ``Ts`` seconds.
+
+  The matrix exponential of [[A, B], [0, 0]] Ts (:func:`zoh`), as
+  python-control's ``c2d(..., "zoh")`` computes it through SciPy, without
+  importing python-control (1 s: scipy.signal and matplotlib).
 
   Returns Ad (6, 6), Bd (6, 2), C (3, 6). An :class:`InputError` naming
   ``Ts`` and the fields that differ from the defaults where the result would
@@ -206,14 +209,29 @@ def discretize(p: RobotParams, Ts: float) -> tuple[np.ndarray, np.ndarray, np.nd
   with np.errstate(all="ignore"), warnings.catch_warnings():
     warnings.simplefilter("ignore")
     try:
-      sysd = control.c2d(control.ss(A, B, C, np.zeros((NY, NU))), Ts, method="zoh")
-      Ad, Bd, Cd = np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C)
+      Ad, Bd = zoh(A, B, Ts)
       ok = bool(np.all(np.isfinite(Ad)) and np.all(np.isfinite(Bd)))
     except (ValueError, ArithmeticError, np.linalg.LinAlgError):
       ok = False
   if not ok:
     raise refuse(stiff)
-  return Ad, Bd, Cd
+  return Ad, Bd, C
+
+
+def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+  """(Ad (n, n), Bd (n, m)) of x' = A x + B u held constant over ``Ts`` [s].
+
+  The operations of scipy.signal.cont2discrete's "zoh" (python-control's
+  c2d): one expm of the (n + m)-square block matrix, so the result is the
+  same to the last bit (tests/robot/test_analytic.py). No checks: see
+  :func:`discretize`.
+  """
+  from scipy import linalg  # here: importing the plant needs no SciPy
+
+  n, m = A.shape[0], B.shape[1]
+  em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+  ms = linalg.expm(Ts * em)[:n, :]
+  return ms[:, :n], ms[:, n:]
 
 
 _LOG_MAX = math.log(np.finfo(float).max)  # 709.8: e^x overflows beyond

@@ -27,9 +27,8 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from scipy import optimize
 
-from twsbr_mj.core import validators
+from twsbr_mj.core import choices, roots, validators  # roots: not scipy.optimize, 0.3 s to import
 from twsbr_mj.core.choices import CONTACT_CONES
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.robot.motor import DCMotor, MotorBackend
@@ -87,11 +86,12 @@ class SimOptions:
       light wheels; docs/fidelity.md).
   """
 
-  timestep: float = 0.0005
-  integrator: str = Integrator.IMPLICITFAST.value
-  contact_timeconst: float = 0.001
-  motor_backend: str = MotorBackend.AFFINE.value
-  contact_cone: str = CONTACT_CONES[0]
+  # declared in core.choices (the CLI's help shows them without importing MuJoCo)
+  timestep: float = choices.DEFAULT_TIMESTEP
+  integrator: str = choices.DEFAULT_INTEGRATOR
+  contact_timeconst: float = choices.DEFAULT_CONTACT_TIMECONST
+  motor_backend: str = choices.DEFAULT_MOTOR
+  contact_cone: str = choices.DEFAULT_CONTACT_CONE
 
   def __post_init__(self):
     for name in ("timestep", "contact_timeconst"):
@@ -226,9 +226,10 @@ def apply_params(spec: mujoco.MjSpec, p: RobotParams, options: SimOptions) -> No
   spec.option.timestep = options.timestep
   spec.option.integrator = Integrator(options.integrator).mj
   spec.option.gravity = [0.0, 0.0, -p.g]
-  if options.contact_cone == "elliptic":
-    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    spec.option.impratio = ELLIPTIC_IMPRATIO
+  # both cones set explicitly: the file's own (elliptic) must not outlive a pyramidal choice
+  elliptic = options.contact_cone == "elliptic"
+  spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if elliptic else mujoco.mjtCone.mjCONE_PYRAMIDAL
+  spec.option.impratio = ELLIPTIC_IMPRATIO if elliptic else 1.0  # 1: MuJoCo's default
 
   chassis = spec.body("chassis")
   chassis.pos = [0.0, 0.0, p.R]
@@ -499,7 +500,7 @@ def _resting_height(m: mujoco.MjModel, p: RobotParams, options: SimOptions) -> f
         break
       above, top = z, max(top, f)
     if below is not None:
-      sink = R - float(optimize.brentq(vertical_acc, below, above, xtol=1e-13 * max(1.0, R), rtol=1e-14))
+      sink = R - float(roots.brentq(vertical_acc, below, above, xtol=1e-13 * max(1.0, R), rtol=1e-14))
   if sink is not None and sink <= MAX_SINK * R:
     return R - sink
   if not finite:

@@ -21,7 +21,6 @@ from typing import Protocol, runtime_checkable
 import mujoco
 import numpy as np
 from mujoco import rollout
-from scipy import integrate
 
 from twsbr_mj.robot import analytic, motor
 from twsbr_mj.robot.mjmodel import MujocoWarnings, RobotModel
@@ -383,7 +382,7 @@ class AnalyticPlant:
         break
       t_eval = self.dt * np.arange(1, b - a + 1)
       try:
-        sol = integrate.solve_ivp(
+        sol = _solve_ivp()(
           self._rhs(u[a], force[a], budget),
           (0.0, t_eval[-1]),
           z,
@@ -423,3 +422,11 @@ class AnalyticPlant:
       error=error,
       sensors=sens,
     )
+
+
+def _solve_ivp():
+  """scipy.integrate.solve_ivp, imported on the analytic plant's first step:
+  scipy.integrate costs ~0.5 s to import, which a MuJoCo run does not need."""
+  from scipy.integrate import solve_ivp
+
+  return solve_ivp

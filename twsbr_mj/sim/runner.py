@@ -15,6 +15,7 @@ duration cuts short holds its input for the steps that remain.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable, Sequence
 from typing import Protocol
@@ -107,6 +108,22 @@ class Observer(Protocol):
   def period(self, rec: RunRecord, period: Period) -> None: ...
 
   def finish(self, rec: RunRecord) -> None: ...
+
+
+def _stiff_hint(plant) -> str:
+  """The remedy a divergence under RK4 has: RK4 is explicit, and a robot far
+  stiffer than the default (a much faster motor mode, very light wheels)
+  leaves its stability region, where implicitfast integrates the motor and
+  the contact's damping implicitly (docs/fidelity.md, "Robustness")."""
+  import mujoco
+
+  model = getattr(plant, "model", None)
+  if model is None or model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
+    return ""
+  return (
+    " (RK4 is explicit: for a robot this stiff use --integrator implicitfast --timestep 0.0005, "
+    "which integrates the motor and the contact implicitly)"
+  )
 
 
 def make_plant(robot: RobotModel, kind: str = "mujoco"):
@@ -230,17 +247,26 @@ def _call(controller, tk: float, xk: np.ndarray, rk: np.ndarray):
         f"twsbr_mj.controllers.base.ControlInfo"
       ),
     )
+  # the checks of every period in few, cheap operations: the call is timed, and
+  # after 200 physics steps each NumPy or Enum call costs several times its warm time
   try:
-    ControlStatus(int(info.status))
+    known = int(info.status) in _STATUS_CODES
   except (TypeError, ValueError):
+    known = False
+  if not known:
     return None, None, f"controller returned info.status = {info.status!r}; expected a ControlStatus"
-  try:
-    uk = np.asarray(uk, dtype=float)
-  except (TypeError, ValueError):
-    return None, None, f"controller returned u = {uk!r}; expected 2 finite volts"
-  if uk.shape != (2,) or not bool(np.isfinite(uk).all()):
+  if type(uk) is not np.ndarray or uk.dtype != _FLOAT:  # a float array needs no conversion
+    try:
+      uk = np.asarray(uk, dtype=float)
+    except (TypeError, ValueError):
+      return None, None, f"controller returned u = {uk!r}; expected 2 finite volts"
+  if uk.shape != (2,) or not (math.isfinite(uk[0]) and math.isfinite(uk[1])):
     return None, None, f"controller returned u = {uk!r}; expected 2 finite volts"
   return uk, info, None
+
+
+_STATUS_CODES = frozenset(int(s) for s in ControlStatus)
+_FLOAT = np.dtype(float)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -492,7 +518,7 @@ def execute(
       last = end
     elif block.error is not None:
       status, end = EpisodeStatus.DIVERGED, i0 + nb
-      message = f"diverged at t = {t[end]:.3f} s: {block.error}"
+      message = f"diverged at t = {t[end]:.3f} s: {block.error}{_stiff_hint(plant)}"
     elif sensed and k + 1 < n_ctrl and nb == nstep:
       # the period's samples: every ns-th step, the last at the next control instant
       true = np.empty((nstep // ns, loop.n_meas))
