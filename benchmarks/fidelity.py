@@ -13,8 +13,10 @@ best-of-3 wall time of one mj_step (interleaved across settings) and that per
 simulated millisecond.
 
 The choice printed at the end is the cheapest setting per simulated second
-that meets the target with the factor 2 margin and is robust; SimOptions'
-defaults should be it (README "Fidelity").
+that meets the target on the nominal robot with the factor 2 margin and is
+robust: the rule that chose the previous default. SimOptions' defaults are
+now chosen on the campaign's box instead (``benchmarks.fidelity_box``,
+docs/fidelity.md), so the line "differs from the choice" is expected.
 
 ``python -m benchmarks.fidelity [--smoke] [--out DIR]`` (smoke: two
 settings, case (a) only; CI runs it).
