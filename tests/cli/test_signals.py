@@ -10,7 +10,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-ARGV = ["run", "--scenario", "balance"]
+# a run that outlasts every delay below: 300 s of standing (the 20 s `balance`
+# scenario ended within 1 s of the start once the start-up had no python-control)
+LONG = 'name = "long"\nduration = 300.0\ndescription = "stand still for 300 s"\n'
+ARGV = ["run", "--scenario", "long.toml"]
 # the child imports the package (twsbr_mj/__init__.py, twsbr_mj/cli), says so
 # on stdout, then does what `python -m twsbr_mj.cli run --scenario balance`
 # does: sys.exit(main())
@@ -46,6 +49,7 @@ def test_sigint_while_run_starts_exits_130_without_a_traceback(tmp_path):
   main() on (parsing, the handler's imports, the robot's build, the run):
   exit 130, no traceback, one line unless the run's own handler printed its
   table. 13 delays after the package imported, 0.02 to 1 s."""
+  (tmp_path / "long.toml").write_text(LONG)
   failures: list = []
   for delay in [0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.8, 1.0]:
     proc = subprocess.Popen(
@@ -77,6 +81,16 @@ def _before_any_line_of_ours(proc, err: bytes) -> bool:
     return True  # before CPython installed its handler: the default action, no output
   frames = [line for line in text.splitlines() if line.lstrip().startswith("File ")]
   ours = [f for f in frames if str(ROOT / "twsbr_mj") in f]
+  if (
+    text.lstrip().startswith("Exception ignored in: <function _get_module_lock")
+    and frames
+    and all("<frozen importlib._bootstrap>" in f for f in frames)
+  ):
+    # CPython's default handler raised the KeyboardInterrupt inside importlib's
+    # module-lock weakref callback, and CPython ignores an exception there (CI:
+    # 30 ms after the start): our handler (main() installs it after three small
+    # imports) was not there yet, and no code of ours could see the signal
+    return True
   return (
     proc.returncode in (1, -signal.SIGINT)
     and text.rstrip().endswith("KeyboardInterrupt")
@@ -99,6 +113,7 @@ def test_sigint_right_after_python_m_twsbr_mj_cli_starts(tmp_path):
   # only): such a try is told apart by its traceback and made again 20 ms
   # later; one with a frame of ours, or any other failure, fails the test
   (tmp_path / "noop.py").write_text("")
+  (tmp_path / "long.toml").write_text(LONG)
   starts = []
   for _ in range(3):  # `python -m` of an empty module: the interpreter's and runpy's part
     t0 = time.perf_counter()
