@@ -60,11 +60,9 @@ def format_box(report: BoxReport, out: Path | None = None) -> str:
     f"twsbr validate --range {report.spec}: {d['corners']} corners + {d['samples']} samples of the box {box}",
   ]
   if report.physics:
-    p = report.physics
-    head.append(
-      f"physics: {p['integrator']}, dt {p['timestep']:g} s, contact timeconst {p['contact_timeconst']:g} s, "
-      f"{p['contact_cone']} cone, motor {p['motor_backend']}"
-    )
+    from twsbr_mj.fidelity.validate import describe_physics
+
+    head.append(f"physics: {describe_physics(report.physics)}")
   if report.left_out:
     head.append(f"left out (not robot parameters): {', '.join(report.left_out)}")
   rows = [

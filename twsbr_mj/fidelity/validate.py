@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
   from twsbr_mj.fidelity.checks import Check
@@ -123,6 +123,15 @@ def validate(
   return Report(rows, ctx.settings(), ctx.plots, time.perf_counter() - t0, list(warned.messages))
 
 
+def describe_physics(s: Mapping[str, Any]) -> str:
+  """The simulation settings ``s`` (SimOptions' fields) in one phrase, as the
+  tables head them: "rk4, dt 0.002 s, contact timeconst 0.004 s, elliptic cone, motor affine"."""
+  return (
+    f"{s['integrator']}, dt {s['timestep']:g} s, contact timeconst {s['contact_timeconst']:g} s, "
+    f"{s['contact_cone']} cone, motor {s['motor_backend']}"
+  )
+
+
 def format_report(report: Report, *, details: bool = True) -> str:
   """The table, one row per check, and a verdict line naming the failures."""
   from twsbr_mj.core.tables import format_table, left_column
@@ -156,12 +165,7 @@ def format_report(report: Report, *, details: bool = True) -> str:
   ]
   if details:
     columns.append(left("detail", "detail"))
-  s = report.settings
-  lines = [
-    f"twsbr validate: MuJoCo ({s['integrator']}, dt {s['timestep']:g} s, contact timeconst "
-    f"{s['contact_timeconst']:g} s, {s['contact_cone']} cone, motor {s['motor_backend']}) "
-    "vs the analytic model"
-  ]
+  lines = [f"twsbr validate: MuJoCo ({describe_physics(report.settings)}) vs the analytic model"]
   lines += [line.rstrip() for line in format_table(rows, columns).splitlines()]
   if report.passed:
     lines.append(f"PASS: all {len(report.checks)} checks within tolerance ({report.elapsed:.1f} s)")
