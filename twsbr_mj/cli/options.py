@@ -374,21 +374,27 @@ def params_from_args(args) -> RobotParams:
     raise UsageError(f"--set: {e}") from None
 
 
+# physics option -> the SimOptions field it sets (--contact-timeconst: twsbr validate only)
+SIM_OPTIONS = {
+  "timestep": "timestep",
+  "integrator": "integrator",
+  "motor": "motor_backend",
+  "contact_cone": "contact_cone",
+  "contact_timeconst": "contact_timeconst",
+}
+
+
+def sim_options_given(args) -> dict[str, Any]:
+  """The SimOptions fields the physics options on the command line set (none: {})."""
+  given = {field: getattr(args, option, None) for option, field in SIM_OPTIONS.items()}
+  return {field: value for field, value in given.items() if value is not None}
+
+
 def robot_from_args(args) -> RobotModel:
   """The MuJoCo robot of the parameter and physics options."""
   from twsbr_mj.robot.mjmodel import RobotModel, SimOptions
 
-  params = params_from_args(args)
-  opts = {}
-  if args.timestep is not None:
-    opts["timestep"] = args.timestep
-  if args.integrator is not None:
-    opts["integrator"] = args.integrator
-  if args.motor is not None:
-    opts["motor_backend"] = args.motor
-  if args.contact_cone is not None:
-    opts["contact_cone"] = args.contact_cone
-  return RobotModel(params, SimOptions(**opts))
+  return RobotModel(params_from_args(args), SimOptions(**sim_options_given(args)))
 
 
 def make_controller(

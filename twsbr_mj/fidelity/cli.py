@@ -7,7 +7,6 @@ SciPy: the checks are imported when the command runs.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,6 +18,7 @@ from twsbr_mj.cli.options import (
   check_cluster,
   parse_assignments,
   robot_from_args,
+  sim_options_given,
 )
 from twsbr_mj.core import choices, validators
 from twsbr_mj.core.errors import UsageError
@@ -90,7 +90,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
   """``twsbr validate``: exit 0 when every check passes, 1 otherwise."""
   from twsbr_mj.fidelity.checks import select
-  from twsbr_mj.robot.mjmodel import RobotModel
 
   # every option before any work: a typo must not cost the seconds the checks take
   # (--out is checked while parsing; validate() makes sure it can be written to before the checks)
@@ -107,11 +106,7 @@ def run(args) -> int:
     if given:
       raise UsageError(f"{option} applies to --range only")
   overrides = parse_assignments(args.analytic_set, "--analytic-set")
-  robot = robot_from_args(args)
-  if args.contact_timeconst is not None:
-    robot = RobotModel(
-      robot.params, dataclasses.replace(robot.options, contact_timeconst=args.contact_timeconst)
-    )
+  robot = robot_from_args(args)  # --contact-timeconst included
   ap = robot.params.replace(**overrides) if overrides else None
   from twsbr_mj.fidelity.validate import format_report, validate
 
@@ -126,14 +121,7 @@ def run(args) -> int:
 def range_physics(physics: Mapping[str, Any], args: argparse.Namespace) -> dict[str, Any]:
   """The SimOptions fields of a ``--range`` run: the campaign's own plant (its
   ``[physics]``, resolved), with the options given on the command line over it."""
-  given = {
-    "timestep": args.timestep,
-    "integrator": args.integrator,
-    "motor_backend": args.motor,
-    "contact_cone": args.contact_cone,
-    "contact_timeconst": args.contact_timeconst,
-  }
-  return {**physics, **{k: v for k, v in given.items() if v is not None}}
+  return {**physics, **sim_options_given(args)}
 
 
 def _run_range(args, lines) -> int:
