@@ -225,3 +225,32 @@ def test_a_folder_of_another_schema_version_is_refused_before_anything_is_writte
     dataset.check_folder(out, spec)
   assert "\n" not in str(e.value)
   assert sorted(p.name for p in (out / "parts").iterdir()) == before
+
+
+def test_a_part_of_schema_version_2_reads_with_the_newer_columns_nan(tiny, tmp_path):
+  """CHANGELOG: a reader of this package reads every format listed there. A part
+  written before psi_est_bias existed (version 2) reads with it NaN; the same part
+  claiming version 3 is damaged."""
+  import math
+
+  import pyarrow.parquet as pq
+
+  path, spec, rows = tiny
+  out = tmp_path / "c"
+  _folder(out, spec, rows[:3])
+  part = next((out / "parts").iterdir())
+  table = pq.read_table(part)
+  assert "psi_est_bias" in table.column_names
+  old = table.drop_columns(["psi_est_bias"])
+  meta = dict(old.schema.metadata)
+  for version, ok in ((b"2", True), (b"3", False)):
+    meta[b"twsbr.schema_version"] = version
+    pq.write_table(old.replace_schema_metadata(meta), part)
+    if ok:
+      got = dataset.read_file(part, dataset.schema_for(spec))
+      assert got.column_names == table.column_names
+      assert all(math.isnan(v) for v in got.column("psi_est_bias").to_pylist())
+      assert got.column("episode").to_pylist() == table.column("episode").to_pylist()
+    else:
+      with pytest.raises(dataset.DamagedFile, match="psi_est_bias"):
+        dataset.read_file(part, dataset.schema_for(spec))

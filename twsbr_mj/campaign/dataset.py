@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from twsbr_mj.campaign.factors import CampaignError
-from twsbr_mj.campaign.schema import DETERMINISTIC, FIELDS, SCHEMA_VERSION, arrow_schema
+from twsbr_mj.campaign.schema import ADDED_IN_VERSION, DETERMINISTIC, FIELDS, SCHEMA_VERSION, arrow_schema
 from twsbr_mj.campaign.spec import CampaignSpec, difference
 
 SPEC_FILE = "campaign.json"
@@ -345,14 +345,20 @@ def read_file(
   try:
     with pq.ParquetFile(path) as pf:
       have = pf.schema_arrow
+      older = _columns_newer_than(have, target)  # NaN in a file of an older schema version
       for f in target:
         i = have.get_field_index(f.name)
+        if i < 0 and f.name in older:
+          continue
         if i < 0:
           raise DamagedFile(path, f"no column {f.name!r}: not a part of this campaign", remedy)
         if not _same_type(have.field(i).type, f.type):
           why = f"column {f.name!r} is {have.field(i).type}, not {f.type}: not a part of this campaign"
           raise DamagedFile(path, why, remedy)
-      table = pf.read(columns=names)
+      table = pf.read(columns=[n for n in names if have.get_field_index(n) >= 0 or n not in older])
+    for n in older:
+      if have.get_field_index(n) < 0:
+        table = table.add_column(names.index(n), n, pa.array([math.nan] * table.num_rows, pa.float64()))
     table.validate(full=True)  # bytes under an intact footer: a string that is no UTF-8, offsets out of range
     if table.num_columns != len(names) or table.column_names != names:
       raise DamagedFile(path, "its columns do not match its schema", remedy)
@@ -370,6 +376,17 @@ def read_file(
     raise
   except _read_errors() as e:
     raise DamagedFile(path, _why(e), remedy) from None
+
+
+def _columns_newer_than(have, target) -> set[str]:
+  """The float columns of ``target`` added after the schema version ``have``'s
+  metadata records (:data:`~.schema.ADDED_IN_VERSION`)."""
+  meta = have.metadata or {}
+  try:
+    version = int(meta.get(b"twsbr.schema_version", b"").decode())
+  except (ValueError, UnicodeDecodeError):
+    return set()
+  return {f.name for f in target if ADDED_IN_VERSION.get(f.name, 0) > version and str(f.type) == "double"}
 
 
 def campaign_schema(out: Path, record: dict[str, Any] | None = None):

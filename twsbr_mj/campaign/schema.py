@@ -17,7 +17,10 @@ import dataclasses
 
 from twsbr_mj.core.metrics import METRICS
 
-SCHEMA_VERSION = 2  # 2: spectral_radius, solver_failures_*, fidelity_* (CHANGELOG)
+SCHEMA_VERSION = 3  # 2: spectral_radius, solver_failures_*, fidelity_*; 3: psi_est_bias (CHANGELOG)
+# float columns added since version 2 -> the version that added them: a file of an older
+# version is read with them NaN (campaign report reads every version in the CHANGELOG)
+ADDED_IN_VERSION = {"psi_est_bias": 3}
 
 
 @dataclasses.dataclass(frozen=True)

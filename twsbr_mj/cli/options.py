@@ -30,6 +30,7 @@ from twsbr_mj.core.choices import (
   CONTROLLERS,
   DEFAULT_LIVE_PORT,
   DEFAULT_TS,
+  DISTURBANCE_MODELS,
   ESTIMATORS,
   INTEGRATORS,
   LQR_DESIGNS,
@@ -221,7 +222,11 @@ MPC_OPTIONS = {
   "--psi-limit": "psi_limit",
   "--psi-backoff": "psi_backoff",
   "--solver": "solver",
+  "--disturbance": "disturbance",
+  "--observer-pole": "observer_pole",
 }
+# the MPC options the tube MPC takes too (its planner is an MPC)
+TUBE_MPC_OPTIONS = ("disturbance", "observer_pole")
 
 
 def _positive_int(name: str, value) -> int:
@@ -333,6 +338,25 @@ def add_mpc_arguments(p: argparse.ArgumentParser) -> None:
     default=None,
     help="mpc: QP backend (auto: closed form without bounds, else daqp)",
   )
+  add_choice(
+    p,
+    "--disturbance",
+    DISTURBANCE_MODELS,
+    default=None,
+    help="mpc, tube: the disturbance the prediction assumes: implicit (the velocity "
+    "form's own, read off x(k) - x(k-1); mpc default), observer (an input-disturbance "
+    "observer, two slow states) or none (the nominal model; tube default)",
+  )
+  p.add_argument(
+    "--observer-pole",
+    type=float,
+    default=None,
+    action=Checked,
+    check=_fraction,
+    metavar="POLE",
+    help="mpc, tube: the disturbance observer's error pole per period, in [0, 1) "
+    f"(default mpc {choices.DEFAULT_OBSERVER_POLE:g}, tube {choices.TUBE_OBSERVER_POLE:g})",
+  )
 
 
 def mpc_options(args) -> dict:
@@ -420,10 +444,11 @@ def make_controller(
     lqr_weights = validators.choice("--lqr-weights", lqr_weights, LQR_WEIGHTS, error=UsageError)
     if name not in ("lqr", "lqt"):
       raise UsageError(f"--lqr-weights applies to --controller lqr or lqt only, not {name}")
-  if mpc and name != "mpc":
+  allowed = TUBE_MPC_OPTIONS if name == "tube" else ()
+  if mpc and name != "mpc" and any(k not in allowed for k in mpc):
     field_to_option = {v: k for k, v in MPC_OPTIONS.items()}
-    given = ", ".join(field_to_option[k] for k in mpc if k in field_to_option)
-    verb = "applies" if len(mpc) == 1 else "apply"
+    given = ", ".join(field_to_option[k] for k in mpc if k in field_to_option and k not in allowed)
+    verb = "applies" if given.count(",") == 0 else "apply"
     raise UsageError(f"{given} {verb} to --controller mpc only, not {name}")
   if (policy is not None) != (name == "policy"):  # --policy FILE goes with --controller policy
     raise UsageError(

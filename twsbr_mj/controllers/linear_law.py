@@ -6,8 +6,9 @@ system from the state it is given to the input it returns:
     xi(k+1) = Ac xi(k) + Bc x(k),   u(k) = Cc xi(k) + Dc x(k)
 
 (:func:`realisation`): a static gain has no xi; the MPC's xi = [x(k-1),
-u(k-1)] (its unconstrained minimiser is linear in them); the tube's xi =
-[z, planner's xi]; the delay predictor adds the held input. Closing it
+u(k-1)] (its unconstrained minimiser is linear in them), with an explicit
+disturbance model the estimate too; the tube's xi = [z, planner's xi], with
+its observer the observer's memory too; the delay predictor adds the held input. Closing it
 around a robot's ZOH model at Ts, with a delay d (the held input enters
 over d), gives the closed loop whose spectral radius
 (:func:`spectral_radius`) tells whether the law is linearly stable on that
@@ -29,8 +30,9 @@ def _static(K: np.ndarray):
   return np.zeros((0, 0)), np.zeros((0, NX)), np.zeros((NU, 0)), -np.asarray(K, dtype=float)
 
 
-def _mpc(ctrl):
-  """The MPC's unconstrained law: du = Gx x + Gxp x_prev + Gu u_prev, u = u_prev + du."""
+def _mpc_gains(ctrl):
+  """(Gx, Gxp, Gu): the unconstrained first move du = Gx x + Gxp x_prev + Gu u_prev,
+  x_prev what the velocity form is given as x(k-1)."""
   qp = ctrl.hard_qp if ctrl.hard_qp is not None else ctrl.qp
   nv = qp.nv
   G = -np.linalg.solve(qp.P[:nv, :nv], qp.Gq[:nv])  # v* = G w, bounds inactive
@@ -39,18 +41,44 @@ def _mpc(ctrl):
   else:
     L = G[:NU]
   lay = qp.layout
-  Gx, Gxp, Gu = L[:, lay.x], L[:, lay.x_prev], L[:, lay.u_prev]
-  # xi = [x_prev (6), u_prev (2)]
-  Ac = np.zeros((NX + NU, NX + NU))
-  Ac[NX:, :NX] = Gxp
-  Ac[NX:, NX:] = np.eye(NU) + Gu
-  Bc = np.vstack([np.eye(NX), Gx])
-  Cc = np.hstack([Gxp, np.eye(NU) + Gu])
-  return Ac, Bc, Cc, Gx
+  return L[:, lay.x], L[:, lay.x_prev], L[:, lay.u_prev]
+
+
+def _mpc(ctrl):
+  """The MPC's unconstrained law: du = Gx x + Gxp x_prev + Gu u_prev, u = u_prev + du.
+
+  xi = [x(k-1) (6), u(k-1) (2)], with the observer d_hat (2) too; with an
+  explicit disturbance model x_prev is the observer's
+  (:meth:`~.disturbance.InputDisturbanceObserver.linear`).
+  """
+  Gx, Gxp, Gu = _mpc_gains(ctrl)
+  obs = ctrl.observer
+  if obs is None:  # x_prev = x(k-1)
+    Ac = np.zeros((NX + NU, NX + NU))
+    Ac[NX:, :NX] = Gxp
+    Ac[NX:, NX:] = np.eye(NU) + Gu
+    Bc = np.vstack([np.eye(NX), Gx])
+    Cc = np.hstack([Gxp, np.eye(NU) + Gu])
+    return Ac, Bc, Cc, Gx
+  (D_xi, D_x), (P_xi, P_x) = obs.linear()  # over [x(k-1), u(k-1), d_hat(k-1)]
+  # disturbance = "none": d_hat = 0 throughout, not a state (its pole would be at 1)
+  n = NX + 2 * NU if obs.estimate else NX + NU
+  P_xi = P_xi[:, :n]
+  E_u = np.zeros((NU, n))
+  E_u[:, NX : NX + NU] = np.eye(NU)
+  U_xi = E_u + Gxp @ P_xi + Gu @ E_u  # u = U_xi xi + U_x x
+  U_x = Gx + Gxp @ P_x
+  Ac = np.vstack([np.zeros((NX, n)), U_xi])
+  Bc = np.vstack([np.eye(NX), U_x])
+  if obs.estimate:
+    Ac, Bc = np.vstack([Ac, D_xi]), np.vstack([Bc, D_x])
+  return Ac, Bc, U_xi, U_x
 
 
 def _tube(ctrl):
   """xi = [z, planner xi]: v = Cp xp + Dp z, z+ = A0 z + B0 v, u = v - K (x - z)."""
+  if ctrl.observer is not None:
+    return _tube_observed(ctrl)
   Ap, Bp, Cp, Dp = realisation(ctrl.planner)
   A0, B0, K = ctrl.Ad, ctrl.Bd, ctrl.K
   npl = Ap.shape[0]
@@ -63,6 +91,49 @@ def _tube(ctrl):
   Bc = np.zeros((n, NX))
   Cc = np.hstack([Dp + K, Cp])
   return Ac, Bc, Cc, -K
+
+
+def _tube_observed(ctrl):
+  """The tube with its disturbance observer: xi = [z (6), z(k-1) (6), v(k-1) (2),
+  x(k-1) (6), u(k-1) (2), d_hat(k-1) (2)];
+
+      d = the tube's observer on [x(k-1), u(k-1), d_hat(k-1)] and x
+      v = v(k-1) + Gx z + Gxp zp + Gu v(k-1), zp the planner's observer (no update,
+          given d) on [z(k-1), v(k-1), d] and z
+      z+ = A0 z + B0 (v + d),   u = v - K (x - z).
+
+  Each quantity is a pair (its map from xi, its map from x)."""
+  Gx, Gxp, Gu = _mpc_gains(ctrl.planner)
+  obs, A0, B0, K = ctrl.observer, ctrl.Ad, ctrl.Bd, ctrl.K
+  (D_xi, D_x), _ = obs.linear()
+  _, (Q_xi, Q_x) = ctrl.planner.observer.linear()  # over [z(k-1), v(k-1), d] and z
+  n = 3 * NX + 3 * NU
+  iz, izp, ivp, ixp, iup, idp = 0, NX, 2 * NX, 2 * NX + NU, 3 * NX + NU, 3 * NX + 2 * NU
+
+  def pick(start, size):
+    E = np.zeros((size, n))
+    E[:, start : start + size] = np.eye(size)
+    return E
+
+  Z, VP = pick(iz, NX), pick(ivp, NU)
+  d = (D_xi @ pick(ixp, NX + 2 * NU), D_x)
+  # the planner's memory [z(k-1), v(k-1)] and the given d, then z
+  zp = (
+    Q_xi[:, : NX + NU] @ np.vstack([pick(izp, NX), VP]) + Q_xi[:, NX + NU :] @ d[0] + Q_x @ Z,
+    Q_xi[:, NX + NU :] @ d[1],
+  )
+  v = (VP + Gx @ Z + Gxp @ zp[0] + Gu @ VP, Gxp @ zp[1])
+  u = (v[0] + K @ Z, v[1] - K)
+  Ac = np.zeros((n, n))
+  Bc = np.zeros((n, NX))
+  Ac[iz:izp] = A0 @ Z + B0 @ (v[0] + d[0])
+  Bc[iz:izp] = B0 @ (v[1] + d[1])
+  Ac[izp:ivp] = Z
+  Ac[ivp:ixp], Bc[ivp:ixp] = v
+  Bc[ixp:iup] = np.eye(NX)  # x(k-1) <- x
+  Ac[iup:idp], Bc[iup:idp] = u
+  Ac[idp:], Bc[idp:] = d
+  return Ac, Bc, u[0], u[1]
 
 
 def _compensated(ctrl):

@@ -31,7 +31,10 @@ product gives its gradient and bounds):
 
 The velocity form needs x(k-1) and u(k-1): the controller remembers the state
 and input of its previous call; on its first call after ``reset()`` it takes
-dx_m = 0 and u(k-1) = 0. :meth:`MPCController.solve` is the same step with
+dx_m = 0 and u(k-1) = 0. With an explicit disturbance model
+(``disturbance = "observer"`` or ``"none"``, :mod:`.disturbance`) the x(k-1)
+it gives the velocity form is the one the model makes consistent with x(k),
+and it remembers the observer's estimate too. :meth:`MPCController.solve` is the same step with
 that memory passed in and returned instead of kept.
 """
 
@@ -44,6 +47,7 @@ from typing import NamedTuple
 import numpy as np
 
 from twsbr_mj.controllers.base import DEFAULT_TS, ControlInfo
+from twsbr_mj.controllers.disturbance import InputDisturbanceObserver
 from twsbr_mj.controllers.mpc_formulation import PSI_ROW, CondensedQP, build_condensed_qp, check_conditioning
 from twsbr_mj.controllers.mpc_prediction import (
   augmented_model,
@@ -119,12 +123,15 @@ class MPCState(NamedTuple):
       one; or None if no solve has been accepted yet.
     next_move: the row of ``plan`` that stands first if this period's solve
       fails (the plan is followed, shifted, from there).
+    d_hat: (2,) the input-disturbance estimate [V] (``disturbance =
+      "observer"``; 0 otherwise).
   """
 
   x_prev: np.ndarray | None = None
   u_prev: np.ndarray = _NO_INPUT
   plan: np.ndarray | None = None
   next_move: int = 0
+  d_hat: np.ndarray = _NO_INPUT
 
 
 class MPCStep(NamedTuple):
@@ -233,6 +240,12 @@ class MPCController:
     self._feedback = self.qp.formulation == "prestabilised"
     self._ref_shape = (cfg.p + 1, analytic.NY)
     self._v_supply = float(self.params.v_supply)  # [V] the driver's clip: u(k-1) is within it
+    # the explicit disturbance model (None: the velocity form's implicit one)
+    self.observer = None
+    if cfg.disturbance != "implicit":
+      self.observer = InputDisturbanceObserver(
+        Ad, Bd, pole=cfg.observer_pole, estimate=cfg.disturbance == "observer"
+      )
     self.reset()
 
   def _make_solver(self, *, precondition: bool, extension: bool):
@@ -301,7 +314,11 @@ class MPCController:
     if cfg.psi_limit is not None:
       parts.append(f"|psi|<={cfg.psi_limit:g} rad")
       if cfg.psi_backoff:
-        parts[-1] += f" ({cfg.psi_backoff:.0%} back-off)"
+        parts[-1] += f" ({cfg.psi_backoff * 100:g}% back-off)"
+    if cfg.disturbance == "observer":
+      parts.append(f"disturbance observer (pole {cfg.observer_pole:g})")
+    elif cfg.disturbance == "none":
+      parts.append("no disturbance model")
     if cfg.formulation == "prestabilised":
       horizon = f" pre-stabilised N={cfg.p}" + ("" if cfg.m == cfg.p else f" m={cfg.m}")
       if not cfg.terminal_cost:
@@ -332,8 +349,21 @@ class MPCController:
     self.qp_solver.setup()
     self.stage_counts = [0] * self.qp_solver.n_stages
 
-  def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
-    step = self.solve(self._state, x, ref)
+  def __call__(
+    self, t: float, x: np.ndarray, ref: np.ndarray, *, disturbance: np.ndarray | None = None
+  ) -> tuple[np.ndarray, ControlInfo]:
+    """The protocol's call; ``disturbance``: (2,) [V] the input disturbance to
+    predict with, given by the caller (``disturbance = "none"`` only: the tube
+    MPC's planner gets the tube's estimate)."""
+    state = self._state
+    if disturbance is not None:
+      if self.config.disturbance != "none":
+        raise InputError(
+          f"an input disturbance is given by the caller only with disturbance = 'none', "
+          f"not {self.config.disturbance!r}"
+        )
+      state = state._replace(d_hat=np.asarray(disturbance, dtype=float))
+    step = self.solve(state, x, ref)
     self._state = step.state
     if step.stage is not None:
       self.stage_counts[step.stage] += 1
@@ -357,12 +387,17 @@ class MPCController:
       )
     cfg = self.config
     w = self._w
-    w[self._ix] = x
-    w[self._ixp] = x if state.x_prev is None else state.x_prev
-    w[self._ir] = ref[1:].ravel()
     up = state.u_prev  # the controller's own states hold float arrays: no conversion
     if type(up) is not np.ndarray or up.dtype != _FLOAT:
       up = np.asarray(up, dtype=float)
+    w[self._ix] = x
+    d_hat = state.d_hat
+    obs = self.observer
+    if obs is None or state.x_prev is None:  # the velocity form's own: dx_m = x(k) - x(k-1)
+      w[self._ixp] = x if state.x_prev is None else state.x_prev
+    else:  # the x(k-1) consistent with the model and the input disturbance
+      d_hat, w[self._ixp] = obs.step(d_hat, x, state.x_prev, up)
+    w[self._ir] = ref[1:].ravel()
     w[self._iup] = up
     res = self.qp_solver.solve(w)
     z = res.z
@@ -408,7 +443,7 @@ class MPCController:
     # what the motors got: the command within the driver's supply clip (runner), not beyond
     vs = self._v_supply
     held = u.copy() if (abs(u0) <= vs and abs(u1) <= vs) else np.clip(u, -vs, vs)
-    nxt = MPCState(np.array(x, dtype=float), held, plan, next_move)
+    nxt = MPCState(np.array(x, dtype=float), held, plan, next_move, d_hat)
     return MPCStep(u, info, plan, z, res.stage, nxt)
 
   # --- what the memory holds -----------------------------------------------------------

@@ -19,6 +19,7 @@ import numpy as np
 
 from twsbr_mj.controllers import mpc_memory, qp
 from twsbr_mj.controllers.base import DEFAULT_TS, check_weight
+from twsbr_mj.controllers.disturbance import DEFAULT_OBSERVER_POLE, DISTURBANCE_MODELS, check_pole
 from twsbr_mj.controllers.mpc_formulation import MAX_CONDITION
 from twsbr_mj.controllers.mpc_prediction import FORMULATIONS
 from twsbr_mj.core import validators
@@ -71,6 +72,12 @@ class MPCSettings:
       tightened, psi_limit (1 - b), so that the pitch also stays within
       psi_limit between the control instants and under model mismatch.
     soft_weights: (linear >= 0, quadratic > 0) penalty of the pitch slack.
+    disturbance: what the prediction takes the disturbance to be
+      (:mod:`.disturbance`): "implicit" (the velocity form's own, read off
+      x(k) - x(k-1) on all six states; the paper's), "observer" (an explicit
+      input-disturbance observer, two states with pole ``observer_pole``)
+      or "none" (the nominal model alone: not offset-free).
+    observer_pole: the observer's error pole per period, in [0, 1).
     solver: "auto" (closed form when there is no constraint, else
       :data:`~twsbr_mj.controllers.qp.DEFAULT_BACKEND`), "daqp" or "osqp"
       (that backend even without constraints).
@@ -104,6 +111,8 @@ class MPCSettings:
   soft_weights: tuple[float, float] = DEFAULT_SOFT_WEIGHTS
   formulation: str = "velocity"
   terminal_cost: bool = True
+  disturbance: str = "implicit"
+  observer_pole: float = DEFAULT_OBSERVER_POLE
   solver: str = "auto"
   osqp_settings: Mapping | None = None
   daqp_settings: Mapping | None = None
@@ -134,6 +143,8 @@ class MPCSettings:
       raise InputError(f"psi_backoff must be a fraction in [0, 1), got {self.psi_backoff!r}")
     put("psi_backoff", backoff)
     put("formulation", validators.choice("formulation", self.formulation, FORMULATIONS))
+    put("disturbance", validators.choice("disturbance", self.disturbance, DISTURBANCE_MODELS))
+    put("observer_pole", check_pole("observer_pole", self.observer_pole))
     if not isinstance(self.terminal_cost, bool):
       raise InputError(f"terminal_cost must be true or false, got {self.terminal_cost!r}")
     lin, quad = _pair("soft_weights", self.soft_weights)

@@ -27,8 +27,9 @@ import numpy as np
 
 from twsbr_mj.controllers import robust_gain as rg
 from twsbr_mj.controllers.base import DEFAULT_TS, ControlInfo, DesignError
+from twsbr_mj.controllers.disturbance import InputDisturbanceObserver, check_pole
 from twsbr_mj.core import validators
-from twsbr_mj.core.choices import TUBE_GAINS
+from twsbr_mj.core.choices import TUBE_DISTURBANCE_MODELS, TUBE_GAINS, TUBE_OBSERVER_POLE
 from twsbr_mj.robot.params import RobotParams
 
 GAINS = TUBE_GAINS
@@ -51,6 +52,15 @@ class TubeSettings:
     gain: "robust" (:func:`~.robust_gain.design_robust_gain`) or "dlqr".
     box, n_random, seed: the robust gain's design set (:class:`~.robust_gain.RobustGainSettings`).
     solver: the planner's QP solver ("auto", "daqp", "osqp").
+    disturbance: "none" (the plan on the nominal model) or "observer": an
+      input-disturbance observer on the robot's x and u (:mod:`.disturbance`)
+      whose estimate d_hat the plan and z take into account,
+      z(k+1) = Ad z + Bd (v + d_hat), so that the robot's error to z is
+      offset-free: e(k+1) = (A - B K_rob) e(k) + B (d - d_hat) on the
+      nominal robot with a constant input disturbance d.
+    observer_pole: the observer's error pole per period, in [0, 1) (0.95:
+      the slowest of the MPC's 0.9 and the tube's own loop is linearly
+      stable on all 64 corners of the box; :data:`~twsbr_mj.core.choices.TUBE_OBSERVER_POLE`).
   """
 
   Ts: float = DEFAULT_TS
@@ -68,6 +78,8 @@ class TubeSettings:
   n_random: int = rg.DEFAULT_N_RANDOM
   seed: int = rg.DEFAULT_SEED
   solver: str = "auto"
+  disturbance: str = "none"
+  observer_pole: float = TUBE_OBSERVER_POLE
 
   def __post_init__(self):
     put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -80,6 +92,11 @@ class TubeSettings:
       validators.optional_positive("plan_u_limit", self.plan_u_limit, unit="V", error=DesignError),
     )
     put("gain", validators.choice("gain", self.gain, GAINS, error=DesignError))
+    put(
+      "disturbance",
+      validators.choice("disturbance", self.disturbance, TUBE_DISTURBANCE_MODELS, error=DesignError),
+    )
+    put("observer_pole", check_pole("observer_pole", self.observer_pole, error=DesignError))
     # the gain's own settings check box, n_random and seed (and store the box as pairs)
     gs = self.gain_settings()
     put("box", gs.box)
@@ -101,6 +118,9 @@ class TubeSettings:
       "psi_backoff": self.psi_backoff,
       "u_limit": self.plan_u_limit,
       "solver": self.solver,
+      # with the tube's observer the planner predicts with the tube's estimate (given
+      # per call); without, its velocity form on z, whose implicit disturbance is 0
+      "disturbance": "none" if self.disturbance == "observer" else "implicit",
     }
 
   def as_dict(self) -> dict:
@@ -143,6 +163,12 @@ class TubeController:
       self.K = design_lqr(self.params, Ts=cfg.Ts).K
     self.Ad, self.Bd = self.planner.Ad, self.planner.Bd
     self._u_limit = cfg.u_limit
+    self.observer = (
+      InputDisturbanceObserver(self.Ad, self.Bd, pole=cfg.observer_pole)
+      if cfg.disturbance == "observer"
+      else None
+    )
+    self._v_supply = float(self.params.v_supply)
     self.reset()
 
   Ts = property(lambda self: self.config.Ts)
@@ -157,8 +183,10 @@ class TubeController:
     if cfg.u_limit is not None:
       parts.append(f"|u|<={cfg.u_limit:g} V")
     if cfg.psi_limit is not None:
-      parts.append(f"|psi|<={cfg.psi_limit:g} rad ({cfg.psi_backoff:.0%} back-off)")
+      parts.append(f"|psi|<={cfg.psi_limit:g} rad ({cfg.psi_backoff * 100:g}% back-off)")
     parts.append(f"{cfg.gain} gain")
+    if cfg.disturbance == "observer":
+      parts.append(f"disturbance observer (pole {cfg.observer_pole:g})")
     return ", ".join(parts)
 
   def settings(self) -> dict:
@@ -170,16 +198,31 @@ class TubeController:
   def reset(self) -> None:
     self.planner.reset()
     self.z: np.ndarray | None = None
+    # the observer's memory: x(k-1), the input the motors got at k-1, d_hat(k-1)
+    self.x_prev: np.ndarray | None = None
+    self.u_prev = np.zeros(self.Bd.shape[1])
+    self.d_hat = np.zeros(self.Bd.shape[1])
 
   def __call__(self, t: float, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ControlInfo]:
     z = self.z
     if z is None:
       z = np.array(x, dtype=float)  # the plan starts where the robot is, then runs on its own
-    v, info = self.planner(t, z, ref)  # info: a fresh ControlInfo of the planner's call
-    self.z = np.dot(self.Ad, z) + np.dot(self.Bd, v)
+    obs = self.observer
+    if obs is None:
+      v, info = self.planner(t, z, ref)  # info: a fresh ControlInfo of the planner's call
+      self.z = np.dot(self.Ad, z) + np.dot(self.Bd, v)
+    else:
+      x = np.array(x, dtype=float)
+      if self.x_prev is not None:
+        self.d_hat = obs.update(self.d_hat, obs.residual(x, self.x_prev, self.u_prev))
+      v, info = self.planner(t, z, ref, disturbance=self.d_hat)
+      self.z = np.dot(self.Ad, z) + np.dot(self.Bd, v + self.d_hat)
     u = v - np.dot(self.K, x - z)
     lim = self._u_limit
     if lim is not None and (abs(u[0]) > lim or abs(u[1]) > lim):
       np.clip(u, -lim, lim, out=u)
       info.saturated = True  # also True when the plan met its own bound
+    if obs is not None:  # what the motors get: u within the driver's supply clip
+      self.x_prev = x
+      self.u_prev = np.clip(u, -self._v_supply, self._v_supply)
     return u, info

@@ -18,6 +18,21 @@ TUBE_GAINS = ("robust", "dlqr")  # the tube MPC's correction gain
 LQR_DESIGNS = ("dlqr", "continuous")  # the names for continuous=False / True
 LQR_WEIGHTS = ("paper", "bryson")
 MPC_FORMULATIONS = ("velocity", "prestabilised")
+# what the MPC takes the disturbance to be (controllers.disturbance): implicit: the
+# velocity form's own, read off x(k) - x(k-1) on all six states (the paper's);
+# observer: an explicit input-disturbance observer, two slow states; none: no
+# disturbance (the nominal model alone, not offset-free)
+DISTURBANCE_MODELS = ("implicit", "observer", "none")
+# the tube plans on its own nominal state, which has no implicit disturbance
+TUBE_DISTURBANCE_MODELS = ("none", "observer")
+# the disturbance observer's error pole per control period: at Ts = 0.1 s a time constant
+# of 0.95 s, slow next to the balancing loop's modes (a few periods), so the estimate
+# follows offsets and slow model error, not the state's fast motion
+DEFAULT_OBSERVER_POLE = 0.9
+# the tube MPC's: its loop through the observer and the plan stays linearly stable on
+# all 64 corners of the +-20 % box at 0.95 (max spectral radius 0.980), not at 0.9 (one
+# corner at 1.004; tests/controllers/test_disturbance.py)
+TUBE_OBSERVER_POLE = 0.95
 QP_BACKENDS = ("daqp", "osqp")
 MPC_SOLVERS = ("auto", *QP_BACKENDS)  # auto: DAQP where it applies, else OSQP
 PLANTS = ("mujoco", "analytic")

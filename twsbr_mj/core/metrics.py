@@ -75,6 +75,7 @@ _BASE = (
   Metric("periods", "control periods run", fmt="d", dtype="int64"),
   Metric("psi_est_rms", "pitch estimation error RMS after 1 s (NaN: exact state)", "rad", fmt=".2e"),
   Metric("psi_est_max", "pitch estimation error max after 1 s", "rad", fmt=".2e"),
+  Metric("psi_est_bias", "pitch estimation error mean after 1 s (estimate - true)", "rad", fmt=".2e"),
   Metric("dpsi_est_rms", "pitch-rate estimation error RMS after 1 s", "rad/s", fmt=".2e"),
   Metric("theta_est_rms", "wheel-angle estimation error RMS after 1 s", "rad", fmt=".2e"),
   Metric("samples", "control instants the estimation errors are taken over", fmt="d", dtype="int64"),

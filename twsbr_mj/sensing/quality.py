@@ -15,10 +15,11 @@ SETTLE = 1.0  # s: the estimation-error figures start here
 
 def estimation_error(rec, *, settle: float = SETTLE) -> dict:
   """Pitch and full-state estimation errors at the control instants from
-  ``settle`` [s] on: {"psi_est_rms", "psi_est_max" [rad], "dpsi_est_rms"
+  ``settle`` [s] on: {"psi_est_rms", "psi_est_max", "psi_est_bias" (the mean
+  of estimate - true) [rad], "dpsi_est_rms"
   [rad/s], "theta_est_rms" [rad], "samples"}; None values for an ideal run
   (the controller saw the state) or when no instant is past ``settle``."""
-  keys = ("psi_est_rms", "psi_est_max", "dpsi_est_rms", "theta_est_rms")
+  keys = ("psi_est_rms", "psi_est_max", "psi_est_bias", "dpsi_est_rms", "theta_est_rms")
   if not rec.settings.n_meas:
     return {**{k: None for k in keys}, "samples": 0}
   n = rec.settings.n_steps
@@ -31,6 +32,7 @@ def estimation_error(rec, *, settle: float = SETTLE) -> dict:
   return {
     "psi_est_rms": float(rms[1]),
     "psi_est_max": float(np.abs(err[:, 1]).max()),
+    "psi_est_bias": float(np.mean(err[:, 1])),
     "dpsi_est_rms": float(rms[3]),
     "theta_est_rms": float(rms[0]),
     "samples": int(k.size),
