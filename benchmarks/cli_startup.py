@@ -22,7 +22,11 @@ which imports what a LocalCluster worker imports before its first episode
 (Dask's worker, the preload, the episode code) and rebuilds the
 campaign_scaling spec as a worker's first task does (the spec's check
 designs its controller; target <= 1.5 s wall). Medians of interleaved runs
-with the load average; the heavy packages each imported.
+with the load average; the heavy packages each imported. Both run once untimed
+first: the timed runs find the designs of the design cache
+(``twsbr_mj.core.diskcache``) as a user's second run does; a third case runs
+``twsbr run`` with the cache off (``TWSBR_CACHE_DIR=off``: every process
+designs with SciPy), the figure of a first run.
 
 Every child runs with this checkout first on PYTHONPATH: the figures are
 this tree's, not those of a copy installed in the environment.
@@ -53,11 +57,22 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN_ARGS = ("run", "--scenario", "tilt")
 RUN_TARGET_S, WORKER_TARGET_S = 0.9, 1.5  # wall, issue 24
 # the SciPy subpackages a MuJoCo run does not need, listed when a case imports them
-HEAVY_RUN = ("control", "matplotlib", "scipy.signal", "scipy.optimize", "scipy.integrate", "scipy.sparse")
-# what a LocalCluster worker imports before its first episode, then the first task's spec rebuild
+HEAVY_RUN = (
+  "control",
+  "matplotlib",
+  "scipy.linalg",
+  "scipy.signal",
+  "scipy.optimize",
+  "scipy.integrate",
+  "scipy.sparse",
+  "glfw",
+)
+# what a LocalCluster worker imports before its first episode (the preload: imported, then
+# its dask_setup called), then the first task's spec rebuild
 WORKER_CODE = (
   "import distributed.nanny, distributed.worker\n"
   "import twsbr_mj.campaign.worker_setup\n"
+  "twsbr_mj.campaign.worker_setup.dask_setup(None)\n"
   "from twsbr_mj.campaign import episode\n"
   "from twsbr_mj.campaign import spec as specs\n"
   "s = specs.from_dict({spec!r})\n"
@@ -95,11 +110,14 @@ def twsbr_argv() -> list[str]:
   return [exe] if exe else [sys.executable, "-m", "twsbr_mj.cli"]
 
 
-def timed(argv: list[str]) -> tuple[float, float]:
-  """(wall, CPU) seconds of one run of ``argv`` as a child process; it must exit 0."""
+def timed(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+  """(wall, CPU) seconds of one run of ``argv`` as a child process (``env``: more
+  variables); it must exit 0."""
   before = resource.getrusage(resource.RUSAGE_CHILDREN)
   t0 = time.perf_counter()
-  r = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=120, env=child_env())
+  r = subprocess.run(
+    argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=120, env={**child_env(), **(env or {})}
+  )
   wall = time.perf_counter() - t0
   after = resource.getrusage(resource.RUSAGE_CHILDREN)
   if r.returncode != 0:
@@ -120,10 +138,11 @@ def _top_level(importtime: str) -> dict[str, float]:
   return out
 
 
+# main() as the console script calls it: its arguments in sys.argv
 _MAIN = (
-  "import os, sys\nsys.stdout = open(os.devnull, 'w')\n"
+  "import os, sys\nsys.stdout = open(os.devnull, 'w')\nsys.argv = ['twsbr', *{argv!r}]\n"
   "from twsbr_mj.cli import main\n"
-  "try:\n  main({argv!r})\nexcept SystemExit:\n  pass\n"
+  "try:\n  main()\nexcept SystemExit:\n  pass\n"
 )
 _HEAVY_REPORT = (
   "\nimport sys\nprint('heavy:' + ','.join(m for m in {heavy!r} if m in sys.modules), file=sys.stderr)\n"
@@ -169,17 +188,22 @@ def startup(*, repeats: int, import_runs: int, baseline: dict[str, float]) -> di
   twsbr = twsbr_argv()
   worker = WORKER_CODE.format(spec=SCALING_SPEC)
   py = sys.executable
-  cases = {
-    "python -c pass": [py, "-c", "pass"],
-    'python -c "import mujoco"': [py, "-c", "import mujoco"],
-    'python -c "import distributed"': [py, "-c", "import distributed"],
-    "twsbr " + " ".join(RUN_ARGS): twsbr + list(RUN_ARGS),
-    "worker ready": [py, "-c", worker],
+  run = "twsbr " + " ".join(RUN_ARGS)
+  off = {"TWSBR_CACHE_DIR": "off"}
+  cases = {  # name -> (argv, more environment)
+    "python -c pass": ([py, "-c", "pass"], None),
+    'python -c "import mujoco"': ([py, "-c", "import mujoco"], None),
+    'python -c "import distributed"': ([py, "-c", "import distributed"], None),
+    run: (twsbr + list(RUN_ARGS), None),
+    run + " (design cache off)": (twsbr + list(RUN_ARGS), off),
+    "worker ready": ([py, "-c", worker], None),
   }
-  codes = {"twsbr " + " ".join(RUN_ARGS): _MAIN.format(argv=list(RUN_ARGS)), "worker ready": worker}
-  targets = {"twsbr " + " ".join(RUN_ARGS): RUN_TARGET_S, "worker ready": WORKER_TARGET_S}
+  codes = {run: _MAIN.format(argv=list(RUN_ARGS)), "worker ready": worker}
+  targets = {run: RUN_TARGET_S, "worker ready": WORKER_TARGET_S}
+  for name in codes:  # the designs stored, as a user's second run finds them
+    timed(*cases[name])
   load0 = _harness.loadavg()
-  samples = _harness.interleaved({n: (lambda a=a: timed(a)) for n, a in cases.items()}, repeats)
+  samples = _harness.interleaved({n: (lambda c=c: timed(*c)) for n, c in cases.items()}, repeats)
   load1 = _harness.loadavg()
   rows = [_row(n, samples[n]) for n in cases]
   base, mj, dist = (r["wall_median_s"] for r in rows[:3])
@@ -212,8 +236,9 @@ def startup(*, repeats: int, import_runs: int, baseline: dict[str, float]) -> di
   )
   table += (
     f"\nwhole processes, medians of {repeats} interleaved runs; twsbr run: a 5 s LQR episode "
-    "included; worker ready: a LocalCluster worker's imports and its first task's spec rebuild "
-    f"(the campaign_scaling spec); load average {load0} before, {load1} after"
+    "included, its design from the design cache (a first run's: cache off); worker ready: a "
+    "LocalCluster worker's imports and its first task's spec rebuild (the campaign_scaling "
+    f"spec); load average {load0} before, {load1} after"
   )
   return {"rows": rows, "table": table, "loadavg": [load0, load1]}
 

@@ -145,6 +145,27 @@ def _on_interrupt(command: str | None) -> int:
   return EXIT_INTERRUPTED
 
 
+# the commands that draw nothing: their process imports MuJoCo without OpenGL (_gl_off)
+HEADLESS = frozenset({"run"})
+
+
+def _gl_off(command: str | None, argv: list[str] | None) -> bool:
+  """Set MUJOCO_GL=disable for the preload's import (True: set here, to be removed).
+
+  Why: with OpenGL on, ``import mujoco`` imports glfw, which starts a Python
+  subprocess to read its library's version (~50-80 ms of a 0.4 s ``twsbr
+  run``, issue 24), and a HEADLESS command renders nothing. Only in a process
+  started as the command (argv None: the console script, ``python -m``),
+  before MuJoCo is imported and when MUJOCO_GL is not the user's choice: a
+  caller's own process (``main(argv)`` in a test or a notebook) keeps its
+  rendering.
+  """
+  if argv is not None or command not in HEADLESS or "MUJOCO_GL" in os.environ or "mujoco" in sys.modules:
+    return False
+  os.environ["MUJOCO_GL"] = "disable"
+  return True
+
+
 def main(argv: list[str] | None = None) -> int:
   command = None
   try:
@@ -164,8 +185,13 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command
         handler = resolve(COMMANDS[command][1])
         preload = getattr(sys.modules.get(getattr(handler, "__module__", "")), "PRELOAD", {})
-        for name in preload.get(getattr(handler, "__name__", ""), ()):
-          importlib.import_module(name)
+        gl_off = _gl_off(command, argv)
+        try:
+          for name in preload.get(getattr(handler, "__name__", ""), ()):
+            importlib.import_module(name)
+        finally:
+          if gl_off:  # read by MuJoCo's import only: no child process inherits it
+            os.environ.pop("MUJOCO_GL", None)
       if pending(clear=False) is not None:
         pending()
         return _on_interrupt(command)

@@ -22,9 +22,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.linalg
 
 from twsbr_mj.controllers.base import DesignError
+from twsbr_mj.core import diskcache
 
 # singular values of the controllability matrix below this fraction of the
 # largest are taken as zero (the uncontrollable mode of the velocity form sits
@@ -84,7 +84,9 @@ def controllable_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
   Ac, Bc, Qc = Tc.T @ A @ Tc, Tc.T @ B, Tc.T @ Q @ Tc
   Qc = (Qc + Qc.T) / 2
   try:
-    Pc = scipy.linalg.solve_discrete_are(Ac, Bc, Qc, R)
+    (Pc,) = diskcache.arrays(
+      "dare.solve_discrete_are", (Ac, Bc, Qc, R), lambda: (_scipy().solve_discrete_are(Ac, Bc, Qc, R),)
+    )
   except (np.linalg.LinAlgError, ValueError) as e:
     raise DesignError(
       f"the Riccati equation on the controllable subspace has no stabilising solution ({e})"
@@ -106,6 +108,15 @@ def controllable_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
 # python-control costs ~1 s to import (scipy.signal, matplotlib) and, without slycot, its
 # dlqr/lqr/dlqe are these SciPy calls: the same operations in the same order give the
 # same floats (tests/controllers/test_dare.py checks them against python-control).
+# scipy.linalg itself costs ~0.3 s to import: a process's first design of each kind may
+# come from the disk, the floats a previous process computed (twsbr_mj.core.diskcache).
+
+
+def _scipy():
+  """scipy.linalg, imported when a design has to be computed."""
+  import scipy.linalg
+
+  return scipy.linalg
 
 
 def dlqr(
@@ -129,7 +140,12 @@ def lqr(
   python-control's ``lqr(A, B, Q, R)``; SciPy's errors pass through.
   """
   A, B, Q, R = (np.array(M, ndmin=2, dtype=float) for M in (A, B, Q, R))
-  X = scipy.linalg.solve_continuous_are(A, B, Q, R)
+  K, X, E = diskcache.arrays("dare.lqr", (A, B, Q, R), lambda: _lqr(A, B, Q, R))
+  return K, X, E
+
+
+def _lqr(A, B, Q, R):
+  X = _scipy().solve_continuous_are(A, B, Q, R)
   K = np.linalg.solve(R, B.T @ X)
   E, _ = np.linalg.eig(A - B @ K)
   return K, X, E
@@ -150,8 +166,14 @@ def dlqe(
 
 def _dare(A, B, Q, R, S):
   """(G, X, L) of python-control's ``dare(A, B, Q, R, S)`` by its SciPy method."""
-  X = scipy.linalg.solve_discrete_are(A, B, Q, R, e=None, s=S)
+  G, X, L = diskcache.arrays("dare.dare", (A, B, Q, R, S), lambda: _scipy_dare(A, B, Q, R, S))
+  return G, X, L
+
+
+def _scipy_dare(A, B, Q, R, S):
+  linalg = _scipy()
+  X = linalg.solve_discrete_are(A, B, Q, R, e=None, s=S)
   rhs = B.T @ X @ A if S is None else B.T @ X @ A + S.T
-  G = scipy.linalg.solve(B.T @ X @ B + R, rhs)
-  L = scipy.linalg.eigvals(A - B @ G)
+  G = linalg.solve(B.T @ X @ B + R, rhs)
+  L = linalg.eigvals(A - B @ G)
   return G, X, L

@@ -23,9 +23,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import linalg
 
 from twsbr_mj.controllers.base import ControlInfo
+from twsbr_mj.core import lazy_linalg as linalg  # scipy.linalg.expm, SciPy imported on first need
 from twsbr_mj.core import validators
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.robot import analytic

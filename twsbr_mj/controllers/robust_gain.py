@@ -16,9 +16,11 @@ This gain is chosen to be stable on the whole box instead:
 * **Full gain.** K (2, 6): both rows carry k on the sagittal states; the yaw
   columns are dlqr's (the yaw loop decouples at upright).
 
-:func:`design_robust_gain` caches its result per (robot, settings), so a
-campaign worker designs once per process. :class:`RobustFeedback` is the gain
-as a plain state-feedback controller (kind ``robust``).
+:func:`design_robust_gain` caches its result per (robot, settings), in the
+process and on disk (:mod:`twsbr_mj.core.diskcache`), so a campaign's workers
+find the design its driver made when it checked the spec.
+:class:`RobustFeedback` is the gain as a plain state-feedback controller
+(kind ``robust``).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from twsbr_mj.controllers.base import DEFAULT_TS, DesignError, StateFeedback
-from twsbr_mj.core import validators
+from twsbr_mj.core import diskcache, validators
 from twsbr_mj.robot import analytic
 from twsbr_mj.robot.params import RobotParams
 
@@ -147,11 +149,9 @@ def design_robust_gain(
   params: RobotParams | None = None, settings: RobustGainSettings | None = None, **options
 ):
   """The :class:`RobustGain` for ``params`` (nominal robot, default RobotParams())
-  and ``settings`` (or its fields as keyword ``options``); cached per (params, settings)."""
-  from scipy import optimize
-
-  from twsbr_mj.controllers.lqr import design_lqr
-
+  and ``settings`` (or its fields as keyword ``options``); cached per (params, settings)
+  in the process and on disk (:mod:`twsbr_mj.core.diskcache`: the floats a previous
+  process designed, bit for bit; design_time is then this process's lookup)."""
   params = params if params is not None else RobotParams()
   settings = settings if settings is not None else RobustGainSettings(**options)
   key = (params, settings)
@@ -159,6 +159,39 @@ def design_robust_gain(
   if hit is not None:
     return hit
   t0 = time.perf_counter()
+  K, k, worst, nominal, n_robots = diskcache.arrays(
+    "robust_gain.design",
+    (_fields(params), _fields(settings)),
+    lambda: _design(params, settings),
+    first_calls=False,  # seconds of work: every process looks it up
+  )
+  out = RobustGain(
+    K=K,
+    k=k,
+    worst_rho=float(worst),
+    nominal_rho=float(nominal),
+    n_robots=int(n_robots),
+    settings=settings,
+    design_time=time.perf_counter() - t0,
+  )
+  if len(_CACHE) > 16:
+    _CACHE.clear()
+  _CACHE[key] = out
+  return out
+
+
+def _fields(obj) -> tuple:
+  """((name, value), ...) of a dataclass: the design's inputs as plain data (the disk key)."""
+  return tuple((f.name, getattr(obj, f.name)) for f in dataclasses.fields(obj))
+
+
+def _design(params: RobotParams, settings: RobustGainSettings):
+  """(K (2, 6), k (4,), worst rho, nominal rho, n robots): the design of
+  :func:`design_robust_gain` (module docstring); DesignError if no gain is stable on the box."""
+  from scipy import optimize  # ~0.3 s to import: only when a design is computed
+
+  from twsbr_mj.controllers.lqr import design_lqr
+
   robots = box_robots(params, settings)
   models = [sagittal_model(r, settings.Ts) for r in robots]
   A = np.stack([a for a, _ in models])
@@ -184,19 +217,7 @@ def design_robust_gain(
   K[:, list(SAGITTAL)] = k
   A0, b0 = sagittal_model(params, settings.Ts)
   nominal = float(spectral_radii(A0[None], b0[None], k)[0])
-  out = RobustGain(
-    K=K,
-    k=k,
-    worst_rho=worst,
-    nominal_rho=nominal,
-    n_robots=len(robots),
-    settings=settings,
-    design_time=time.perf_counter() - t0,
-  )
-  if len(_CACHE) > 16:
-    _CACHE.clear()
-  _CACHE[key] = out
-  return out
+  return K, k, worst, nominal, len(robots)
 
 
 class RobustFeedback(StateFeedback):

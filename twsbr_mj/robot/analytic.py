@@ -226,7 +226,8 @@ def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray
   same to the last bit (tests/robot/test_analytic.py). No checks: see
   :func:`discretize`.
   """
-  from scipy import linalg  # here: importing the plant needs no SciPy
+  # scipy.linalg.expm, imported on a miss of the design cache (importing the plant needs no SciPy)
+  from twsbr_mj.core import lazy_linalg as linalg
 
   n, m = A.shape[0], B.shape[1]
   em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
