@@ -38,8 +38,9 @@ any speed (issue 26: <= 1.4 us at the default rates). Each logged file is
 read back whole (``read_log``) and its time reported beside.
 
 ``python -m benchmarks.logging_cost [--smoke] [--timestep S --integrator NAME
---contact-timeconst S]`` (issue 26's physics: ``--timestep 0.0005
---integrator implicitfast --contact-timeconst 0.001``)
+--contact-timeconst S --contact-cone NAME]`` (issue 26's physics: ``--timestep
+0.0005 --integrator implicitfast --contact-timeconst 0.001 --contact-cone
+pyramidal``)
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ import numpy as np
 from benchmarks import _harness
 from twsbr_mj.controllers.base import DEFAULT_TS
 from twsbr_mj.controllers.lqr import LQRController
+from twsbr_mj.core.choices import CONTACT_CONES
 from twsbr_mj.core.tables import format_table
 from twsbr_mj.log.reader import read_log
 from twsbr_mj.log.writer import McapLogger
@@ -159,7 +161,8 @@ def _row(rows: list[dict], case_ends: str) -> dict:
 
 def run(*, smoke: bool, physics: dict | None = None) -> dict:
   """``physics``: SimOptions fields other than the defaults (timestep,
-  integrator, contact_timeconst), e.g. issue 26's 0.5 ms implicitfast steps."""
+  integrator, contact_timeconst, contact_cone), e.g. issue 26's 0.5 ms
+  implicitfast steps."""
   robot = RobotModel(options=SimOptions(**(physics or {})))
   ctrl = LQRController(robot.params, Ts=TS)
   duration = 2.0 if smoke else scenarios.BUILTIN["pulse"].duration
@@ -348,6 +351,9 @@ def main(argv=None) -> int:
   p.add_argument("--timestep", type=float, help="physics step [s] (default: SimOptions')")
   p.add_argument("--integrator", help="MuJoCo integrator (default: SimOptions')")
   p.add_argument("--contact-timeconst", type=float, help="wheel-floor contact time constant [s]")
+  p.add_argument(
+    "--contact-cone", choices=CONTACT_CONES, help="wheel-floor friction cone (default: SimOptions')"
+  )
   args = p.parse_args(argv)
   physics = {
     k: v
@@ -355,6 +361,7 @@ def main(argv=None) -> int:
       ("timestep", args.timestep),
       ("integrator", args.integrator),
       ("contact_timeconst", args.contact_timeconst),
+      ("contact_cone", args.contact_cone),
     )
     if v is not None
   }

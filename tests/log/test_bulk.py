@@ -135,15 +135,26 @@ def test_batches_equal_protobufs_own_serialiser(spec):
     assert ours[i] == msg.SerializeToString(), (spec.name, i)
 
 
-def test_frame_transforms_batch_equals_the_sdks_bytes():
+# the robot's frames, and frames whose transforms are as long but whose
+# names are not (so their slots are not the same distance apart), and more
+FRAME_SETS = [
+  FRAMES,
+  [("ab", "cdef"), ("abc", "def"), ("abcd", "ef"), ("ab", "cdef"), ("ab", "cdef")],
+  [("w", "a"), ("w", "b"), ("world", "chassis"), ("w", "c")],
+]
+
+
+@pytest.mark.parametrize("frames", FRAME_SETS, ids=["robot", "same-length", "mixed"])
+def test_frame_transforms_batch_equals_the_sdks_bytes(frames):
   """Non-zero stamps and values (the SDK leaves zero fields out): byte for
-  byte the SDK's own FrameTransforms encoding, rows of two varint layouts."""
+  byte the SDK's own FrameTransforms encoding, rows of two varint layouts;
+  frames written in groups of the same layout or alone."""
   rng = np.random.default_rng(5)
   ns = np.array([1_000_000_007, 1_010_000_000 + 3, 3_600_123_456_789, 2_000_000_001])
-  n = ns.size
-  tr = rng.normal(size=(n, 3, 3))
-  ro = rng.normal(size=(n, 3, 4))
-  ours = enc.frame_transforms_batch(ns, FRAMES, tr, ro).payloads()
+  n, m = ns.size, len(frames)
+  tr = rng.normal(size=(n, m, 3))
+  ro = rng.normal(size=(n, m, 4))
+  ours = enc.frame_transforms_batch(ns, frames, tr, ro).payloads()
   for i in range(n):
     stamp = Timestamp(int(ns[i] // 10**9), int(ns[i] % 10**9))
     sdk = FrameTransforms(
@@ -155,7 +166,7 @@ def test_frame_transforms_batch_equals_the_sdks_bytes():
           translation=Vector3(x=tr[i, j, 0], y=tr[i, j, 1], z=tr[i, j, 2]),
           rotation=Quaternion(x=ro[i, j, 0], y=ro[i, j, 1], z=ro[i, j, 2], w=ro[i, j, 3]),
         )
-        for j, (p, c) in enumerate(FRAMES)
+        for j, (p, c) in enumerate(frames)
       ]
     ).encode()
     assert ours[i] == sdk, i
@@ -397,3 +408,56 @@ def test_a_file_of_batches_holds_what_the_sdks_own_writer_writes(tmp_path):
   assert a[1] == b[1]
   assert a[2] == b[2]
   assert a[3] == b[3] and len(a[3]) == 2
+
+
+def test_split_columns_written_as_blocks_hold_the_same_bytes():
+  """The parts of a record column (x: theta..dphi, ...) written as one
+  strided copy of their block: the previous encoders' bytes (digests above),
+  for contiguous, strided and gathered blocks."""
+  st, ct, ns, _, _ = _inputs()
+  groups = [
+    ("theta", "psi", "dtheta", "dpsi", "phi", "dphi"),
+    ("x", "y"),
+    ("v_l", "v_r"),
+    ("theta_ref", "psi_ref", "phi_ref"),
+  ]
+  wide = {g: np.repeat(np.column_stack([st[k] for k in g]), 3, axis=0) for g in groups}
+  picks = (lambda w: w[::3], lambda w: np.ascontiguousarray(w[::3]), lambda w: w[np.arange(0, w.shape[0], 3)])
+  for pick in picks:
+    blocks_ = {g: pick(w) for g, w in wide.items()}
+    cols = dict(st)
+    for g, b in blocks_.items():
+      cols.update({k: b[:, j] for j, k in enumerate(g)})
+    batch = enc.protobuf_batch(enc.STATE, cols, ns, blocks=blocks_)
+    assert _digest(batch.payloads()) == BEFORE["state"]
+  u = np.column_stack([ct["v_l"], ct["v_r"]])
+  batch = enc.protobuf_batch(enc.CONTROL, ct, ns, blocks={("v_l", "v_r"): u})
+  assert _digest(batch.payloads()) == BEFORE["control"]
+
+
+@pytest.mark.parametrize("rate", [record.PHYSICS, record.CONTROL])
+def test_viewer_batch_is_the_encoder_of_the_viewer_columns(robot, rate):
+  """What the writer encodes (:func:`viewer_batch`: split columns as blocks,
+  rows as a strided view or an index array): the bytes of protobuf_batch of
+  viewer_columns, field by field."""
+  sc = scenarios.load("pulse").with_changes(duration=0.7)
+  rec = sim.run(robot, LQRController(robot.params, Ts=0.1), sc)
+  n = rec.n_phys if rate == record.PHYSICS else rec.n_ctrl
+  spec = enc.VIEWER_SPECS[rate]
+  for rows in (slice(0, n), slice(1, n, 4), np.arange(3, n, 5), slice(n - 1, n)):
+    ns = np.arange(len(range(n)[rows]) if isinstance(rows, slice) else rows.size, dtype=np.int64)
+    want = enc.protobuf_batch(spec, enc.viewer_columns(rec, rate, rows), ns).payloads()
+    assert list(enc.viewer_batch(rec, rate, rows, ns).payloads()) == list(want), rows
+
+
+def test_schema_messages_are_pyarrows_for_every_first_row(robot):
+  """A block's schema message, made once per number of digits of its first
+  row and then reused with the digits written in: pyarrow's own, for first
+  rows of 1 to 7 digits, each more than once."""
+  sc = scenarios.load("pulse").with_changes(duration=0.3)
+  rec = sim.run(robot, LQRController(robot.params, Ts=0.1), sc)
+  for rate in record.RATES:
+    schema = blocks.arrow_schema(rec.settings, rate)
+    for start in (0, 7, 3, 10, 99, 42, 100, 2000, 4000, 99999, 123456, 1234567, 7654321, 0):
+      want = schema.with_metadata({"first_row": str(start), "rate": rate}).serialize().to_pybytes()
+      assert blocks._schema_message(schema, rate, start) == want, (rate, start)

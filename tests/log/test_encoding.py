@@ -335,3 +335,38 @@ def test_layout_plots_only_fields_the_log_has():
     return leaves(node["first"]) | leaves(node["second"])
 
   assert leaves(lay["layout"]) == set(lay["configById"])
+
+
+def test_quat_mul_xyzw_is_quat_mul_bit_for_bit():
+  """The frames' rotations in few NumPy passes: quat_mul's bits, reordered
+  x, y, z, w, also for NaN, infinities, -0.0 and subnormals."""
+  from twsbr_mj.log.scene import quat_mul_xyzw, wxyz_to_xyzw
+
+  rng = np.random.default_rng(3)
+  a, b = rng.normal(size=(2, 400, 2, 4)) * 10.0 ** rng.integers(-300, 300, size=(2, 400, 2, 4))
+  special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, 1.0])
+  a[:50] = rng.choice(special, size=(50, 2, 4))
+  b[25:75] = rng.choice(special, size=(50, 2, 4))
+  with np.errstate(all="ignore"):
+    want = wxyz_to_xyzw(quat_mul(a, b))
+    got = quat_mul_xyzw(a, b)
+    const = quat_mul_xyzw(a[0], b)  # one quaternion per frame, as the hinges' rest poses
+    want_const = wxyz_to_xyzw(quat_mul(np.broadcast_to(a[0], b.shape), b))
+  assert got.tobytes() == want.tobytes()
+  assert const.tobytes() == want_const.tobytes()
+
+
+def test_varints_of_small_values_match_protobuf():
+  """One-byte varints (flags, status, small counts) take a short path: the
+  same bytes as protobuf's encoder, and as the general path's."""
+  from google.protobuf.internal import encoder
+
+  for values in (np.array([0, 1, 0, 1], bool), np.array([0, 3, 127, 5], np.int8), np.arange(128)):
+    buf, length = enc.varint(values)
+    assert buf.shape == (values.size, 1) and length.tolist() == [1] * values.size
+    for v, row, n in zip(values.tolist(), buf, length):
+      out = []
+      encoder._EncodeSignedVarint(out.append, int(v))
+      assert bytes(row[:n]) == b"".join(out)
+  buf, length = enc.varint(np.array([5, 128]))
+  assert length.tolist() == [1, 2] and bytes(buf[0, :1]) == b"\x05" and bytes(buf[1]) == b"\x80\x01"

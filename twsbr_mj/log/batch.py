@@ -96,6 +96,11 @@ class MessageBatch:
   def of(cls, payloads: Sequence[bytes], log_ns) -> MessageBatch:
     """A batch of payloads encoded elsewhere (one /scene, /limits or /metrics message)."""
     log_ns = np.asarray(log_ns, dtype=np.int64).reshape(len(payloads))
+    if len(payloads) == 1:  # /scene, /limits at every flush: no joins, no cumsum
+      (p,) = payloads
+      buf = np.empty(RECORD_HEADER + len(p), np.uint8)  # the header: fill_headers' to write
+      buf[RECORD_HEADER:] = np.frombuffer(p, np.uint8)
+      return cls(buf, np.zeros(1, np.int64), np.array([len(p)], np.int64), log_ns, None)
     sizes = np.array([len(p) for p in payloads], np.int64)
     starts = np.zeros(len(payloads), np.int64)
     np.cumsum(sizes[:-1] + RECORD_HEADER, out=starts[1:])

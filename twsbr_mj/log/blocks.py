@@ -80,37 +80,92 @@ def _array(field: pa.Field, data: np.ndarray) -> pa.Array:
 
 # (rate's columns: (name, dtype, row shape), rows) -> the record batch message's
 # bytes before its body (continuation, length, flatbuffer metadata); or None
-# where the body is not the columns' bytes back to back (see _batch_message)
+# where the body is not the columns' buffers back to back (see _batch_message)
 _PREFIXES: dict[tuple, bytes | None] = {}
 _UNKNOWN = object()
+_ZEROS = bytes(8)
+
+
+def _body(columns: list[np.ndarray]) -> list:
+  """The buffers of a record batch body of non-nullable ``columns``: each
+  column's values (booleans bit-packed, LSB first), zero-padded to a multiple
+  of 8 bytes (Arrow IPC's alignment; no validity bitmaps, and a fixed-size
+  list has no buffer of its own). Contiguous columns are the record's memory
+  as it is."""
+  parts: list = []
+  for c in columns:
+    data = np.packbits(c, bitorder="little") if c.dtype == np.bool_ else np.ascontiguousarray(c)
+    parts.append(data)
+    if data.nbytes % 8:
+      parts.append(_ZEROS[: -data.nbytes % 8])
+  return parts
 
 
 def _batch_message(schema: pa.Schema, columns: list[np.ndarray]) -> list:
   """The record batch IPC message of ``columns`` (rows of the record's
   buffers, in schema order), as buffers to write one after the other.
 
-  A block of float64 columns only (the physics rate's) has a body that is
-  the columns' bytes back to back (every buffer a multiple of 8 bytes, no
-  validity bitmaps), and a metadata part that depends only on the schema and
-  the row count: it is taken once from pyarrow's own serialisation (and
-  checked against it), then the columns are written from the record's memory
-  as they are. Any other block is pyarrow's serialisation."""
+  Its body is the columns' buffers back to back (:func:`_body`), and its
+  metadata part depends only on the schema and the row count: it is taken
+  once per row count from pyarrow's own serialisation (and the body checked
+  against it), then the columns are written from the record's memory (the
+  physics rows, all float64, not copied at all; the control rows' flags
+  packed). Should pyarrow's body ever differ from :func:`_body`, the block is
+  pyarrow's serialisation every time."""
   n = columns[0].shape[0]
   key = (tuple((f.name, c.dtype.str, c.shape[1:]) for f, c in zip(schema, columns)), n)
   prefix = _PREFIXES.get(key, _UNKNOWN)
   if isinstance(prefix, bytes):
-    return [prefix, *columns]
+    return [prefix, *_body(columns)]
   arrays = [_array(f, c) for f, c in zip(schema, columns)]
   message = pa.RecordBatch.from_arrays(arrays, schema=schema).serialize()
   if prefix is _UNKNOWN:
     prefix = None
-    if all(c.dtype == np.float64 and c.flags.c_contiguous for c in columns):
-      body = b"".join(c.tobytes() for c in columns)
-      head = message.size - len(body)
-      if head > 0 and message[head:].equals(pa.py_buffer(body)):
-        prefix = message[:head].to_pybytes()
+    body = b"".join(memoryview(p).cast("B") for p in _body(columns))
+    head = message.size - len(body)
+    if head > 0 and message[head:].equals(pa.py_buffer(body)):
+      prefix = message[:head].to_pybytes()
     _PREFIXES[key] = prefix
   return [message]
+
+
+# (id of a rate's schema, rate, digits of the first row) -> (that schema, its
+# message for some first row, where those digits are in it, checked): the
+# message of another first row of as many digits is the same but for them
+_SCHEMA_MESSAGES: dict[tuple, tuple[pa.Schema, bytes, int, bool]] = {}
+_MAX_SCHEMAS = 64  # entries kept (a process logs many runs: two schemas each)
+
+
+def _serialize(schema: pa.Schema, rate: str, start: int) -> bytes:
+  return schema.with_metadata({"first_row": str(start), "rate": rate}).serialize().to_pybytes()
+
+
+def _schema_message(schema: pa.Schema, rate: str, start: int) -> bytes:
+  """The IPC schema message of ``schema`` with the metadata ``first_row`` =
+  ``start`` and ``rate``: pyarrow's serialisation, made once per number of
+  digits of ``start`` (the flatbuffer's layout depends only on the strings'
+  lengths), then the digits written into a copy (checked against pyarrow
+  once, at its first reuse; serialised every time if it ever differed)."""
+  digits = str(start).encode()
+  key = (id(schema), rate, len(digits))
+  hit = _SCHEMA_MESSAGES.get(key)
+  if hit is None or hit[0] is not schema:  # new, or another schema at a reused id
+    message = _serialize(schema, rate, start)
+    needle = len(digits).to_bytes(4, "little") + digits + b"\0"
+    at = message.find(needle) + 4 if message.count(needle) == 1 else -1
+    if len(_SCHEMA_MESSAGES) >= _MAX_SCHEMAS:
+      _SCHEMA_MESSAGES.clear()
+    _SCHEMA_MESSAGES[key] = (schema, message, at, False)
+    return message
+  _, message, at, checked = hit
+  if at < 0:
+    return _serialize(schema, rate, start)
+  out = message[:at] + digits + message[at + len(digits) :]
+  if not checked:
+    real = _serialize(schema, rate, start)
+    _SCHEMA_MESSAGES[key] = (schema, message, at if real == out else -1, True)
+    return real
+  return out
 
 
 def encode_parts(
@@ -119,11 +174,11 @@ def encode_parts(
   """Rows [start, stop) of ``rate`` as one Arrow IPC stream, in its parts
   (schema message, record batch message, end of stream) for a writer to write
   one after the other: the physics rows are not copied at all
-  (:func:`_batch_message`), the control rows once (``schema``: the rate's
-  :func:`arrow_schema`, if the caller keeps it across blocks)."""
-  schema = (schema or arrow_schema(rec.settings, rate)).with_metadata({"first_row": str(start), "rate": rate})
-  columns = [rec.buffers[f.name][start:stop] for f in schema]
-  return [schema.serialize(), *_batch_message(schema, columns), _EOS]
+  (:func:`_batch_message`; ``schema``: the rate's :func:`arrow_schema`, if
+  the caller keeps it across blocks)."""
+  base = schema or arrow_schema(rec.settings, rate)
+  columns = [rec.buffers[f.name][start:stop] for f in base]
+  return [_schema_message(base, rate, start), *_batch_message(base, columns), _EOS]
 
 
 def encode(rec: RunRecord, rate: str, start: int, stop: int, *, schema: pa.Schema | None = None) -> bytes:

@@ -122,11 +122,11 @@ CONTROL = MessageSpec(
 VIEWER_SPECS = {record.PHYSICS: STATE, record.CONTROL: CONTROL}
 
 
-def viewer_columns(rec, rate: str, rows) -> dict[str, np.ndarray]:
-  """The viewer message columns (field name -> (n,) or (n, k) array) of
-  ``rows`` (an index array or slice) of the record ``rec``: the writer's one
-  mapping from the record to the viewer channels."""
+def _viewer_columns(rec, rate: str, rows) -> tuple[dict[str, np.ndarray], dict[tuple[str, ...], np.ndarray]]:
+  """:func:`viewer_columns`, and the (n, k) block of each split column of k
+  > 1 doubles (its parts' names -> block), for :func:`protobuf_batch`."""
   cols: dict[str, np.ndarray] = {}
+  split: dict[tuple[str, ...], np.ndarray] = {}
   for c in record.columns_at(rate):
     buf = rec.buffers.get(c.name)
     if buf is None or c.viewer == "time":
@@ -135,12 +135,29 @@ def viewer_columns(rec, rate: str, rows) -> dict[str, np.ndarray]:
       block = buf[rows]
       for j, p in enumerate(c.parts):
         cols[p.name] = block[:, j]
+      if len(c.parts) > 1 and block.dtype == np.float64:
+        split[tuple(p.name for p in c.parts)] = block
     else:
       cols[c.field_name] = buf[rows]
   for d in record.DERIVED:
     if d.rate == rate:
       cols[d.name] = record.derived_values(d.name, rec, rows)
-  return cols
+  return cols, split
+
+
+def viewer_columns(rec, rate: str, rows) -> dict[str, np.ndarray]:
+  """The viewer message columns (field name -> (n,) or (n, k) array) of
+  ``rows`` (an index array or slice) of the record ``rec``: the writer's one
+  mapping from the record to the viewer channels."""
+  return _viewer_columns(rec, rate, rows)[0]
+
+
+def viewer_batch(rec, rate: str, rows, log_ns) -> MessageBatch:
+  """The viewer messages of ``rows`` of ``rec`` stamped ``log_ns`` (n,) [ns]:
+  :func:`protobuf_batch` of :func:`viewer_columns` (the same bytes), each
+  split column's doubles written in one strided copy."""
+  cols, split = _viewer_columns(rec, rate, rows)
+  return protobuf_batch(VIEWER_SPECS[rate], cols, log_ns, blocks=split)
 
 
 LIMITS = MessageSpec(
@@ -331,6 +348,8 @@ def varint(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
   one broadcast shift, the continuation bits by one comparison.
   """
   v = np.asarray(values).astype(np.int64).view(np.uint64)
+  if v.size and v.max() < 0x80:  # one byte each (flags, status, small counts): the byte is the value
+    return v.astype(np.uint8)[:, None], np.ones(v.shape[0], np.intp)
   length = np.searchsorted(_VARINT_LIMITS, v, side="right") + 1
   w = int(length.max()) if v.size else 1
   out = ((v[:, None] >> _SEVENS[:w]) & np.uint64(0x7F)).astype(np.uint8)
@@ -402,12 +421,47 @@ def _no_times(n: int) -> np.ndarray:
   return np.zeros(n, np.int64)
 
 
-def protobuf_batch(spec: MessageSpec, columns: Mapping[str, np.ndarray], log_ns=None) -> MessageBatch:
+_GROUPS: dict[tuple, dict[int, tuple[tuple[str, ...], int]]] = {}
+
+
+def _grouped(slots, present_names: tuple[str, ...], groups: tuple[tuple[str, ...], ...]) -> dict:
+  """{slot index s: (names, k)} where slots s..s+k-1 are the double fields
+  ``names`` (one of ``groups``), in order, 9 bytes apart (one tag byte each):
+  one strided copy of their (n, k) block writes them all. Found once per
+  layout."""
+  key = (slots, present_names, groups)
+  hit = _GROUPS.get(key)
+  if hit is not None:
+    return hit
+  out = {}
+  for s, (offset, j, kind, size) in enumerate(slots):
+    if kind != "f8" or size != 1:
+      continue
+    for names in groups:
+      k = len(names)
+      if tuple(present_names[j : j + k]) == names and all(
+        s + i < len(slots) and slots[s + i][:4] == (offset + 9 * i, j + i, "f8", 1) for i in range(k)
+      ):
+        out[s] = (names, k)
+  _GROUPS[key] = out
+  return out
+
+
+def protobuf_batch(
+  spec: MessageSpec,
+  columns: Mapping[str, np.ndarray],
+  log_ns=None,
+  *,
+  blocks: Mapping[tuple[str, ...], np.ndarray] | None = None,
+) -> MessageBatch:
   """n rows of ``spec`` as one :class:`MessageBatch` stamped ``log_ns`` (n,)
   [ns] (None: 0); one array per field present, (n,) or (n, count).
 
   Fields missing from ``columns`` (or a "doubles" field with 0 columns) are
-  left out of the message.
+  left out of the message. ``blocks``: {consecutive double fields' names:
+  (n, k) array of their columns}, the same values as ``columns`` holds,
+  written in one copy where the fields lie 9 bytes apart (the parts of a
+  record column: :func:`viewer_batch`).
   """
   n = None
   present = []  # (field index, count)
@@ -441,11 +495,21 @@ def protobuf_batch(spec: MessageSpec, columns: Mapping[str, np.ndarray], log_ns=
   batch, views = MessageBatch.allocate(
     [(b - a, lay[0].size) for a, b, lay in runs], _no_times(n) if log_ns is None else log_ns
   )
+  names = tuple(spec.fields[i].name for i, _ in present) if blocks else ()
   for buf, (a, b, (template, slots)) in zip(views, runs):
     buf[:] = template
-    for offset, j, kind, size in slots:
+    grouped = _grouped(slots, names, tuple(blocks)) if blocks else {}
+    skip = 0
+    for s, (offset, j, kind, size) in enumerate(slots):
+      if skip:
+        skip -= 1
+        continue
       c = cols[j]
-      if kind == "f8":
+      if s in grouped:
+        group, k = grouped[s]
+        _doubles(buf, offset, k, 9)[...] = blocks[group][a:b]
+        skip = k - 1
+      elif kind == "f8":
         _doubles(buf, offset, size)[...] = c[a:b].reshape(b - a, size)
       else:
         buf[:, offset : offset + size] = c[0][a:b, :size]
@@ -460,18 +524,19 @@ def encode_protobuf(spec: MessageSpec, columns: Mapping[str, np.ndarray]) -> lis
 @dataclasses.dataclass(frozen=True)
 class _TfLayout:
   """The byte layout of one FrameTransforms record (header room + message)
-  whose timestamp varints are ``ls`` and ``ln`` bytes long: the template and,
-  per frame, the offsets of its sec and nsec varints, of its first
-  translation double and of its first rotation double (the doubles of a
-  Vector3 or Quaternion are 9 bytes apart: a tag byte, then 8)."""
+  whose timestamp varints are ``ls`` and ``ln`` bytes long: the template and
+  its frame groups, each (first frame's offsets of its sec and nsec varints,
+  of its first translation double and of its first rotation double, frames
+  in the group, bytes from one frame's transform to the next). Consecutive
+  frames whose slots lie the same distance apart (``chassis -> wheel_l``,
+  ``chassis -> wheel_r``: names of the same lengths) are one group, written
+  by one strided copy per field (the doubles of a Vector3 or Quaternion are 9 bytes apart: a tag
+  byte, then 8)."""
 
   template: np.ndarray
   ls: int
   ln: int
-  sec: tuple[int, ...]
-  nsec: tuple[int, ...]
-  tr: tuple[int, ...]
-  rot: tuple[int, ...]
+  groups: tuple[tuple[int, int, int, int, int, int], ...]
 
 
 @functools.lru_cache(maxsize=64)
@@ -479,7 +544,7 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int) -> _TfLayo
   """Built once per layout; encoding then only copies columns into it."""
   stamp_size = 2 + ls + ln
   template = bytearray(RECORD_HEADER)
-  at: dict[str, list[int]] = {"sec": [], "nsec": [], "tr": [], "rot": []}
+  at: dict[str, list[int]] = {"sec": [], "nsec": [], "tr": [], "rot": [], "start": []}
 
   def slot(kind, width):
     at[kind].append(len(template))
@@ -488,6 +553,7 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int) -> _TfLayo
   for parent, child in frames:
     p, c = parent.encode(), child.encode()
     size = 2 + stamp_size + 2 + len(p) + 2 + len(c) + 2 + 27 + 2 + 36
+    at["start"].append(len(template))
     template.extend(_tag(1, _LEN) + _uvarint(size))  # FrameTransforms.transforms[j]
     template.extend(_tag(1, _LEN) + _uvarint(stamp_size))  # .timestamp
     template.extend(_tag(1, _VARINT))
@@ -503,8 +569,24 @@ def _tf_layout(frames: tuple[tuple[str, str], ...], ls: int, ln: int) -> _TfLayo
     for i in range(4):
       template.extend(_tag(i + 1, _I64))
       slot("rot", 8) if i == 0 else template.extend(bytes(8))
-  return _TfLayout(
-    np.frombuffer(bytes(template), np.uint8), ls, ln, *(tuple(at[k]) for k in ("sec", "nsec", "tr", "rot"))
+  at["start"].append(len(template))
+  slots = list(zip(at["sec"], at["nsec"], at["tr"], at["rot"]))
+  groups, j = [], 0
+  while j < len(frames):  # a group: every slot the same step past the previous frame's
+    step = at["start"][j + 1] - at["start"][j]
+    k = j + 1
+    while k < len(frames) and all(b - a == step for a, b in zip(slots[k - 1], slots[k])):
+      k += 1
+    groups.append((*slots[j], k - j, step))
+    j = k
+  return _TfLayout(np.frombuffer(bytes(template), np.uint8), ls, ln, tuple(groups))
+
+
+def _strided(buf: np.ndarray, dtype: str, offset: int, shape: tuple[int, ...], strides: tuple[int, ...]):
+  """A view of ``shape`` (rows first) into the (k, w) uint8 array ``buf``, at
+  byte ``offset`` of each row, ``strides`` bytes apart past the rows'."""
+  return np.ndarray(
+    (buf.shape[0], *shape), dtype=dtype, buffer=buf, offset=offset, strides=(buf.shape[1], *strides)
   )
 
 
@@ -531,12 +613,14 @@ def frame_transforms_batch(
   batch, views = MessageBatch.allocate([(b - a, lay.template.size) for a, b, lay in runs], log_ns)
   for buf, (a, b, lay) in zip(views, runs):
     buf[:] = lay.template
-    s, ns_ = sec[a:b, : lay.ls], nsec[a:b, : lay.ln]
-    for j in range(m):  # the same stamp on every frame
-      buf[:, lay.sec[j] : lay.sec[j] + lay.ls] = s
-      buf[:, lay.nsec[j] : lay.nsec[j] + lay.ln] = ns_
-      _doubles(buf, lay.tr[j], 3, 9)[...] = tr[a:b, j]
-      _doubles(buf, lay.rot[j], 4, 9)[...] = rot[a:b, j]
+    s, ns_ = sec[a:b, None, : lay.ls], nsec[a:b, None, : lay.ln]  # the same stamp on every frame
+    j = 0
+    for at_sec, at_nsec, at_tr, at_rot, g, step in lay.groups:
+      _strided(buf, "u1", at_sec, (g, lay.ls), (step, 1))[...] = s
+      _strided(buf, "u1", at_nsec, (g, lay.ln), (step, 1))[...] = ns_
+      _strided(buf, "<f8", at_tr, (g, 3), (step, 9))[...] = tr[a:b, j : j + g]
+      _strided(buf, "<f8", at_rot, (g, 4), (step, 9))[...] = rot[a:b, j : j + g]
+      j += g
   return batch
 
 

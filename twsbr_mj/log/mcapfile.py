@@ -169,7 +169,11 @@ class McapFile:
     ch.sequence += n
     at = self._append(batch.buf)
     self._index.setdefault(ch.id, []).append((batch.log_ns, batch.starts + at))
-    lo, hi = int(batch.log_ns.min()), int(batch.log_ns.max())
+    if n <= 16:  # a /scene, /limits or /control batch: Python's min and max are cheaper than NumPy's
+      times = batch.log_ns.tolist()
+      lo, hi = min(times), max(times)
+    else:
+      lo, hi = int(batch.log_ns.min()), int(batch.log_ns.max())
     self._chunk_t = [lo, hi] if not self._chunk_t else [min(lo, self._chunk_t[0]), max(hi, self._chunk_t[1])]
     self._counts[ch.id] = self._counts.get(ch.id, 0) + n
     if self._size > self._chunk_size:
@@ -189,18 +193,21 @@ class McapFile:
     chunk_start = self._pos
     chunk_length = 9 + body_len
     # message indexes, one per channel in id order: (log time, offset) u64 pairs
-    indexes: list[bytes] = []
+    indexes: list = []
     offsets: dict[int, int] = {}
     at = chunk_start + chunk_length
+    index_length = 0
     for cid in sorted(self._index):
-      times = np.concatenate([t for t, _ in self._index[cid]])
-      where = np.concatenate([o for _, o in self._index[cid]])
-      pairs = np.empty((times.size, 2), "<u8")
-      pairs[:, 0], pairs[:, 1] = times, where
-      rec = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + 16 * times.size, cid, 16 * times.size)
-      offsets[cid] = at + sum(len(b) for b in indexes)
-      indexes += [rec, pairs.tobytes()]
-    index_length = sum(len(b) for b in indexes)
+      entries = self._index[cid]
+      pairs = np.empty((sum(t.shape[0] for t, _ in entries), 2), "<u8")  # written from the batches' arrays
+      k = 0
+      for t, o in entries:
+        pairs[k : k + t.shape[0], 0], pairs[k : k + t.shape[0], 1] = t, o
+        k += t.shape[0]
+      rec = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + pairs.nbytes, cid, pairs.nbytes)
+      offsets[cid] = at + index_length
+      indexes += [rec, pairs]
+      index_length += len(rec) + pairs.nbytes
     self._write([head, stored, *indexes], later=True)
     self._chunk_indexes.append(
       ChunkIndex(

@@ -49,6 +49,24 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
   )
 
 
+# quat_mul's terms, the components in Foxglove's order (x, y, z, w): each is
+# a_i * b_j (wxyz indices, flattened i * 4 + j) for its four terms, and the
+# terms' signs (the first always +); x - y is x + (-y) in IEEE arithmetic, so
+# the sums are quat_mul's, bit for bit
+_XYZW_TERMS = np.array([[1, 4, 11, 14], [2, 7, 8, 13], [3, 6, 9, 12], [0, 5, 10, 15]])
+_XYZW_SIGNS = np.array([[1, 1, 1, -1], [1, -1, 1, 1], [1, 1, -1, 1], [1, -1, -1, -1]], dtype=float).T
+
+
+def quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+  """wxyz_to_xyzw(quat_mul(a, b)) for (..., 4) wxyz quaternions, the same
+  bits, in a few NumPy passes instead of one per product: every product
+  a_i * b_j at once, then each component's terms summed in quat_mul's order."""
+  p = np.asarray(a, dtype=float)[..., :, None] * np.asarray(b, dtype=float)[..., None, :]
+  t = p.reshape(*p.shape[:-2], 16)[..., _XYZW_TERMS]  # (..., 4 components, 4 terms)
+  s = _XYZW_SIGNS
+  return ((t[..., 0] + s[1] * t[..., 1]) + s[2] * t[..., 2]) + s[3] * t[..., 3]
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
   # np.cross spends ~20 us in argument handling per call; this is plain arithmetic
   a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -223,6 +241,7 @@ class SceneModel:
     # quaternions (h, 4) and positions (h, 3)
     hinges = [i for i, f in enumerate(self.frames) if f.kind == "hinge" and not any(f.joint_pos)]
     self._hinges = np.array(hinges, dtype=np.intp)
+    self._others = [i for i in range(len(self.frames)) if i not in hinges]
     self._hinge_qpos = np.array([self.frames[i].qpos_adr for i in hinges], dtype=np.intp)
     self._hinge_axis = np.array(
       [np.asarray(self.frames[i].axis) / np.linalg.norm(self.frames[i].axis) for i in hinges]
@@ -249,14 +268,14 @@ class SceneModel:
       half = 0.5 * qpos[:, self._hinge_qpos]  # (n, h)
       q_joint = np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * self._hinge_axis], axis=-1)
       tr[:, self._hinges] = self._hinge_pos
-      rot[:, self._hinges] = wxyz_to_xyzw(quat_mul(np.broadcast_to(self._hinge_quat, q_joint.shape), q_joint))
-    for i, f in enumerate(self.frames):
-      if i in self._hinges:
-        continue
+      rot[:, self._hinges] = quat_mul_xyzw(self._hinge_quat, q_joint)
+    for i in self._others:
+      f = self.frames[i]
       if f.kind == "free":
         a = f.qpos_adr
         tr[:, i] = qpos[:, a : a + 3]
-        rot[:, i] = wxyz_to_xyzw(qpos[:, a + 3 : a + 7])
+        rot[:, i, :3] = qpos[:, a + 4 : a + 7]  # wxyz -> xyzw
+        rot[:, i, 3] = qpos[:, a + 3]
       elif f.kind == "hinge":
         half = 0.5 * qpos[:, f.qpos_adr]
         axis = np.asarray(f.axis) / np.linalg.norm(f.axis)

@@ -671,8 +671,7 @@ class McapLogger:
   def _push_control(self, rec: record.RunRecord) -> None:
     a, b = self._sent[record.CONTROL], self._final[record.CONTROL]
     if b > a:
-      cols = enc.viewer_columns(rec, record.CONTROL, slice(a, b))
-      self._send("control", enc.encode_batch(enc.CONTROL, cols, _ns(rec.buffers["tc"][a:b]), self.encoding))
+      self._send("control", enc.viewer_batch(rec, record.CONTROL, slice(a, b), _ns(rec.buffers["tc"][a:b])))
       self._sent[record.CONTROL] = b
 
   def _flush(self) -> None:
@@ -715,23 +714,24 @@ class McapLogger:
     rows = np.arange(-(-a // m) * m, b, m)
     t_all = rec.buffers["t"]
     if rows.size:
-      ns = _ns(t_all[rows])
+      sel = slice(int(rows[0]), b, m)  # every m-th row as a strided view of the record (no gather)
+      ns = _ns(t_all[sel])
       if self._scene_due and ns[0] > 0:  # each flushed chunk starts with the scene
         self._log_scene(int(ns[0]))
         self._scene_due = False
-      cols = enc.viewer_columns(rec, record.PHYSICS, slice(a, b) if m == 1 else rows)
-      self._send("state", enc.encode_batch(enc.STATE, cols, ns, self.encoding), rows)
+      self._send("state", enc.viewer_batch(rec, record.PHYSICS, sel, ns), rows)
     q = self._tf_decimation
     tf_rows = np.arange(-(-a // q) * q, b, q)
     if tf_rows.size:
       qpos = rec.buffers.get("qpos")
       qp = (
-        qpos[tf_rows]
+        qpos[int(tf_rows[0]) : b : q]
         if qpos is not None
         else qpos_from_state(self.robot, rec.buffers["x"][tf_rows], rec.buffers["pos"][tf_rows])
       )
       tr, rot = self.scene.transforms(qp)
-      self._send("tf", enc.frame_transforms_batch(_ns(t_all[tf_rows]), self._frames, tr, rot), tf_rows)
+      ns = _ns(t_all[int(tf_rows[0]) : b : q])
+      self._send("tf", enc.frame_transforms_batch(ns, self._frames, tr, rot), tf_rows)
 
   def close(self) -> Path:
     """Finish the file. After :meth:`finish` it is renamed to its final name;
