@@ -55,3 +55,20 @@ def test_the_listed_poles_are_the_models():
   text = ", ".join(fmt(v) for v in sag)
   readme = (EXAMPLE.parent.parent / "docs" / "model.md").read_text()
   assert f"poles {text} s⁻¹\n(sagittal) and {', '.join(fmt(v) for v in yaw)} s⁻¹" in readme, text
+
+
+def test_the_linear_delay_margin_example_finds_the_tubes_margin(capsys):
+  """docs/campaigns.md: with the predictor the tube's law is linearly stable on every
+  corner of the box up to 0.08 s, not at 0.09 s (two corners), and on the 200 robots
+  up to 0.09 s."""
+  import importlib.util
+
+  path = EXAMPLE.parent / "linear_delay_margin.py"
+  spec = importlib.util.spec_from_file_location("linear_delay_margin", path)
+  mod = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(mod)
+  rows = {r["delay"]: r for r in mod.main(["--delays", "0.08,0.09"])}
+  assert rows[0.08]["corners"][0] < 1 and rows[0.08]["corners"][1] == 0
+  assert rows[0.09]["corners"][1] == 2
+  assert rows[0.09]["samples"][1] == 0
+  assert "corners max rho" in capsys.readouterr().out

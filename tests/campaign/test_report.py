@@ -158,7 +158,7 @@ def push_spec():
   return dataclasses.replace(S.load("push", smoke=True), samples=24)
 
 
-def _synthetic_rows(spec, *, episodes, seed=0):
+def _synthetic_rows(spec, *, episodes, seed=0, estimated=False):
   """Rows of ``spec`` for ``episodes`` with random statuses (invalid and error
   included) and metrics; the factors as the engine samples them."""
   from twsbr_mj.campaign.episode import sample_values
@@ -198,6 +198,9 @@ def _synthetic_rows(spec, *, episodes, seed=0):
       row["final_pos_error_m"] = rng.normal(0, 0.05)
       row["compute_median_us"] = rng.uniform(50, 300)
       row["compute_p99_us"] = row["compute_median_us"] * rng.uniform(1, 5)
+      if estimated:  # a sensing campaign's estimation errors, some undefined
+        row["psi_est_rms"] = rng.uniform(1e-3, 1e-2) if rng.random() > 0.1 else math.nan
+        row["psi_est_bias"] = rng.normal(0, 1e-3)
       if entry.options.get("u_limit") is not None:
         row["u_bound"] = float(entry.options["u_limit"])
         row["violates_u"] = bool(rng.random() < 0.3)
@@ -230,6 +233,7 @@ def test_summary_counts_against_rows(push_spec, tmp_path):
   out = _write_folder(tmp_path, push_spec, rows)
   table = dataset.read_rows(out)
   summary = report.summarise(table, dataset.read_record(out))
+  assert all(r["estimation"] is None for r in summary["per_cell"])  # the exact state: none
   c = summary["campaign"]
   assert c["episodes_present"] == len(keep) and c["episodes_expected"] == n
   assert c["complete"] is False
@@ -303,6 +307,27 @@ def test_summary_counts_against_rows(push_spec, tmp_path):
     counts = hand[(s["cell"], s["controller"])]
     assert sum(b["n"] for b in s["bins"]) == counts.get("completed", 0) + counts.get("fell", 0)
   assert {s["factor"] for s in summary["sensitivity"]} == set(push_spec.factors)
+
+
+def test_the_estimation_errors_are_summarised_over_completed_episodes(push_spec, tmp_path):
+  rows = _synthetic_rows(push_spec, episodes=range(push_spec.n_episodes), estimated=True)
+  out = _write_folder(tmp_path, push_spec, rows)
+  table = dataset.read_rows(out)
+  summary = report.summarise(table, dataset.read_record(out))
+  for r in summary["per_cell"]:
+    sub = [x for x in rows if x["cell"] == r["cell"] and x["controller"] == r["controller"]]
+    done = [x for x in sub if x["status"] == "completed"]
+    rms = np.array([x["psi_est_rms"] for x in done])
+    bias = np.abs([x["psi_est_bias"] for x in done])
+    e = r["estimation"]
+    if e is None:  # no completed episode with an estimate
+      assert not np.isfinite(rms).any()
+      continue
+    assert e["psi_est_rms"]["n"] == np.isfinite(rms).sum()
+    assert e["psi_est_rms"]["p50"] == pytest.approx(np.nanmedian(rms))
+    assert e["abs_psi_est_bias"]["p95"] == pytest.approx(np.quantile(bias, 0.95))
+    assert e["abs_psi_est_bias"]["max"] == pytest.approx(bias.max())
+  assert "pitch estimate error after 1 s, completed episodes" in report.format_report(summary)
 
 
 def _check_png(path):

@@ -67,6 +67,8 @@ COLUMNS = (
   "final_pos_error_m",
   "compute_median_us",
   "compute_p99_us",
+  "psi_est_rms",
+  "psi_est_bias",
 )
 
 
@@ -84,6 +86,7 @@ def _arrays(table) -> dict[str, np.ndarray]:
     else:
       out[name] = col.to_numpy(zero_copy_only=False)
   out["abs_final_pos_error_m"] = np.abs(out["final_pos_error_m"].astype(float))
+  out["abs_psi_est_bias"] = np.abs(out["psi_est_bias"].astype(float))
   out["_outcome"] = np.isin(out["status"], OUTCOMES)
   out["_fell"] = out["status"] == "fell"
   return out
@@ -143,6 +146,18 @@ def _cell_stats(a: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any]:
     "median_p50": stats.quantile(cm, 0.5),
     "p99_max": float(np.nanmax(cp)) if np.isfinite(cp).any() else math.nan,
   }
+  # the pitch estimate's error after 1 s on the completed episodes (a fall's is its fall's);
+  # None with the exact state (ideal sensing)
+  done = status.astype(str) == "completed"
+  rms = a["psi_est_rms"][sel].astype(float)[done]
+  entry["estimation"] = (
+    {
+      "psi_est_rms": stats.quantiles(rms),
+      "abs_psi_est_bias": stats.quantiles(a["abs_psi_est_bias"][sel].astype(float)[done]),
+    }
+    if np.isfinite(rms).any()
+    else None
+  )
   return entry
 
 
@@ -418,6 +433,30 @@ def _cell_sections(summary: dict[str, Any]) -> list[str]:
         ],
       )
     )
+    t3 = [
+      {
+        "ctrl": r["controller"],
+        "n": r["estimation"]["psi_est_rms"]["n"],
+        "rms": " / ".join(_num(r["estimation"]["psi_est_rms"][k]) for k in ("p50", "p95", "max")),
+        "bias": " / ".join(_num(r["estimation"]["abs_psi_est_bias"][k]) for k in ("p50", "p95", "max")),
+      }
+      for r in rows
+      if r.get("estimation")
+    ]
+    if t3:
+      lines.append("")
+      lines.append("pitch estimate error after 1 s, completed episodes:")
+      lines.append(
+        format_table(
+          t3,
+          [
+            ("ctrl", "controller", "s"),
+            ("n", "completed", "d"),
+            ("rms", "RMS p50/p95/max [rad]", "s"),
+            ("bias", "|bias| p50/p95/max [rad]", "s"),
+          ],
+        )
+      )
     lines.append("")
   return lines
 
