@@ -371,6 +371,11 @@ def _num(v, fmt=".4f") -> str:
   return format(v, fmt)
 
 
+def _spread(q: dict) -> str:
+  """ "p50 / p95 / max" of a :func:`~.stats.quantiles` result."""
+  return " / ".join(_num(q[k]) for k in ("p50", "p95", "max"))
+
+
 def _cell_sections(summary: dict[str, Any]) -> list[str]:
   """Per cell: falls and bound violations, then the quantiles and compute times."""
   lines: list[str] = []
@@ -412,9 +417,9 @@ def _cell_sections(summary: dict[str, Any]) -> list[str]:
       t2.append(
         {
           "ctrl": r["controller"],
-          "psi": " / ".join(_num(q["max_abs_psi"][k]) for k in ("p50", "p95", "max")),
-          "rms": " / ".join(_num(q["rms_theta"][k]) for k in ("p50", "p95", "max")),
-          "pos": " / ".join(_num(q["abs_final_pos_error_m"][k]) for k in ("p50", "p95", "max")),
+          "psi": _spread(q["max_abs_psi"]),
+          "rms": _spread(q["rms_theta"]),
+          "pos": _spread(q["abs_final_pos_error_m"]),
           "cm": _num(r["compute_us"]["median_p50"], ".1f"),
           "cp": _num(r["compute_us"]["p99_max"], ".1f"),
         }
@@ -437,8 +442,8 @@ def _cell_sections(summary: dict[str, Any]) -> list[str]:
       {
         "ctrl": r["controller"],
         "n": r["estimation"]["psi_est_rms"]["n"],
-        "rms": " / ".join(_num(r["estimation"]["psi_est_rms"][k]) for k in ("p50", "p95", "max")),
-        "bias": " / ".join(_num(r["estimation"]["abs_psi_est_bias"][k]) for k in ("p50", "p95", "max")),
+        "rms": _spread(r["estimation"]["psi_est_rms"]),
+        "bias": _spread(r["estimation"]["abs_psi_est_bias"]),
       }
       for r in rows
       if r.get("estimation")
