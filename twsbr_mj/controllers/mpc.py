@@ -34,8 +34,8 @@ and input of its previous call; on its first call after ``reset()`` it takes
 dx_m = 0 and u(k-1) = 0. With an explicit disturbance model
 (``disturbance = "observer"`` or ``"none"``, :mod:`.disturbance`) the x(k-1)
 it gives the velocity form is the one the model makes consistent with x(k),
-and it remembers the observer's estimate too. :meth:`MPCController.solve` is the same step with
-that memory passed in and returned instead of kept.
+and it remembers the observer's estimate too. :meth:`MPCController.solve` is
+the same step with that memory passed in and returned instead of kept.
 """
 
 from __future__ import annotations

@@ -58,9 +58,10 @@ class TubeSettings:
       z(k+1) = Ad z + Bd (v + d_hat), so that the robot's error to z is
       offset-free: e(k+1) = (A - B K_rob) e(k) + B (d - d_hat) on the
       nominal robot with a constant input disturbance d.
-    observer_pole: the observer's error pole per period, in [0, 1) (0.95:
-      the slowest of the MPC's 0.9 and the tube's own loop is linearly
-      stable on all 64 corners of the box; :data:`~twsbr_mj.core.choices.TUBE_OBSERVER_POLE`).
+    observer_pole: the observer's error pole per period, in [0, 1); default
+      0.95, slower than the MPC's 0.9: at 0.95 the tube's loop is linearly
+      stable on all 64 corners of the box, at 0.9 not on one
+      (:data:`~twsbr_mj.core.choices.TUBE_OBSERVER_POLE`).
   """
 
   Ts: float = DEFAULT_TS
