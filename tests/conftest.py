@@ -12,11 +12,17 @@
 * ``no_device_writes``: for a test that tries outputs on /dev/null, /dev/full
   and the like: creating, renaming or linking a file under /dev fails the test
   instead of touching the device, and both devices are checked after it.
+
+A suite started with SIGINT ignored (``nohup make test &`` from a shell
+without job control) gets Python's own Ctrl-C handler back first: the tests
+of what Ctrl-C does, in this process and in the commands they start (which
+would inherit the ignored signal), test the package, not how it was launched.
 """
 
 import json
 import os
 import re
+import signal
 import stat
 import subprocess
 import sys
@@ -26,6 +32,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+  signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _fuzz_env(extra=None) -> dict:
