@@ -231,9 +231,7 @@ def test_mcap_file_of_batches_reads_back_through_mcaps_reader(tmp_path, compress
   with open(path, "rb") as fh:
     reader = make_reader(fh, validate_crcs=True)
     summary = reader.get_summary()
-    got: dict[str, list] = {}
-    for _, ch, m in reader.iter_messages(log_time_order=False):
-      got.setdefault(ch.topic, []).append((m.sequence, m.log_time, m.publish_time, m.data))
+    got = _messages_by_topic(reader)
     atts = list(reader.iter_attachments())
     meta = list(reader.iter_metadata())
   want: dict[str, list] = {}
@@ -316,6 +314,14 @@ def test_a_logs_messages_are_the_bulk_encoders_of_its_record(robot, tmp_path):
   assert got["/tf"] == list(zip(range(1, tf_rows.size + 1), ns(rec.buffers["t"][tf_rows]).tolist(), tf))
 
 
+def _messages_by_topic(reader) -> dict[str, list]:
+  """topic -> [(sequence, log_time, publish_time, data)] of mcap's reader, in file order."""
+  msgs: dict[str, list] = {}
+  for _, ch, m in reader.iter_messages(log_time_order=False):
+    msgs.setdefault(ch.topic, []).append((m.sequence, m.log_time, m.publish_time, m.data))
+  return msgs
+
+
 def _contents(path):
   """What mcap's reader sees in a file: messages per topic, channels with
   their schemas, statistics and per-chunk (start, end, uncompressed size,
@@ -323,9 +329,7 @@ def _contents(path):
   with open(path, "rb") as fh:
     reader = make_reader(fh, validate_crcs=True)
     s = reader.get_summary()
-    msgs: dict[str, list] = {}
-    for _, ch, m in reader.iter_messages(log_time_order=False):
-      msgs.setdefault(ch.topic, []).append((m.sequence, m.log_time, m.publish_time, m.data))
+    msgs = _messages_by_topic(reader)
   chans = {
     c.id: (
       c.topic,
