@@ -9,23 +9,18 @@ predictor (compensate_delay). tests/test_examples.py runs it.
 """
 
 import argparse
-import itertools
 
 from twsbr_mj.campaign import episode, factors
 from twsbr_mj.campaign import spec as specs
-from twsbr_mj.controllers import catalog, linear_law
+from twsbr_mj.controllers import catalog, linear_law, robust_gain
 from twsbr_mj.robot.params import RobotParams
 
-NAMES = ("M", "H", "R_m", "K_t", "R", "m")  # the robustness campaign's factors, +-20 %
 
-
-def robots(spread: float = 0.2, samples: int = 200) -> dict[str, list[RobotParams]]:
-  """The box's 64 corners and the robustness campaign's first ``samples`` robots."""
+def robots(samples: int = 200) -> dict[str, list[RobotParams]]:
+  """The box's 64 corners (the robust gain's design box, the robustness campaign's
+  +-20 %) and the robustness campaign's first ``samples`` robots."""
   base = RobotParams()
-  corners = [
-    base.replace(**{n: getattr(base, n) * (1 + s * spread) for n, s in zip(NAMES, signs)})
-    for signs in itertools.product((-1, 1), repeat=len(NAMES))
-  ]
+  corners = robust_gain.box_robots(base, robust_gain.RobustGainSettings(n_random=0))
   spec = specs.load("robustness")
   cell = spec.cells[0]
   values = [episode.sample_values(spec, k, cell) for k in range(samples)]
