@@ -248,15 +248,28 @@ def test_an_invalid_sampled_robot_is_a_row_not_a_crash():
   assert row["robot_M"] < 0
 
 
-def test_a_raising_episode_is_a_row_with_status_error(monkeypatch):
+@pytest.mark.parametrize("where", ["plan", "run"])
+def test_a_raising_episode_is_a_row_with_status_error(monkeypatch, where):
+  from twsbr_mj.sim import lockstep
   from twsbr_mj.sim import runner as sim
 
   def broken(*a, **k):
     raise RuntimeError("boom")
 
-  monkeypatch.setattr(sim, "run", broken)
-  row = episode.run_episode(spec_with(), 0)
-  assert row["status"] == "error" and row["message"] == "RuntimeError: boom"
+  def broken_loop(*a, **k):
+    yield from ()
+    raise RuntimeError("boom")
+
+  if where == "plan":
+    monkeypatch.setattr(sim, "plan", broken)
+  else:
+    monkeypatch.setattr(lockstep, "closed_loop", broken_loop)
+  s = spec_with()
+  rows = episode.run_episodes(s, range(s.n_episodes))
+  assert len(rows) == s.n_episodes >= 2
+  for row in rows:
+    assert row["status"] == "error" and row["message"] == "RuntimeError: boom", row
+    assert row["wall_s"] >= 0
 
 
 def test_rows_fit_the_schema_and_parquet_round_trips(tmp_path):

@@ -72,7 +72,7 @@ def test_cached_designs_give_the_rows_of_fresh_designs_in_any_order(spec, monkey
     r["episode"]: r for r in episode.run_batch(spec.identity(), spec.digest(), range(n - 1, -1, -1))
   }
   monkeypatch.setattr(
-    catalog, "_designed", lambda kind, params, options: catalog._constructor(kind)(params, **options)
+    catalog, "_designed", lambda kind, params, options, slot=0: catalog._constructor(kind)(params, **options)
   )
   fresh = {k: episode.run_episode(spec, k) for k in range(n)}
   assert {r["status"] for r in fresh.values()} == {"completed"}

@@ -28,7 +28,7 @@ from twsbr_mj.controllers.diffdrive import DifferentialDrive
 from twsbr_mj.controllers.lqr import LQRController
 from twsbr_mj.core.errors import InputError
 from twsbr_mj.fidelity import checks, probes, trajectories, twin, validate
-from twsbr_mj.robot import analytic, mjmodel
+from twsbr_mj.robot import analytic, analytic_rhs, mjmodel
 from twsbr_mj.robot.mjmodel import RobotModel, SimOptions
 from twsbr_mj.robot.params import RobotParams
 from twsbr_mj.sim import plants
@@ -181,6 +181,11 @@ def test_turning_case_rejects_a_model_without_nonholonomic_terms(monkeypatch):
     return h
 
   monkeypatch.setattr(analytic, "bias", yamamoto_bias)
+  # the plant integrates the model's reference form (which calls analytic.bias),
+  # not its constant-folded copy (robot.analytic_rhs, equal to it to rounding)
+  monkeypatch.setattr(
+    analytic_rhs, "extended_rhs", lambda p: lambda z, u, q=None: analytic.dynamics_with_position(p, z, u, q)
+  )
   bad = checks.trajectory_checks(trajectories.run_case(case, robot, robot.params), TRAJECTORY_TOL)
   failed = {c.id for c in bad if c.status == "fail"}
   assert "4c.psi" in failed

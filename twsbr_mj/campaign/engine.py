@@ -37,7 +37,7 @@ from twsbr_mj.campaign.episode import identity_row, run_batch
 from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.spec import CampaignSpec
 
-DEFAULT_BATCH = 4
+DEFAULT_BATCH = 12  # episodes per task, run in lock step (twsbr_mj.sim.lockstep): ~a robot's episodes
 WINDOW_PER_WORKER = 4  # tasks in flight per worker thread: keeps every worker fed
 POLL_SECONDS = 0.5  # how often a stop request is checked while tasks run
 # The local cluster's workers run without Dask's statistical profiler (a stack

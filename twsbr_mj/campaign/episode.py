@@ -16,6 +16,7 @@ exception as its message.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -129,20 +130,28 @@ def _explain(row: dict, rec, controller, params, delay: float) -> None:
   row["solver_failures_real"] = int(np.sum(failed & ~lost))
 
 
-def run_episode(
+@dataclasses.dataclass
+class _Started:
+  """An episode checked and ready to run: its row so far and its run plan."""
+
+  row: dict[str, Any]
+  plan: Any  # twsbr_mj.sim.runner.RunPlan
+  params: RobotParams
+  delay: float
+  observers: Sequence
+  spent: float  # [s] of the wall time so far that was this episode's
+
+
+def _start(
   spec: CampaignSpec,
   episode: int,
   *,
-  observers_for: Callable[[Any], Sequence] | None = None,
-  robot_cache: dict | None = None,
-) -> dict[str, Any]:
-  """Run episode ``episode`` of ``spec`` and return its row (:mod:`.schema`).
-
-  ``observers_for``: optional ``f(robot) -> observers`` of the run (the
-  MCAP logger of ``twsbr campaign replay``).
-  ``robot_cache``: sample -> compiled robot, shared by the episodes of one
-  task (one compile per sample).
-  """
+  slot: int,
+  observers_for: Callable[[Any], Sequence] | None,
+  robot_cache: dict | None,
+) -> _Started | dict[str, Any]:
+  """Episode ``episode`` up to its checked run plan, or its finished row when
+  it ends before running (``invalid``: a refused robot or run; ``error``)."""
   from twsbr_mj.controllers import catalog
   from twsbr_mj.robot.mjmodel import RobotModel
   from twsbr_mj.sim import runner as sim
@@ -164,10 +173,11 @@ def run_episode(
           robot_cache[params] = robot
     except InputError as e:
       row.update(status="invalid", message=" ".join(str(e).splitlines()))
-      return row
+      return _ended(row, t0)
     nominal = RobotParams()
-    # designed once per worker (the spec's check designed it already): reset by the run
-    controller = catalog.build(entry.kind, nominal, entry.options, cache=True)
+    # designed once per worker (the spec's check designed it already): reset by the run;
+    # episodes under way at once each hold their own (slot)
+    controller = catalog.build(entry.kind, nominal, entry.options, cache=True, slot=slot)
     se = cell.sensing
     loop: dict[str, Any] = {}
     if not se.profile.ideal or se.delay:
@@ -180,15 +190,40 @@ def run_episode(
         "seed": row["noise_seed"],
       }
     preview = getattr(controller, "preview", 0)
-    rec = sim.run(
+    plan = sim.plan(
       robot,
       controller,
       scenario,
       plant=sim.make_plant(robot, spec.plant),
-      observers=observers_for(robot) if observers_for else (),
       metrics=MetricOptions(u_limit=getattr(controller, "u_limit", None), lead=preview * controller.Ts),
       **loop,
     )
+    observers = observers_for(robot) if observers_for else ()
+  except InputError as e:  # e.g. a sampled robot the controller cannot be run on
+    row.update(status="invalid", message=" ".join(str(e).splitlines()))
+    return _ended(row, t0)
+  except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
+    return _ended(_broken(row, e), t0)
+  return _Started(row, plan, params, se.delay, observers, time.perf_counter() - t0)
+
+
+def _broken(row: dict, e: BaseException) -> dict:
+  row.update(status="error", message=f"{type(e).__name__}: {' '.join(str(e).splitlines())}")
+  return row
+
+
+def _ended(row: dict, t0: float) -> dict:
+  row["wall_s"] = time.perf_counter() - t0
+  return row
+
+
+def _finish(ep: _Started, rec) -> dict[str, Any]:
+  """The row of a started episode from its run's record (or the exception its run raised)."""
+  t0 = time.perf_counter()
+  row, plan = ep.row, ep.plan
+  try:
+    if isinstance(rec, BaseException):
+      raise rec
     m = rec.metrics()
     if rec.settings.n_meas:
       from twsbr_mj.sensing.quality import estimation_error
@@ -196,16 +231,66 @@ def run_episode(
       m.update(estimation_error(rec))
     row.update(status=rec.status.value, message=rec.message, end_time=float(rec.end_time))
     _fill_metrics(row, m)
-    _bounds(row, controller)
-    _explain(row, rec, controller, params, se.delay)
-    _fidelity(row, robot, spec.plant)
-  except InputError as e:  # e.g. a sampled robot the controller cannot be run on
+    _bounds(row, plan.controller)
+    _explain(row, rec, plan.controller, ep.params, ep.delay)
+    _fidelity(row, plan.robot, plan.plant.kind)
+  except InputError as e:
     row.update(status="invalid", message=" ".join(str(e).splitlines()))
   except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
-    row.update(status="error", message=f"{type(e).__name__}: {' '.join(str(e).splitlines())}")
-  finally:
-    row["wall_s"] = time.perf_counter() - t0
+    _broken(row, e)
+  # its own work, with its share of each lock-step rollout call (twsbr_mj.sim.lockstep)
+  row["wall_s"] = ep.spent + time.perf_counter() - t0
   return row
+
+
+def run_episodes(
+  spec: CampaignSpec,
+  episodes: Iterable[int],
+  *,
+  observers_for: Callable[[Any], Sequence] | None = None,
+  robot_cache: dict | None = None,
+) -> list[dict[str, Any]]:
+  """The rows of ``episodes`` of ``spec``, their runs in lock step
+  (:func:`twsbr_mj.sim.lockstep.execute_together`): equal, in every
+  deterministic column, to :func:`run_episode` of each alone.
+
+  ``observers_for``: optional ``f(robot) -> observers`` of each run (the
+  MCAP logger of ``twsbr campaign replay``).
+  ``robot_cache``: sample -> compiled robot, shared by the episodes (one
+  compile per sample).
+  """
+  from twsbr_mj.sim import lockstep
+
+  slots: dict[str, int] = {}
+  items: list[_Started | dict[str, Any]] = []
+  for k in episodes:
+    key = spec.locate(k)[2].key
+    items.append(
+      _start(spec, int(k), slot=slots.get(key, 0), observers_for=observers_for, robot_cache=robot_cache)
+    )
+    slots[key] = slots.get(key, 0) + 1
+  started = [it for it in items if isinstance(it, _Started)]
+
+  def on_time(i: int, seconds: float) -> None:
+    started[i].spent += seconds
+
+  records = lockstep.execute_together(
+    [ep.plan for ep in started], observers=lambda i: started[i].observers, on_time=on_time
+  )
+  done = iter([_finish(ep, rec) for ep, rec in zip(started, records)])
+  return [next(done) if isinstance(it, _Started) else it for it in items]
+
+
+def run_episode(
+  spec: CampaignSpec,
+  episode: int,
+  *,
+  observers_for: Callable[[Any], Sequence] | None = None,
+  robot_cache: dict | None = None,
+) -> dict[str, Any]:
+  """Run episode ``episode`` of ``spec`` and return its row (:mod:`.schema`);
+  the arguments are :func:`run_episodes`'."""
+  return run_episodes(spec, [episode], observers_for=observers_for, robot_cache=robot_cache)[0]
 
 
 _SPECS: dict[str, CampaignSpec] = {}
@@ -223,6 +308,4 @@ def spec_for(identity: dict, digest: str) -> CampaignSpec:
 
 def run_batch(identity: dict, digest: str, episodes: Iterable[int]) -> list[dict[str, Any]]:
   """The rows of ``episodes`` (a Dask task): one robot compile per sample."""
-  spec = spec_for(identity, digest)
-  cache: dict = {}
-  return [run_episode(spec, int(k), robot_cache=cache) for k in episodes]
+  return run_episodes(spec_for(identity, digest), episodes, robot_cache={})

@@ -11,7 +11,7 @@ Schema (every key but ``controller`` optional)::
   # or [[scenario]] tables in the scenario schema (twsbr_mj.sim.scenarios)
   sensing = ["ideal"]                    # profile names/paths, or tables:
   # [[sensing]] profile = "nxt", estimator = "kf", delay = 0.0
-  batch = 8                              # episodes per Dask task (not part of the results)
+  batch = 12                             # episodes per Dask task, run in lock step (not part of the results)
 
   [physics]                              # the plant's simulation settings (robot.mjmodel.SimOptions);
   integrator = "rk4"                     # default: SimOptions' own, recorded in the identity, so a

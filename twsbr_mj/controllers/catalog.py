@@ -90,6 +90,7 @@ def build(
   *,
   where: str | None = None,
   cache: bool = False,
+  slot: int = 0,
 ):
   """A controller of ``kind`` ("lqr", "lqt", "mpc") for ``params``.
 
@@ -101,6 +102,9 @@ def build(
   earlier in this process, if any (the same object: for runs that each
   start with ``reset()``, as :func:`twsbr_mj.sim.runner.run` does); a delay
   predictor around it is new on every call (it holds the run's delay).
+  ``slot``: with ``cache``, which of the cached controllers of the design:
+  runs that are under way at once (in lock step) each need their own
+  object, slot k > 0 a further one designed on its first use.
   """
   kind = validators.choice(f"{where}.kind" if where else "controller kind", kind, KINDS)
   prefix = f"{where}: " if where else ""
@@ -115,7 +119,7 @@ def build(
   if kind == "tube" and options.get("u_limit", 0.0) is None:
     del options["u_limit"]  # the command line's "no --u-limit": the tube keeps its 5 V clip
   try:
-    ctrl = _designed(kind, params, options) if cache else _constructor(kind)(params, **options)
+    ctrl = _designed(kind, params, options, slot) if cache else _constructor(kind)(params, **options)
     if compensate:
       from twsbr_mj.controllers.delay import DelayCompensated
 
@@ -127,10 +131,10 @@ def build(
     raise InputError(f"{prefix}{e}") from None
 
 
-def _designed(kind: str, params, options: dict):
-  """The cached controller of (kind, params, options), designed on a miss."""
+def _designed(kind: str, params, options: dict, slot: int = 0):
+  """The cached controller of (kind, params, options) in ``slot``, designed on a miss."""
   try:
-    key = (kind, params, json.dumps(options, sort_keys=True, allow_nan=True))
+    key = (kind, params, json.dumps(options, sort_keys=True, allow_nan=True), slot)
     hash(key)
   except (TypeError, ValueError):  # options that are not plain data: no key, no cache
     key = None

@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from twsbr_mj.robot import analytic, motor
+from twsbr_mj.robot import analytic, analytic_rhs, motor
 from twsbr_mj.robot.mjmodel import MujocoWarnings, RobotModel
 from twsbr_mj.robot.params import RobotParams
 
@@ -217,6 +217,55 @@ class MuJoCoPlant:
     # Hot path: called once per control period. Everything here is a few
     # NumPy calls on the whole block (benchmarks/closed_loop.py measures it).
     n = ctrl.shape[0]
+    control, state, sensors = self.fill(ctrl, force)
+    m, d = self.model, self.data
+    with MujocoWarnings() as mj:
+      if self._uses_callbacks:
+        with motor.callback_backend():
+          self._roll([m], [d], self._state0[None], control, n, state, sensors)
+      else:
+        self._roll([m], [d], self._state0[None], control, n, state, sensors)
+    if mj.messages:
+      self._said = self._said + mj.messages
+    return self.block(state[0], sensors[0], self._warning_count())
+
+  @property
+  def start_state(self) -> np.ndarray:
+    """(nstate,) MuJoCo's full physics state the next block starts from (read only)."""
+    v = self._state0.view()
+    v.flags.writeable = False
+    return v
+
+  @property
+  def rollout_layout(self) -> tuple[int, int, int]:
+    """(control_spec, nstate, ncontrol) of this plant's rollout rows."""
+    return int(self._ctrl_spec), self._nstate, self._nctrl
+
+  @property
+  def batchable(self) -> bool:
+    """Whether :func:`advance_together` may step this robot in one rollout
+    call with others: not when the motor runs as a Python callback (its
+    backend is process-wide state around the call)."""
+    return not self._uses_callbacks
+
+  def _roll(self, models, datas, state0, control, n, state, sensors) -> None:
+    self._rollout.rollout(
+      models,
+      datas,
+      state0,
+      control,
+      control_spec=self._ctrl_spec,
+      nstep=n,
+      state=state,
+      sensordata=sensors,
+      skip_checks=True,
+    )
+
+  def fill(self, ctrl: np.ndarray, force: np.ndarray | None):
+    """This robot's rollout buffers for a block of len(ctrl) steps, the
+    control (1, N, nctrl) filled with ``ctrl`` and ``force``: (control,
+    state (1, N, nstate), sensordata (1, N, nsensordata))."""
+    n = ctrl.shape[0]
     control, state, sensors = self._buffer(n)
     control[0, :, 0:2] = ctrl
     cols = slice(self._xfrc_col, self._xfrc_col + 3)
@@ -226,42 +275,21 @@ class MuJoCoPlant:
     elif n in self._forced:  # this buffer still holds an earlier push
       control[0, :, cols] = 0.0
       self._forced.discard(n)
-    m, d = self.model, self.data
-    with MujocoWarnings() as mj:
-      if self._uses_callbacks:
-        with motor.callback_backend():
-          self._rollout.rollout(
-            [m],
-            [d],
-            self._state0[None],
-            control,
-            control_spec=self._ctrl_spec,
-            nstep=n,
-            state=state,
-            sensordata=sensors,
-            skip_checks=True,
-          )
-      else:
-        self._rollout.rollout(
-          [m],
-          [d],
-          self._state0[None],
-          control,
-          control_spec=self._ctrl_spec,
-          nstep=n,
-          state=state,
-          sensordata=sensors,
-          skip_checks=True,
-        )
-    if mj.messages:
-      self._said = self._said + mj.messages
-    rows = state[0]
+    return control, state, sensors
+
+  def block(self, rows: np.ndarray, sensors: np.ndarray, warnings: int | None = None) -> Block:
+    """The :class:`Block` of a rollout's ``rows`` (N, nstate) and ``sensors``
+    (N, nsensordata) from :attr:`start_state`, with ``warnings`` MuJoCo's
+    warning count after it (None: MuJoCo did not warn); the robot's state
+    moves to the block's end."""
+    if warnings is None:
+      warnings = self._warnings
+    n = rows.shape[0]
     qpos = rows[:, self._qpos_slice]
     qvel = rows[:, self._qvel_slice]
     x = self.robot.states(qpos, qvel, phi_ref=self._phi)
-    contact = sensors[0, :, self.robot.idx.contact_sensor] > 0
+    contact = sensors[:, self.robot.idx.contact_sensor] > 0
     error = None
-    warnings = self._warning_count()
     # one reduction proves every entry finite; only a failed proof looks row by row
     if warnings != self._warnings or not np.isfinite(np.add.reduce(rows, axis=None)):
       bad = ~np.all(np.isfinite(rows), axis=1)
@@ -277,10 +305,10 @@ class MuJoCoPlant:
     if error is None:
       self._state0[:] = rows[-1]
       self._phi = float(x[-1, 4])
-    mujoco.mj_setState(m, d, self._state0, self._spec)
+    mujoco.mj_setState(self.model, self.data, self._state0, self._spec)
     sens = None
     if self._sensor_cols is not None:
-      sens = sensors[0][: x.shape[0], self._sensor_cols]
+      sens = sensors[: x.shape[0], self._sensor_cols]
     return Block(
       x=x, pos=self.robot.positions(qpos), qpos=qpos.copy(), body_contact=contact, error=error, sensors=sens
     )
@@ -316,6 +344,7 @@ class AnalyticPlant:
     self.rtol, self.atol = rtol, atol
     self.z = np.zeros(8)
     self._sensors = False
+    self._f: analytic_rhs.Rhs | None = None  # the model's equations for this robot, built on first use
 
   def use_sensors(self, names) -> None:
     """Report the true encoder and gyro values in every block and in
@@ -347,13 +376,15 @@ class AnalyticPlant:
     and raises :class:`_OutOfBudget` when none is left."""
     p = self.params
     push = bool(np.any(force))
+    if self._f is None:
+      self._f = analytic_rhs.extended_rhs(p)
+    rhs = self._f
 
     def f(_t, z):
       budget[0] -= 1
       if budget[0] < 0:
         raise _OutOfBudget
-      q_ext = analytic.push_forces(p, z, force) if push else None
-      return analytic.dynamics_with_position(p, z, u, q_ext)
+      return rhs(z, u, analytic.push_forces(p, z, force) if push else None)
 
     return f
 

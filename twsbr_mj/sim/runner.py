@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -29,7 +29,7 @@ from twsbr_mj.estimators.base import Estimator
 from twsbr_mj.robot.mjmodel import RobotModel
 from twsbr_mj.sensing import loop as sensing_loop
 from twsbr_mj.sensing.profile import SensingProfile
-from twsbr_mj.sim.plants import AnalyticPlant, MuJoCoPlant, Plant
+from twsbr_mj.sim.plants import AnalyticPlant, Block, MuJoCoPlant, Plant
 from twsbr_mj.sim.record import (
   CONTROL,
   PHYSICS,
@@ -389,6 +389,24 @@ def execute(
   p: RunPlan, *, observers: Sequence[Observer] = (), stop: Callable[[], bool] | None = None
 ) -> RunRecord:
   """The closed loop of a checked :class:`RunPlan` (nothing is checked again)."""
+  loop = closed_loop(p, observers=observers, stop=stop)
+  advance = p.plant.advance
+  try:
+    request = next(loop)
+    while True:
+      request = loop.send(advance(*request))
+  except StopIteration as done:
+    return done.value
+
+
+def closed_loop(
+  p: RunPlan, *, observers: Sequence[Observer] = (), stop: Callable[[], bool] | None = None
+) -> Generator[tuple[np.ndarray, np.ndarray | None], Block, RunRecord]:
+  """:func:`execute` as a generator, for a driver that steps the physics
+  itself (:mod:`twsbr_mj.sim.lockstep`): it yields each period's
+  ``(ctrl (N, 2) [V], force (N, 3) [N] or None)``, is sent the plant's
+  :class:`~twsbr_mj.sim.plants.Block` for them, and returns the record.
+  ``ctrl`` is a buffer the next period overwrites."""
   controller, scenario, plant, estimator, settings = (
     p.controller,
     p.scenario,
@@ -501,7 +519,7 @@ def execute(
       u_samples = interval_mean @ u_ctrl
     u_applied[k] = u_ctrl[0]
     u[i0 : i0 + m] = u_ctrl
-    block = plant.advance(u_ctrl, force[i0 : i0 + m] if has_force else None)
+    block = yield u_ctrl, (force[i0 : i0 + m] if has_force else None)
     nb = block.x.shape[0]
     x[i0 + 1 : i0 + 1 + nb] = block.x
     pos[i0 + 1 : i0 + 1 + nb] = block.pos
