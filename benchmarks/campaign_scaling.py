@@ -89,6 +89,25 @@ def campaign(samples: int):
   )
 
 
+# issue 24's campaign: the robustness campaign's first four controllers (the
+# LQR, the LQ tracker and the two MPCs it had when the issue was filed) on its
+# first samples, both paper cases: ROBUSTNESS_SAMPLES x 2 x 4 = 200 episodes
+ROBUSTNESS_CONTROLLERS = ("lqr", "lqt", "mpc_u_psi", "mpc_pre_u_psi")
+ROBUSTNESS_SAMPLES = 25
+
+
+def robustness_slice(samples: int):
+  """The built-in robustness spec cut to ``samples`` and
+  :data:`ROBUSTNESS_CONTROLLERS` (its batch, seed and factors unchanged)."""
+  import dataclasses
+
+  from twsbr_mj.campaign import spec
+
+  full = spec.load("robustness")
+  keep = tuple(c for c in full.controllers if c.key in ROBUSTNESS_CONTROLLERS)
+  return dataclasses.replace(full, samples=samples, controllers=keep)
+
+
 # --- one campaign run -----------------------------------------------------------
 
 
@@ -342,8 +361,42 @@ def run(*, smoke: bool) -> dict:
       med[1]["stream_overhead"] is not None and med[1]["stream_overhead"] <= TARGET_OVERHEAD
     ),
   }
-  result["table"] = _table(result, runs, med, costs)
+  result["robustness_slice"] = robustness_run(smoke=smoke)
+  result["table"] = _table(result, runs, med, costs) + "\n\n" + _robustness_table(result["robustness_slice"])
   return result
+
+
+def robustness_run(*, smoke: bool) -> dict:
+  """Issue 24's measure: :func:`robustness_slice` on 2 workers, the call
+  against the serial bare physics of its episodes."""
+  spec = robustness_slice(2 if smoke else ROBUSTNESS_SAMPLES)
+  n_bare = 3 if smoke else BARE_SAMPLE
+  limit = bare_physics(spec, np.linspace(0, spec.n_episodes - 1, n_bare).round().astype(int))
+  serial = limit["bare_mean_s"] * spec.n_episodes
+  r = one_run(spec, 2)
+  return {
+    "episodes": spec.n_episodes,
+    "controllers": list(ROBUSTNESS_CONTROLLERS),
+    "batch": spec.batch,
+    "run": r,
+    "physics_limit": limit,
+    "serial_bare_s": serial,
+    "call_over_serial_bare": r["call_s"] / serial,
+    "target_call_over_serial_bare_2_workers": TARGET_OVER_BARE,
+    "meets_call_over_serial_bare": bool(r["call_s"] / serial <= TARGET_OVER_BARE),
+  }
+
+
+def _robustness_table(rs: dict) -> str:
+  r, lim = rs["run"], rs["physics_limit"]
+  return (
+    f"issue 24's campaign: the robustness spec's {', '.join(rs['controllers'])} on "
+    f"{rs['episodes'] // 8} samples, both cases ({rs['episodes']} episodes, batch {rs['batch']}), 2 workers\n"
+    f"call {r['call_s']:.1f} s (start-up included; {r['episode_mean_ms']:.0f} ms per episode in a worker), "
+    f"serial bare physics {rs['serial_bare_s']:.1f} s ({1e3 * lim['bare_mean_s']:.0f} ms per episode, "
+    f"{len(lim['episodes'])} episodes replayed; in process {lim['in_process_over_bare']:.2f}x): "
+    f"call / serial bare {rs['call_over_serial_bare']:.2f}, target <= {TARGET_OVER_BARE} (floor 0.5)"
+  )
 
 
 def _table(res: dict, runs: dict, med: dict, costs: list[dict]) -> str:

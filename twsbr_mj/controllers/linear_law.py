@@ -17,6 +17,8 @@ robot: > 1 is a fall or a limit cycle, whatever the bounds do.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from twsbr_mj.controllers.delay import zoh
@@ -179,13 +181,7 @@ def closed_loop(ctrl, params: RobotParams, *, delay: float = 0.0) -> np.ndarray:
 
   State [x (6), u_last (2), xi]; with no delay u_last is a dead state (poles at 0).
   """
-  Ts = float(ctrl.Ts)
-  A, B, _ = analytic.linearize(params)
-  d = float(delay)
-  Ad, Bnew = zoh(A, B, Ts - d)  # the new input over the rest of the period
-  Phi_d, Bold_d = zoh(A, B, d)  # the held input over the first d
-  Ad = Ad @ Phi_d
-  Bold = zoh(A, B, Ts - d)[0] @ Bold_d
+  Ad, Bnew, Bold = _delayed_model(params, float(ctrl.Ts), float(delay))
   Ac, Bc, Cc, Dc = realisation(ctrl)
   nc = Ac.shape[0]
   n = NX + NU + nc
@@ -199,6 +195,20 @@ def closed_loop(ctrl, params: RobotParams, *, delay: float = 0.0) -> np.ndarray:
   M[NX + NU :, :NX] = Bc
   M[NX + NU :, NX + NU :] = Ac
   return M
+
+
+@functools.lru_cache(maxsize=64)
+def _delayed_model(params: RobotParams, Ts: float, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """(Ad, B_new, B_old) of robot ``params`` over a period Ts [s] whose input
+  arrives d [s] late (read only: remembered, a campaign asks once per
+  controller of a robot)."""
+  A, B, _ = analytic.linearize(params)
+  Ad, Bnew = zoh(A, B, Ts - d)  # the new input over the rest of the period
+  Phi_d, Bold_d = zoh(A, B, d)  # the held input over the first d
+  out = (Ad @ Phi_d, Bnew, Ad @ Bold_d)
+  for a in out:
+    a.flags.writeable = False
+  return out
 
 
 def spectral_radius(ctrl, params: RobotParams, *, delay: float = 0.0) -> float:
