@@ -369,6 +369,7 @@ class McapLogger:
     self._frames = self.scene.frame_pairs
     self._rec: record.RunRecord | None = None
     self._closed = self._finished = False
+    self._late_message: tuple | None = None  # (channel, bytes, stamp) the stream sends at close()
     self._done = {record.PHYSICS: 0, record.CONTROL: 0}  # rows written (blocks)
     self._sent = {record.PHYSICS: 0, record.CONTROL: 0}  # rows sent as viewer messages
     self._final = {record.PHYSICS: 0, record.CONTROL: 0}  # rows final so far
@@ -383,7 +384,8 @@ class McapLogger:
     self._last_push = 0.0
     self.metrics: dict | None = None
     # called with each channel opened after the start (/metrics), before its
-    # message: a live server lets its clients subscribe (twsbr_mj.log.live)
+    # message goes out (at close(), after the run): a live server lets its
+    # clients subscribe (twsbr_mj.log.live)
     self.on_new_channel = None
     self.written: Path | None = None
 
@@ -570,14 +572,15 @@ class McapLogger:
       context=self._ctx,
       metadata=meta,
     )
-    if self.on_new_channel is not None:
-      self.on_new_channel(ch)
     message = enc.encode_metrics(spec, m)
     self._writer.write(
       FileChannel(TOPICS["metrics"], "protobuf", (spec.name, "protobuf", data), meta),
       MessageBatch.of([message], [t_end]),
     )
-    ch.base.log(message, t_end)
+    if self.on_new_channel is None:
+      ch.base.log(message, t_end)
+    else:  # a live server's clients subscribe to the new channel first: in close(), not in the run
+      self._late_message = (ch, message, t_end)
     self._writer.write_metadata("metrics", _strings(m))
     self._writer.write_metadata(
       "episode",
@@ -746,6 +749,7 @@ class McapLogger:
     try:
       try:
         self._flush()
+        self._send_late_message()
       finally:
         self._writer.close()
       if self._file is not None:
@@ -760,6 +764,16 @@ class McapLogger:
       if self._file is not None:
         self._file.release()
     return self.written
+
+  def _send_late_message(self) -> None:
+    """The stream's /metrics message, once its clients had the time to
+    subscribe to its channel (opened by :meth:`finish`: the run's loop does
+    not wait for a viewer's round trip, ``on_new_channel``)."""
+    late, self._late_message = self._late_message, None
+    if late is not None and self.on_new_channel is not None:
+      ch, message, t_end = late
+      self.on_new_channel(ch)
+      ch.base.log(message, t_end)
 
   def __enter__(self) -> McapLogger:
     return self
