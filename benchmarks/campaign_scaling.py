@@ -334,7 +334,9 @@ def run(*, smoke: bool) -> dict:
       "controller": "lqr",
       "factors": [f"robot.{k}" for k in FACTORS],
       "spread": 0.1,
-      "batch": spec.batch or engine.DEFAULT_BATCH,
+      "batch": {
+        str(n): engine.task_size(spec.batch or engine.DEFAULT_BATCH, spec.n_episodes, n) for n in (1, 2)
+      },
     },
     "rounds": rounds,
     "runs": {str(n): rs for n, rs in runs.items()},
@@ -369,6 +371,8 @@ def run(*, smoke: bool) -> dict:
 def robustness_run(*, smoke: bool) -> dict:
   """Issue 24's measure: :func:`robustness_slice` on 2 workers, the call
   against the serial bare physics of its episodes."""
+  from twsbr_mj.campaign import engine
+
   spec = robustness_slice(2 if smoke else ROBUSTNESS_SAMPLES)
   n_bare = 3 if smoke else BARE_SAMPLE
   limit = bare_physics(spec, np.linspace(0, spec.n_episodes - 1, n_bare).round().astype(int))
@@ -377,7 +381,7 @@ def robustness_run(*, smoke: bool) -> dict:
   return {
     "episodes": spec.n_episodes,
     "controllers": list(ROBUSTNESS_CONTROLLERS),
-    "batch": spec.batch,
+    "batch": engine.task_size(spec.batch or engine.DEFAULT_BATCH, spec.n_episodes, 2),
     "run": r,
     "physics_limit": limit,
     "serial_bare_s": serial,
@@ -440,7 +444,8 @@ def _table(res: dict, runs: dict, med: dict, costs: list[dict]) -> str:
   st = res["speedup_stream"]
   t += (
     f"\nmedians of {res['rounds']} interleaved runs per size; {sp['episodes']} episodes "
-    f"(LQR, tilt 5 s, 6 robot factors +-10 %), engine default batch"
+    f"(LQR, tilt 5 s, 6 robot factors +-10 %), engine default batch ({sp['batch']['1']} on 1 worker, "
+    f"{sp['batch']['2']} on 2)"
   )
   t += (
     f"\n2 vs 1 worker: {res['speedup_call']:.2f}x over the call (paired "

@@ -73,3 +73,19 @@ def test_a_refused_robot_in_the_task_is_its_row_and_the_others_run():
   for r in rows:
     if r["status"] == "invalid":
       assert r["robot_M"] <= 0 and "'M'" in r["message"]
+
+
+def test_tasks_are_the_specs_size_cut_to_keep_every_worker_fed():
+  from twsbr_mj.campaign import engine
+
+  per_worker = engine.MIN_TASKS_PER_WORKER
+  assert engine.task_size(12, 2400, 2) == 12  # the robustness campaign: one sample's episodes
+  assert engine.task_size(12, 150, 2) == 4  # 150 // 32: 38 tasks, 19 per worker
+  assert engine.task_size(12, 150, 1) == 9
+  assert engine.task_size(12, 3, 2) == 1
+  for n, w in [(150, 2), (200, 2), (2400, 2), (97, 3), (5, 4)]:
+    size = engine.task_size(12, n, w)
+    tasks = list(engine.batches(range(n), size))
+    assert sum(map(len, tasks)) == n and 1 <= size <= 12
+    assert len(tasks) >= min(n, per_worker * w)  # every worker gets its share of tasks
+    assert size == 12 or math.ceil(n / (size + 1)) < per_worker * w  # cut no further than needed

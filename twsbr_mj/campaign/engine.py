@@ -37,6 +37,7 @@ from twsbr_mj.campaign.episode import identity_row, run_batch
 from twsbr_mj.campaign.factors import CampaignError
 from twsbr_mj.campaign.spec import CampaignSpec
 
+MIN_TASKS_PER_WORKER = 16  # (task_size) a task's share of a worker's work: at most 1/16
 DEFAULT_BATCH = 12  # episodes per task, run in lock step (twsbr_mj.sim.lockstep): ~a robot's episodes
 WINDOW_PER_WORKER = 4  # tasks in flight per worker thread: keeps every worker fed
 POLL_SECONDS = 0.5  # how often a stop request is checked while tasks run
@@ -69,6 +70,14 @@ class Outcome:
     d = dataclasses.asdict(self)
     d["out"] = str(self.out)
     return d
+
+
+def task_size(preferred: int, n_todo: int, n_workers: int) -> int:
+  """Episodes per task: ``preferred`` (the spec's, else :data:`DEFAULT_BATCH`),
+  cut so that every worker gets at least :data:`MIN_TASKS_PER_WORKER` tasks
+  (a short campaign in tasks of 12 ends on one worker's last task while the
+  others wait). An explicit ``--batch`` is taken as it is."""
+  return max(1, min(preferred, n_todo // (n_workers * MIN_TASKS_PER_WORKER)))
 
 
 def batches(todo, size: int):
@@ -168,7 +177,8 @@ def run(
     workers: LocalCluster size (default: the machine's cores); not with
       ``scheduler``.
     scheduler: address of an existing Dask scheduler.
-    batch: episodes per task (default the spec's ``batch``, else 4).
+    batch: episodes per task (default :func:`task_size` of the spec's ``batch``,
+      else of :data:`DEFAULT_BATCH`).
     on_progress: optional ``f(done, total, falls)``, called as rows arrive.
     flush_seconds: the longest a finished row waits in memory.
     stop: optional callable; once it returns True (checked as each task
@@ -251,9 +261,8 @@ def _run_locked(spec, out, t0, client, workers, batch, on_progress, flush_second
         client, cluster = local_cluster(workers)
       n_workers = max(1, sum(client.nthreads().values()))
       tasks = _Tasks(client, spec)
-      status = _stream(
-        tasks, batches(todo, batch or spec.batch or DEFAULT_BATCH), writer, tally, n_workers, stop
-      )
+      size = batch or task_size(spec.batch or DEFAULT_BATCH, todo.size, n_workers)
+      status = _stream(tasks, batches(todo, size), writer, tally, n_workers, stop)
     if not writer.written.all():  # stopped between the last task and the next submission
       status = "interrupted"
   except KeyboardInterrupt:
