@@ -5,7 +5,7 @@ differs from the model the controllers are designed on, a fall may be the
 plant's, not the controller's. :func:`verdict` runs, on one robot, the two
 cheapest checks of ``twsbr validate``: the eigenvalues at upright (lines 3a,
 3b) and a short trajectory (the tilt recovery of line 4a, cut to
-:data:`QUICK_TILT_S`), against the same tolerances. About 0.1 s per robot;
+:data:`QUICK_TILT_S`), against the same tolerances. About 60 ms per robot;
 the campaign engine computes it once per robot and worker
 (:func:`cached_verdict`).
 """
