@@ -89,3 +89,25 @@ def test_tasks_are_the_specs_size_cut_to_keep_every_worker_fed():
     assert sum(map(len, tasks)) == n and 1 <= size <= 12
     assert len(tasks) >= min(n, per_worker * w)  # every worker gets its share of tasks
     assert size == 12 or math.ceil(n / (size + 1)) < per_worker * w  # cut no further than needed
+
+
+def test_a_task_of_long_episodes_runs_in_groups_within_the_memory_bound(monkeypatch):
+  from twsbr_mj.sim import lockstep
+
+  spec = specs.from_dict(SPEC)
+  widths = []
+  real = lockstep.execute_together
+
+  def counting(plans, **kw):
+    widths.append(len(plans))
+    return real(plans, **kw)
+
+  monkeypatch.setattr(lockstep, "execute_together", counting)
+  rows = episode.run_episodes(spec, range(8))
+  assert widths == [8]
+  one = episode._start(spec, 0, slot=0, observers_for=None, robot_cache=None).plan.size
+  widths.clear()
+  monkeypatch.setattr(episode, "LOCKSTEP_MEMORY", int(3.5 * one))  # three records fit, not four
+  again = episode.run_episodes(spec, range(8))
+  assert widths == [3, 3, 2]
+  assert [_same(a, b) for a, b in zip(rows, again)] == [[]] * 8

@@ -31,6 +31,9 @@ from twsbr_mj.core.errors import InputError
 from twsbr_mj.robot.params import RobotParams
 
 BOUND_TOL = 1e-6  # relative tolerance of the violation flags
+# [bytes] the records of a task's episodes in lock step together at most: a task of long
+# episodes runs in several groups, so a worker holds no more than one long run would
+LOCKSTEP_MEMORY = 512 * 2**20
 # a failed solve at |psi| beyond this [rad] is "at an unrecoverable state": DAQP reports the
 # always-feasible soft QP infeasible only once the prediction grows as 2.1^N, after |psi| ~ 0.15
 # (../shared/docs/ROBUST_NOTES.md); below it a failure is the solver's own
@@ -270,15 +273,33 @@ def run_episodes(
     )
     slots[key] = slots.get(key, 0) + 1
   started = [it for it in items if isinstance(it, _Started)]
+  finished: list[dict[str, Any]] = []
+  for group in _groups(started):
 
-  def on_time(i: int, seconds: float) -> None:
-    started[i].spent += seconds
+    def on_time(i: int, seconds: float, group=group) -> None:
+      group[i].spent += seconds
 
-  records = lockstep.execute_together(
-    [ep.plan for ep in started], observers=lambda i: started[i].observers, on_time=on_time
-  )
-  done = iter([_finish(ep, rec) for ep, rec in zip(started, records)])
+    records = lockstep.execute_together(
+      [ep.plan for ep in group], observers=lambda i, group=group: group[i].observers, on_time=on_time
+    )
+    finished += [_finish(ep, rec) for ep, rec in zip(group, records)]
+  done = iter(finished)
   return [next(done) if isinstance(it, _Started) else it for it in items]
+
+
+def _groups(started: list[_Started]) -> list[list[_Started]]:
+  """Consecutive groups of the started episodes whose records together
+  need at most :data:`LOCKSTEP_MEMORY` (one episode alone may need more: its
+  run checked its own size), each run in lock step, one group after another."""
+  groups: list[list[_Started]] = []
+  total = LOCKSTEP_MEMORY + 1
+  for ep in started:
+    if total + ep.plan.size > LOCKSTEP_MEMORY:
+      groups.append([])
+      total = 0
+    groups[-1].append(ep)
+    total += ep.plan.size
+  return groups
 
 
 def run_episode(
