@@ -253,8 +253,17 @@ try {
       // foxglove.websocket.v1, which the run's relay answers)
       r.url = c.ws;
       await page.getByText("Open connection").first().click();
-      await page.getByText("Foxglove WebSocket", { exact: true }).first().click();
+      // a click while the dialog is still opening can leave it on its first
+      // entry (Remote file; seen once on a loaded machine): click again until
+      // the WebSocket form shows
       const url = page.getByLabel("WebSocket URL");
+      for (let i = 0; ; i++) {
+        await page.getByText("Foxglove WebSocket", { exact: true }).first().click();
+        try { await url.waitFor({ state: "visible", timeout: 5000 }); break; } catch (e) {
+          if (i >= 3) throw e;
+          log(c.name, "the WebSocket entry did not open its form; clicking it again");
+        }
+      }
       await url.fill(r.url);
       await page.getByRole("button", { name: "Open", exact: true }).click();
     }
