@@ -175,8 +175,7 @@ def _start(
             robot_cache.clear()
           robot_cache[params] = robot
     except InputError as e:
-      row.update(status="invalid", message=" ".join(str(e).splitlines()))
-      return _ended(row, t0)
+      return _ended(_invalid(row, e), t0)
     nominal = RobotParams()
     # designed once per worker (the spec's check designed it already): reset by the run;
     # episodes under way at once each hold their own (slot)
@@ -203,11 +202,15 @@ def _start(
     )
     observers = observers_for(robot) if observers_for else ()
   except InputError as e:  # e.g. a sampled robot the controller cannot be run on
-    row.update(status="invalid", message=" ".join(str(e).splitlines()))
-    return _ended(row, t0)
+    return _ended(_invalid(row, e), t0)
   except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
     return _ended(_broken(row, e), t0)
   return _Started(row, plan, params, se.delay, observers, time.perf_counter() - t0)
+
+
+def _invalid(row: dict, e: InputError) -> dict:
+  row.update(status="invalid", message=" ".join(str(e).splitlines()))
+  return row
 
 
 def _broken(row: dict, e: BaseException) -> dict:
@@ -238,7 +241,7 @@ def _finish(ep: _Started, rec) -> dict[str, Any]:
     _explain(row, rec, plan.controller, ep.params, ep.delay)
     _fidelity(row, plan.robot, plan.plant.kind)
   except InputError as e:
-    row.update(status="invalid", message=" ".join(str(e).splitlines()))
+    _invalid(row, e)
   except Exception as e:  # noqa: BLE001 - a campaign reports a broken episode, it does not crash
     _broken(row, e)
   # its own work, with its share of each lock-step rollout call (twsbr_mj.sim.lockstep)

@@ -4,7 +4,7 @@
 at once. At each control instant it calls every run's controller (the
 runner's own loop, :func:`~twsbr_mj.sim.runner.closed_loop`), then advances
 all the MuJoCo robots whose block has the same length in one rollout call,
-one model per row (:func:`advance_together`). The per-call costs of a period
+one model per row (:meth:`Batcher.advance`). The per-call costs of a period
 (the rollout call, converting its rows to states) are paid once per batch
 instead of once per robot.
 

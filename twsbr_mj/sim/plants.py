@@ -218,13 +218,12 @@ class MuJoCoPlant:
     # NumPy calls on the whole block (benchmarks/closed_loop.py measures it).
     n = ctrl.shape[0]
     control, state, sensors = self.fill(ctrl, force)
-    m, d = self.model, self.data
     with MujocoWarnings() as mj:
       if self._uses_callbacks:
         with motor.callback_backend():
-          self._roll([m], [d], self._state0[None], control, n, state, sensors)
+          self._roll(control, n, state, sensors)
       else:
-        self._roll([m], [d], self._state0[None], control, n, state, sensors)
+        self._roll(control, n, state, sensors)
     if mj.messages:
       self._said = self._said + mj.messages
     return self.block(state[0], sensors[0], self._warning_count())
@@ -243,16 +242,16 @@ class MuJoCoPlant:
 
   @property
   def batchable(self) -> bool:
-    """Whether :func:`advance_together` may step this robot in one rollout
+    """Whether :class:`twsbr_mj.sim.lockstep.Batcher` may step this robot in one rollout
     call with others: not when the motor runs as a Python callback (its
     backend is process-wide state around the call)."""
     return not self._uses_callbacks
 
-  def _roll(self, models, datas, state0, control, n, state, sensors) -> None:
+  def _roll(self, control, n, state, sensors) -> None:
     self._rollout.rollout(
-      models,
-      datas,
-      state0,
+      [self.model],
+      [self.data],
+      self._state0[None],
       control,
       control_spec=self._ctrl_spec,
       nstep=n,
